@@ -1,0 +1,94 @@
+"""Plain data shared by the whole core: limits, parameters, obstacle batches, decisions.
+
+Units: metres, seconds, m/s, m/s^2. Frame: local ENU (x east, y north, z up) unless a
+name says otherwise. Obstacles travel as batches of numpy arrays, shape (N, 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """What the vehicle can do and see."""
+
+    max_speed: float  # m/s, bound on the norm of the velocity
+    max_accel: float  # m/s^2, bound on the norm of the acceleration
+    body_radius: float  # m, sphere enclosing the airframe
+    sensing_range: float  # m, obstacles beyond this centre distance are unseen
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """VOSC planner tuning. Defaults documented in docs/missions.md."""
+
+    risk: float = 0.05  # allowed collision probability eps in Eq. 7 (z_(1-eps) quantile)
+    margin: float = 0.1  # m, added to obstacle + body radius before inflation
+    expansion: float = 1.5  # k > 1, insertion point distance factor (Sec. III-B)
+    spacing: float = 5.0  # m, control point spacing dl of the global B-spline
+    cruise_speed: float | None = None  # m/s, speed along the route; None = max_speed
+    horizon: float = 10.0  # s, threats whose time to collision exceeds this are ignored
+    goal_tolerance: float = 0.3  # m, goal reached within this distance
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """A batch of N spherical obstacles at one instant (ENU).
+
+    covariance: (N, 3, 3) relative-position covariance in m^2 (track + own position),
+    or None when unknown (no inflation beyond PlannerParams.margin).
+    """
+
+    ids: tuple[str, ...]
+    position: np.ndarray  # (N, 3) m
+    velocity: np.ndarray  # (N, 3) m/s
+    radius: np.ndarray  # (N,) m
+    covariance: np.ndarray | None = None  # (N, 3, 3) m^2
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @staticmethod
+    def empty() -> Obstacles:
+        return Obstacles((), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), None)
+
+    def select(self, mask: np.ndarray) -> Obstacles:
+        """The obstacles where the boolean mask (N,) is true."""
+        ids = tuple(i for i, keep in zip(self.ids, mask) if keep)
+        cov = None if self.covariance is None else self.covariance[mask]
+        return Obstacles(ids, self.position[mask], self.velocity[mask], self.radius[mask], cov)
+
+    def within(self, point: np.ndarray, distance: float) -> Obstacles:
+        """The obstacles whose centre lies within `distance` metres of `point`."""
+        return self.select(np.linalg.norm(self.position - point, axis=1) <= distance)
+
+
+@dataclass(frozen=True)
+class PlanDecision:
+    """One planner step's output."""
+
+    velocity: np.ndarray  # (3,) commanded velocity, ENU m/s, within the limits
+    mode: str = "track"  # track | avoid | brake | escape | done
+    threats: int = 0  # number of obstacles whose cone contained the velocity
+    replanned: bool = False  # a new local trajectory was made in this step
+    goal_reached: bool = False
+    detail: dict[str, float] = field(default_factory=dict)  # free-form numeric diagnostics
+
+
+class Planner(Protocol):
+    """Contract every planner (vosc and baselines) fulfils. Pure: time is an argument."""
+
+    name: str
+
+    def plan(
+        self, t: float, position: np.ndarray, velocity: np.ndarray, obstacles: Obstacles
+    ) -> PlanDecision:
+        """Velocity command for the vehicle at `position`/`velocity` (ENU) at time t (s).
+
+        `obstacles` are the ones the vehicle senses (already limited to the sensing range).
+        """
+        ...
