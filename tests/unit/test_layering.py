@@ -1,0 +1,40 @@
+"""The import direction holds: the core is pure (stdlib, numpy, scipy only)."""
+
+from __future__ import annotations
+
+import pkgutil
+import subprocess
+import sys
+
+import vosc_mission.core as core
+
+# filterpy (pure numpy Kalman filtering, no I/O) is the one allowed addition to numpy/scipy.
+FORBIDDEN = ("mavsdk", "pymavlink", "yaml", "typer", "matplotlib", "asyncio", "socket", "logging.handlers")
+
+
+def test_core_imports_no_io_or_higher_layer() -> None:
+    modules = [f"vosc_mission.core.{m.name}" for m in pkgutil.iter_modules(core.__path__)]
+    assert modules, "no core modules found"
+    code = (
+        "import sys, importlib\n"
+        f"for m in {modules!r}: importlib.import_module(m)\n"
+        f"bad = [n for n in {FORBIDDEN!r} if n in sys.modules]\n"
+        "higher = [n for n in sys.modules if n.startswith('vosc_mission.') and not n.startswith('vosc_mission.core') ]\n"
+        "print(bad, higher)\n"
+        "sys.exit(1 if bad or higher else 0)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_mavsdk_only_in_adapter_and_pymavlink_only_in_mock() -> None:
+    import pathlib
+
+    root = pathlib.Path(core.__file__).resolve().parents[1]
+    for path in root.rglob("*.py"):
+        rel = path.relative_to(root).as_posix()
+        text = path.read_text()
+        if "import mavsdk" in text or "from mavsdk" in text:
+            assert rel.startswith("vehicle/mavsdk_"), rel
+        if "pymavlink" in text and ("import pymavlink" in text or "from pymavlink" in text):
+            assert rel.startswith("vehicle/mock/"), rel
