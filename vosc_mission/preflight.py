@@ -1,0 +1,270 @@
+"""Preflight decision: can this vehicle fly this mission? Pure: no I/O, no clocks.
+
+`vosc check` reads a `VehicleReport` from the vehicle (vehicle/mavsdk_check.py) and hands
+it to `assess`, which returns every reason not to fly (`fail`) and every thing worth knowing
+(`warn`). The rules, with the PX4 parameter each one reads:
+
+- health: gyro, accelerometer and magnetometer calibration, local position and the
+  armable flag must be true (offboard velocity control needs a local position estimate);
+  global and home position false only warn (the mission flies in a local ENU frame).
+- armed: an already armed vehicle fails (fly-mission arms it itself, from the ground).
+- MPC_XY_VEL_MAX (m/s): the planner commands velocities of norm up to
+  `mission.vehicle.max_speed` in any direction, so max_speed <= MPC_XY_VEL_MAX, and the
+  same against MPC_Z_VEL_MAX_UP and MPC_Z_VEL_MAX_DN (m/s): PX4 clips each axis on its
+  own, which turns an avoidance command into another direction.
+- MPC_ACC_HOR (m/s^2): max_speed changes planned with `max_accel` must be reachable:
+  max_accel <= MPC_ACC_HOR.
+- COM_RCL_EXCEPT (bitmask): bit 2 (value 4) = Offboard ignores RC loss. Without it and
+  without RC, PX4 leaves offboard at once (RC-loss failsafe).
+- COM_OF_LOSS_T (s): offboard-loss timeout, sane in [OF_LOSS_MIN_S, OF_LOSS_MAX_S].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from vosc_mission.mission import Mission
+
+# Parameters `vosc check` reads, and what they are for.
+PARAMS: dict[str, str] = {
+    "MPC_XY_VEL_MAX": "m/s, horizontal velocity limit",
+    "MPC_Z_VEL_MAX_UP": "m/s, climb velocity limit",
+    "MPC_Z_VEL_MAX_DN": "m/s, descent velocity limit",
+    "MPC_ACC_HOR": "m/s^2, horizontal acceleration limit",
+    "COM_OF_LOSS_T": "s, offboard setpoint loss timeout",
+    "COM_RCL_EXCEPT": "bitmask, modes that ignore RC loss (4 = Offboard)",
+}
+INT_PARAMS = frozenset({"COM_RCL_EXCEPT"})  # PX4 INT32; the rest are FLOAT
+
+# Health flags (MAVSDK Telemetry.Health field names) that must be true to fly.
+REQUIRED_HEALTH = (
+    "is_gyrometer_calibration_ok",
+    "is_accelerometer_calibration_ok",
+    "is_magnetometer_calibration_ok",
+    "is_local_position_ok",
+    "is_armable",
+)
+# Health flags that only warn when false.
+ADVISORY_HEALTH = ("is_global_position_ok", "is_home_position_ok")
+
+RCL_EXCEPT_OFFBOARD_BIT = 4  # COM_RCL_EXCEPT bit 2
+# Lower bound: 4 periods of MAVSDK's 50 ms setpoint re-send, so jitter on a busy
+# companion does not trip the failsafe. Upper bound: with the companion dead the vehicle
+# flies the last setpoint this long (max_speed * COM_OF_LOSS_T metres, blind).
+OF_LOSS_MIN_S = 0.2
+OF_LOSS_MAX_S = 3.0
+SPEED_TOLERANCE = 1e-6  # m/s (and m/s^2), float rounding of PARAM_VALUE
+
+
+@dataclass(frozen=True)
+class VehicleReport:
+    """What the vehicle said. None = not received (with the reason in `errors`)."""
+
+    firmware: str | None = None  # e.g. "1.15.2 (release)"
+    health: dict[str, bool] = field(default_factory=dict)  # MAVSDK Health flag -> value
+    flight_mode: str | None = None  # MAVSDK FlightMode name, e.g. "HOLD"
+    armed: bool | None = None
+    rc_available: bool | None = None
+    params: dict[str, float | int | None] = field(default_factory=dict)  # name -> value
+    errors: dict[str, str] = field(default_factory=dict)  # item -> why it is missing
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "firmware": self.firmware,
+            "health": dict(self.health),
+            "flight_mode": self.flight_mode,
+            "armed": self.armed,
+            "rc_available": self.rc_available,
+            "params": dict(self.params),
+            "errors": dict(self.errors),
+        }
+
+
+@dataclass(frozen=True)
+class Finding:
+    level: str  # "fail" (do not fly) | "warn" (fly, but know this) | "info"
+    item: str  # what it is about: a parameter name, a health flag, "armed", ...
+    message: str  # one line, with the values and the fix
+
+    def __str__(self) -> str:
+        return f"{self.level.upper()} {self.item}: {self.message}"
+
+
+@dataclass(frozen=True)
+class PreflightResult:
+    findings: tuple[Finding, ...]
+
+    @property
+    def ready(self) -> bool:
+        """True when nothing fails (warnings allowed)."""
+        return not any(f.level == "fail" for f in self.findings)
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        """One line per failing finding."""
+        return tuple(str(f) for f in self.findings if f.level == "fail")
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "ready": self.ready,
+            "findings": [
+                {"level": f.level, "item": f.item, "message": f.message} for f in self.findings
+            ],
+        }
+
+
+def _num(report: VehicleReport, name: str, findings: list[Finding]) -> float | None:
+    """The finite value of a parameter, or None with a fail finding."""
+    value = report.params.get(name)
+    if value is None:
+        why = report.errors.get(name, "not reported")
+        findings.append(Finding("fail", name, f"could not read the parameter ({why})"))
+        return None
+    value = float(value)
+    if not math.isfinite(value):
+        findings.append(Finding("fail", name, f"not a finite value ({value})"))
+        return None
+    return value
+
+
+def _check_health(report: VehicleReport, findings: list[Finding]) -> None:
+    if not report.health:
+        why = report.errors.get("health", "no SYS_STATUS received")
+        findings.append(Finding("fail", "health", f"no health report ({why})"))
+        return
+    for flag in REQUIRED_HEALTH:
+        if report.health.get(flag) is not True:
+            findings.append(Finding("fail", flag, "false: the vehicle is not ready to arm"))
+    for flag in ADVISORY_HEALTH:
+        if report.health.get(flag) is not True:
+            findings.append(Finding("warn", flag, "false (not needed for a local ENU mission)"))
+
+
+def _check_vehicle_state(report: VehicleReport, findings: list[Finding]) -> None:
+    if report.armed is None:
+        findings.append(Finding("fail", "armed", "armed state unknown (no heartbeat)"))
+    elif report.armed:
+        findings.append(
+            Finding("fail", "armed", "the vehicle is already armed; fly-mission arms it itself")
+        )
+    if report.firmware is None:
+        why = report.errors.get("firmware", "no AUTOPILOT_VERSION")
+        findings.append(Finding("warn", "firmware", f"version unknown ({why})"))
+
+
+def _check_offboard_params(report: VehicleReport, findings: list[Finding]) -> None:
+    rcl = _num(report, "COM_RCL_EXCEPT", findings)
+    if rcl is not None:
+        bits = int(rcl)
+        if not bits & RCL_EXCEPT_OFFBOARD_BIT:
+            if report.rc_available:
+                findings.append(
+                    Finding(
+                        "warn",
+                        "COM_RCL_EXCEPT",
+                        f"{bits}: Offboard bit (4) not set; losing RC will end offboard",
+                    )
+                )
+            else:
+                findings.append(
+                    Finding(
+                        "fail",
+                        "COM_RCL_EXCEPT",
+                        f"{bits}: Offboard bit (4) not set and no RC: PX4 refuses offboard "
+                        f"without RC (set COM_RCL_EXCEPT to {bits | RCL_EXCEPT_OFFBOARD_BIT})",
+                    )
+                )
+    loss = _num(report, "COM_OF_LOSS_T", findings)
+    if loss is not None and not OF_LOSS_MIN_S <= loss <= OF_LOSS_MAX_S:
+        findings.append(
+            Finding(
+                "fail",
+                "COM_OF_LOSS_T",
+                f"{loss:g} s outside [{OF_LOSS_MIN_S:g}, {OF_LOSS_MAX_S:g}] s "
+                "(too short trips on jitter, too long flies blind after a companion failure)",
+            )
+        )
+
+
+def _check_mission(report: VehicleReport, mission: Mission, findings: list[Finding]) -> None:
+    speed = float(mission.vehicle.max_speed)
+    accel = float(mission.vehicle.max_accel)
+    speed_limits = (
+        ("MPC_XY_VEL_MAX", "horizontal"),
+        ("MPC_Z_VEL_MAX_UP", "climb"),
+        ("MPC_Z_VEL_MAX_DN", "descent"),
+    )
+    for name, what in speed_limits:
+        limit = _num(report, name, findings)
+        if limit is not None and speed > limit + SPEED_TOLERANCE:
+            findings.append(
+                Finding(
+                    "fail",
+                    name,
+                    f"mission {mission.source}: vehicle.max_speed {speed:g} m/s exceeds the "
+                    f"{what} limit {limit:g} m/s: PX4 clips the avoidance commands "
+                    f"(lower max_speed or raise {name})",
+                )
+            )
+    acc_limit = _num(report, "MPC_ACC_HOR", findings)
+    if acc_limit is not None and accel > acc_limit + SPEED_TOLERANCE:
+        findings.append(
+            Finding(
+                "fail",
+                "MPC_ACC_HOR",
+                f"mission {mission.source}: vehicle.max_accel {accel:g} m/s^2 exceeds "
+                f"MPC_ACC_HOR {acc_limit:g} m/s^2: the vehicle brakes and turns slower than "
+                "the planner assumes (lower max_accel or raise MPC_ACC_HOR)",
+            )
+        )
+    loss = report.params.get("COM_OF_LOSS_T")
+    if loss is not None and math.isfinite(float(loss)) and float(loss) > 0:
+        blind = speed * float(loss)
+        findings.append(
+            Finding(
+                "warn" if blind > 2.0 * mission.vehicle.body_radius else "info",
+                "COM_OF_LOSS_T",
+                f"after a companion failure the vehicle flies up to {blind:.1f} m "
+                f"({speed:g} m/s x {float(loss):g} s) on its last setpoint before PX4 acts",
+            )
+        )
+
+
+def assess(report: VehicleReport, mission: Mission | None = None) -> PreflightResult:
+    """Every finding about the vehicle (and the mission if given); see the module doc."""
+    findings: list[Finding] = []
+    _check_health(report, findings)
+    _check_vehicle_state(report, findings)
+    _check_offboard_params(report, findings)
+    if mission is not None:
+        _check_mission(report, mission, findings)
+    else:
+        for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR"):
+            if report.params.get(name) is None:
+                why = report.errors.get(name, "not reported")
+                findings.append(Finding("warn", name, f"could not read the parameter ({why})"))
+    return PreflightResult(tuple(findings))
+
+
+def format_report(report: VehicleReport, result: PreflightResult) -> str:
+    """Human-readable text of a check (the CLI prints it)."""
+    lines = [f"firmware: {report.firmware or 'unknown'}"]
+    lines.append(f"flight mode: {report.flight_mode or 'unknown'}")
+    armed = "unknown" if report.armed is None else ("yes" if report.armed else "no")
+    lines.append(f"armed: {armed}")
+    rc = "unknown" if report.rc_available is None else ("yes" if report.rc_available else "no")
+    lines.append(f"rc available: {rc}")
+    lines.append("health:")
+    for flag in REQUIRED_HEALTH + ADVISORY_HEALTH:
+        value = report.health.get(flag)
+        lines.append(f"  {flag}: {'unknown' if value is None else str(value).lower()}")
+    lines.append("params:")
+    for name, meaning in PARAMS.items():
+        value = report.params.get(name)
+        shown = report.errors.get(name, "unknown") if value is None else f"{value:g}"
+        lines.append(f"  {name} = {shown}  ({meaning})")
+    for f in result.findings:
+        lines.append(str(f))
+    lines.append("READY" if result.ready else f"NOT READY ({len(result.reasons)} reasons)")
+    return "\n".join(lines)

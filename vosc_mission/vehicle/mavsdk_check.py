@@ -1,0 +1,163 @@
+"""The MAVSDK side of `vosc check`: connect, read what the vehicle says, disconnect.
+
+Reads firmware version (Info), health, flight mode, armed and RC state (Telemetry) and
+the parameters in `preflight.PARAMS` (Param), into a `preflight.VehicleReport`. It never
+arms, takes off, sets a parameter or sends a setpoint: a check changes nothing on the
+vehicle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Any
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.info import InfoError, InfoResult
+from mavsdk.plugins.param import ParamError, ParamResult
+
+from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport
+
+log = logging.getLogger(__name__)
+
+URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://", "udp://", "tcp://")
+
+
+class CheckUrlError(ValueError):
+    """The connection URL is malformed or cannot be opened (bad input)."""
+
+
+class CheckTimeout(TimeoutError):
+    """No autopilot heartbeat within the connection timeout."""
+
+
+def validate_url(url: str) -> str:
+    """The URL if it has a scheme MAVSDK knows; else CheckUrlError (one line)."""
+    if not url.startswith(URL_SCHEMES) or len(url) <= url.index("://") + 3:
+        raise CheckUrlError(
+            f"--connect: unsupported connection URL ({url!r}); use e.g. "
+            "udpin://0.0.0.0:14540, udpout://127.0.0.1:14580 or serial:///dev/ttyAMA0:921600"
+        )
+    if url.startswith("serial://") and url.rsplit(":", 1)[-1].isdigit() is False:
+        raise CheckUrlError(f"--connect: serial URL needs a baud rate ({url!r})")
+    return url
+
+
+async def _first_health(telemetry: TelemetryAsync, timeout_s: float) -> Any:
+    """The first Health message after subscribing (SYS_STATUS), or None on timeout."""
+    gen = telemetry.subscribe_health()
+    try:
+        return await asyncio.wait_for(gen.__anext__(), timeout_s)
+    except asyncio.TimeoutError:
+        return None
+    finally:
+        await gen.aclose()
+
+
+async def _version(info: InfoAsync, timeout_s: float) -> tuple[str | None, str | None]:
+    """(firmware text, error) from AUTOPILOT_VERSION, retried until `timeout_s` (s)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            v = await info.get_version()
+        except InfoError as e:
+            if e.result != InfoResult.INFORMATION_NOT_RECEIVED_YET:
+                return None, e.result.name
+            if time.monotonic() >= deadline:
+                return None, f"no AUTOPILOT_VERSION within {timeout_s:g} s"
+            await asyncio.sleep(0.1)
+            continue
+        text = f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
+        kind = getattr(v.flight_sw_version_type, "name", str(v.flight_sw_version_type))
+        text += f" ({kind.lower()})"
+        if v.flight_sw_git_hash:
+            text += f" git {v.flight_sw_git_hash[:12]}"
+        return text, None
+
+
+async def _param(param: ParamAsync, name: str) -> tuple[float | int | None, str | None]:
+    """(value, error) of one parameter; tries the other type on WRONG_TYPE.
+
+    Not wrapped in a timeout on purpose: the call blocks a worker thread inside MAVSDK
+    and returns TIMEOUT on its own (after its retries); cancelling the await would leave
+    the thread running into a destroyed Mavsdk instance.
+    """
+    getters = [param.get_param_int, param.get_param_float]
+    if name not in INT_PARAMS:
+        getters.reverse()
+    error = "unknown"
+    for getter in getters:
+        try:
+            return await getter(name), None
+        except ParamError as e:
+            error = e.result.name
+            if e.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
+                return None, error
+    return None, error
+
+
+async def read_vehicle(
+    url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0
+) -> VehicleReport:
+    """Connect to `url`, wait up to `timeout_s` (s) for an autopilot and read its report.
+
+    Health and version wait at most `read_timeout_s` (s); parameters end with MAVSDK's
+    own timeout. What does not come is None in the report with the reason in `errors`.
+    Raises CheckUrlError (bad URL), CheckTimeout (no autopilot).
+    """
+    validate_url(url)
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        try:
+            await sdk.add_any_connection(url)
+        except MavsdkConnectionError as e:
+            raise CheckUrlError(f"--connect: cannot open {url!r} ({e})") from e
+        system = await sdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise CheckTimeout(f"no autopilot heartbeat on {url} within {timeout_s:g} s")
+        telemetry = TelemetryAsync(system)
+        info = InfoAsync(system)
+        param = ParamAsync(system)
+        errors: dict[str, str] = {}
+
+        names = list(PARAMS)
+        health_msg, (firmware, fw_error), *values = await asyncio.gather(
+            _first_health(telemetry, read_timeout_s),
+            _version(info, read_timeout_s),
+            *(_param(param, n) for n in names),
+        )
+        if fw_error:
+            errors["firmware"] = fw_error
+        if health_msg is None:
+            errors["health"] = f"no SYS_STATUS within {read_timeout_s:g} s"
+            health: dict[str, bool] = {}
+        else:
+            health = {k: bool(v) for k, v in vars(health_msg).items() if k.startswith("is_")}
+        params: dict[str, float | int | None] = {}
+        for name, (value, err) in zip(names, values, strict=True):
+            params[name] = value
+            if err:
+                errors[name] = err
+        mode = await telemetry.flight_mode()
+        armed = await telemetry.armed()
+        rc = await telemetry.rc_status()
+        return VehicleReport(
+            firmware=firmware,
+            health=health,
+            flight_mode=mode.name,
+            armed=bool(armed),
+            rc_available=bool(rc.is_available),
+            params=params,
+            errors=errors,
+        )
+    finally:
+        sdk.destroy()
+
+
+def run_check(url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0) -> VehicleReport:
+    """Blocking `read_vehicle` for the CLI."""
+    return asyncio.run(read_vehicle(url, timeout_s, read_timeout_s))
