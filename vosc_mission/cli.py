@@ -24,8 +24,15 @@ def main() -> None:
 
 @app.command()
 def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> None:
-    """Check a mission file and say what is wrong with it."""
-    raise NotImplementedError
+    """Check a mission file and say what is wrong with it (exit 0 ok, 2 bad)."""
+    from vosc_mission.mission import MissionError, describe_mission, load_mission
+
+    try:
+        loaded = load_mission(mission)
+    except MissionError as err:
+        typer.echo(str(err), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
 
 
 if __name__ == "__main__":  # pragma: no cover
