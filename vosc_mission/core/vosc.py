@@ -1,0 +1,417 @@
+"""Velocity-obstacle spherical crowns (VOSC, paper Sec. II-C and III-A) and the avoidance
+velocity they imply.
+
+Velocity space, ENU, m/s; angles in rad. A cone i has apex v_obs_i (absolute velocity
+space), axis u_i and half angle alpha_i; the "speed sphere" is |v| = s. Every solution
+returned by `avoid` is checked against the *exact* cones (ray/sphere test with the time
+horizon), so the cap-circle approximations below only generate candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vosc_mission.core.cones import TINY, Cones
+
+_UP = np.array([0.0, 0.0, 1.0])
+_EAST = np.array([1.0, 0.0, 0.0])
+_INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): points this close count as outside
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("...i,...i->...", x, x))
+
+
+def tangent_basis(u: np.ndarray, v_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal (w1, w2) perpendicular to the unit axes u (N, 3).
+
+    w1 is the direction of v_rel's component across the axis (the plane of u and v_rel,
+    w in Eq. 13). Head-on (beta = 0) or v_rel = 0 leaves it undefined: the tie-break is
+    "climb" (world up projected across u), or east when u is vertical. w2 = u x w1.
+    """
+    u = np.asarray(u, float).reshape(-1, 3)
+    v_rel = np.asarray(v_rel, float).reshape(-1, 3)
+    cross = v_rel - np.einsum("ij,ij->i", v_rel, u)[:, None] * u
+    n_cross = _norm(cross)
+    speed = _norm(v_rel)
+    up = _UP - u[:, 2:3] * u
+    vertical = _norm(up) < 1e-6
+    fallback = np.where(vertical[:, None], _EAST - u[:, 0:1] * u, up)
+    degenerate = n_cross <= 1e-9 * np.maximum(speed, TINY) + TINY
+    w1 = np.where(degenerate[:, None], fallback, cross)
+    w1 = w1 / np.maximum(_norm(w1), TINY)[:, None]
+    return w1, np.cross(u, w1)
+
+
+def speed_roots(v_obs: np.ndarray, e: np.ndarray, speed) -> tuple[np.ndarray, np.ndarray]:
+    """Both roots lambda of |v_obs + lambda e| = speed for unit e (Eq. 16 and its twin).
+
+    Returns (lam (N, 2), ok (N, 2)): column 0 is the paper's root
+    -|v_O| cos g + sqrt(s^2 - |v_O|^2 sin^2 g), column 1 the smaller one; ok means real
+    and positive (the point lies on the generatrix, not behind the apex).
+    """
+    ae = np.einsum("...i,...i->...", v_obs, e)
+    disc = ae * ae - np.einsum("...i,...i->...", v_obs, v_obs) + np.asarray(speed) ** 2
+    real = disc >= 0.0
+    root = np.sqrt(np.where(real, disc, 0.0))
+    lam = np.stack([-ae + root, -ae - root], axis=-1)
+    return lam, real[..., None] & (lam > 0.0)
+
+
+@dataclass(frozen=True)
+class Caps:
+    """The four VOSC parameters per cone (Eqs. 23-26) plus the points behind them.
+
+    r (T,) m/s = |AM|; azimuth, elevation (T,) rad of AM; half_size (T,) rad = angle(B,A,M);
+    axis (T, 3) unit AM; b_point, c_point (T, 3) m/s: where the near/far in-plane
+    generatrix meets the speed sphere; ok (T,): both points exist. When not ok (obstacle
+    faster than the sphere along a generatrix) the cap falls back to axis = u, half_size =
+    alpha and r = 0.
+    """
+
+    r: np.ndarray
+    azimuth: np.ndarray
+    elevation: np.ndarray
+    half_size: np.ndarray
+    axis: np.ndarray
+    b_point: np.ndarray
+    c_point: np.ndarray
+    ok: np.ndarray
+
+
+def vosc_parameters(
+    v_uav: np.ndarray, v_obs: np.ndarray, u: np.ndarray, alpha: np.ndarray, speed=None
+) -> Caps:
+    """VOSC caps on the sphere |v| = speed (default |v_uav|) for cones (v_obs, u, alpha)."""
+    v_obs = np.asarray(v_obs, float).reshape(-1, 3)
+    u = np.asarray(u, float).reshape(-1, 3)
+    alpha = np.asarray(alpha, float).reshape(-1)
+    v_uav = np.asarray(v_uav, float).reshape(3)
+    s = float(np.linalg.norm(v_uav)) if speed is None else float(speed)
+    w1, _ = tangent_basis(u, v_uav - v_obs)
+    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+    e_b, e_c = ca * u + sa * w1, ca * u - sa * w1
+    lam_b, ok_b = speed_roots(v_obs, e_b, s)
+    lam_c, ok_c = speed_roots(v_obs, e_c, s)
+    b = v_obs + lam_b[:, 0:1] * e_b
+    c = v_obs + lam_c[:, 0:1] * e_c
+    ok = ok_b[:, 0] & ok_c[:, 0]
+    m = 0.5 * (b + c)
+    r = _norm(m)
+    good = ok & (r > TINY)
+    axis = np.where(good[:, None], m / np.maximum(r, TINY)[:, None], u)
+    cos_h = np.einsum("ij,ij->i", b, axis) / max(s, TINY)
+    half = np.where(good, np.arccos(np.clip(cos_h, -1.0, 1.0)), alpha)
+    r = np.where(good, r, 0.0)
+    az = np.arctan2(axis[:, 1], axis[:, 0])
+    el = np.arctan2(axis[:, 2], np.hypot(axis[:, 0], axis[:, 1]))
+    return Caps(r, az, el, half, axis, b, c, good)
+
+
+def min_deflection_single(
+    v_uav: np.ndarray, v_obs: np.ndarray, u: np.ndarray, alpha: np.ndarray, speed=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Speed-preserving velocity on the near generatrix, per cone (Eqs. 11-17).
+
+    Returns (v_new (T, 3) m/s, side (T,)): side +1 near generatrix (point B), -1 the far
+    one (point C) when the near root does not exist, 0 when neither exists (v_new is then
+    v_uav unchanged and the caller must change speed).
+    """
+    caps = vosc_parameters(v_uav, v_obs, u, alpha, speed)
+    v_uav = np.asarray(v_uav, float).reshape(3)
+    s = float(np.linalg.norm(v_uav)) if speed is None else float(speed)
+    w1, _ = tangent_basis(u, v_uav - v_obs)
+    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+    ok_b = speed_roots(v_obs, ca * u + sa * w1, s)[1][:, 0]
+    ok_c = speed_roots(v_obs, ca * u - sa * w1, s)[1][:, 0]
+    side = np.where(ok_b, 1, np.where(ok_c, -1, 0))
+    v_new = np.where((side == 1)[:, None], caps.b_point,
+                     np.where((side == -1)[:, None], caps.c_point, v_uav))
+    return v_new, side
+
+
+def cap_intersections(
+    m1: np.ndarray, b1: np.ndarray, m2: np.ndarray, b2: np.ndarray, speed: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Both intersection points K of cap boundary circles (axes m, angular radii b; Eq. 27).
+
+    m1, m2 (P, 3) unit, b1, b2 (P,) rad. Returns (K (P, 2, 3) m/s on |v| = speed,
+    ok (P,)); ok is false for coaxial caps or circles that do not meet.
+    """
+    g = np.clip(np.einsum("ij,ij->i", m1, m2), -1.0, 1.0)
+    sin2 = 1.0 - g * g
+    ok = sin2 > 1e-12
+    sin2 = np.where(ok, sin2, 1.0)
+    cb1, cb2 = np.cos(b1), np.cos(b2)
+    c1 = (cb1 - cb2 * g) / sin2
+    c2 = (cb2 - cb1 * g) / sin2
+    h2 = (1.0 - c1 * cb1 - c2 * cb2) / sin2
+    ok &= h2 >= 0.0
+    h = np.sqrt(np.where(ok, h2, 0.0))
+    base = c1[:, None] * m1 + c2[:, None] * m2
+    n = np.cross(m1, m2)
+    k = np.stack([base + h[:, None] * n, base - h[:, None] * n], axis=1)
+    return speed * k, ok
+
+
+@dataclass(frozen=True)
+class Avoidance:
+    """Result of `avoid`.
+
+    velocity (3,) m/s; mode: "free" (desired velocity already safe), "avoid" (same speed,
+    deflected), "speed" (speed changed), "brake" (no safe velocity: zero or the least bad
+    one, largest time to collision), "escape" (inside an inflated radius: along the
+    contact normal); threats: cones the desired velocity was in; deflection (rad) between
+    desired and chosen velocity; feasible: outside every relevant cone; min_ttc (s) of the
+    chosen velocity over relevant cones (inf when none); candidates evaluated.
+    """
+
+    velocity: np.ndarray
+    mode: str
+    threats: int
+    deflection: float
+    feasible: bool
+    min_ttc: float
+    candidates: int = 0
+
+
+class _ConeSet:
+    """Relevant cones in the form the batched tests need (all arrays over T cones)."""
+
+    def __init__(self, cones: Cones, pad: float, horizon: float):
+        self.d = cones.d
+        self.v_obs = cones.v_obs
+        self.u = cones.u
+        self.dd = cones.dist * cones.dist
+        self.c = self.dd - cones.radius * cones.radius
+        self.ob_d = np.einsum("ij,ij->i", cones.v_obs, cones.d)
+        self.ob_ob = np.einsum("ij,ij->i", cones.v_obs, cones.v_obs)
+        self.alpha_pad = np.minimum(cones.alpha + pad, 0.5 * np.pi - 1e-9)
+        self.horizon = horizon
+        self.ttc = cones.ttc
+
+    def __len__(self) -> int:
+        return len(self.c)
+
+    def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
+        b = v @ self.d.T - self.ob_d
+        a = np.einsum("ij,ij->i", v, v)[:, None] - 2.0 * (v @ self.v_obs.T) + self.ob_ob
+        disc = b * b - a * self.c
+        hit = (b > 0.0) & (disc > _INSIDE_TOL * a * self.dd) & (a > TINY * TINY)
+        ttc = np.where(hit, self.c / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)), 1.0),
+                       np.inf)
+        return hit & (ttc <= self.horizon), ttc
+
+    def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed, w1, w2):
+        """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok."""
+        ca = np.cos(self.alpha_pad[idx])[:, None]
+        sa = np.sin(self.alpha_pad[idx])[:, None]
+        e = ca * self.u[idx] + sa * (np.cos(phi)[:, None] * w1[idx]
+                                     + np.sin(phi)[:, None] * w2[idx])
+        lam, ok = speed_roots(self.v_obs[idx], e, speed)
+        lam_r = np.where(root == 0, lam[:, 0], lam[:, 1])
+        ok_r = np.where(root == 0, ok[:, 0], ok[:, 1])
+        return self.v_obs[idx] + lam_r[:, None] * e, ok_r
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na <= TINY or nb <= TINY:
+        return 0.0
+    return float(np.arccos(np.clip(a @ b / (na * nb), -1.0, 1.0)))
+
+
+def _escape(cones: Cones, inside: np.ndarray, max_speed: float) -> np.ndarray:
+    """Unit-speed escape along the summed contact normals, weighted by penetration (m)."""
+    depth = (cones.radius - cones.dist)[inside] + 1e-3
+    n = -(depth[:, None] * cones.u[inside]).sum(axis=0)
+    nn = float(np.linalg.norm(n))
+    if nn <= 1e-9:  # symmetric pinch: deterministic tie-break, climb
+        n, nn = _UP.copy(), 1.0
+    return n * (max_speed / nn)
+
+
+def avoid(
+    v_des: np.ndarray,
+    cones: Cones,
+    max_speed: float,
+    horizon: float = np.inf,
+    samples: int = 32,
+    pad: float = 1e-4,
+    max_generators: int = 12,
+) -> Avoidance:
+    """The velocity closest to `v_des` (3,) m/s that leaves every relevant cone.
+
+    `cones` must be computed for the same vehicle state (any velocity: the threat test
+    here uses v_des). Relevant cones: in sensing range, outside the radius and reachable
+    within `horizon` (s) at max_speed. Order of preference: v_des itself; same speed,
+    least deflection (one threat: the paper's near-generatrix point B; two or more: the
+    best of cap-circle intersections K and refined samples of the exact boundary of the
+    union); other speeds (smaller, then larger, up to max_speed; closest to v_des wins);
+    zero velocity; the least bad candidate (largest time to collision). Inside an
+    inflated radius: escape along the contact normal at max_speed. `pad` (rad) widens the
+    cones when generating boundary candidates so they are outside with a margin.
+    """
+    v_des = np.asarray(v_des, float).reshape(3)
+    if not np.all(np.isfinite(v_des)):
+        v_des = np.zeros(3)
+    s_des = float(np.linalg.norm(v_des))
+    if s_des > max_speed:
+        v_des = v_des * (max_speed / s_des)
+        s_des = max_speed
+    inside = cones.in_range & cones.inside
+    if inside.any():
+        v = _escape(cones, inside, max_speed)
+        return Avoidance(v, "escape", int(inside.sum()), _angle(v_des, v), False, 0.0)
+    reach = (cones.dist - cones.radius) <= horizon * (max_speed + _norm(cones.v_obs))
+    rel = cones.take(np.flatnonzero(cones.in_range & reach))
+    if len(rel) == 0:
+        return Avoidance(v_des, "free", 0, 0.0, True, np.inf)
+    cs = _ConeSet(rel, pad, horizon)
+    hit, ttc = cs.collide(v_des[None, :])
+    threats = np.flatnonzero(hit[0])
+    if len(threats) == 0:
+        return Avoidance(v_des, "free", 0, 0.0, True, float(ttc.min()))
+    n_thr = len(threats)
+    w1, w2 = tangent_basis(cs.u, v_des - cs.v_obs)
+    pool_v = [np.zeros((1, 3))]  # every candidate seen, for the brake fallback
+
+    def pick(v: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        h, t = cs.collide(v)
+        free = ~h.any(axis=1)
+        cost = np.where(free, _norm(v - v_des), np.inf)
+        return int(np.argmin(cost)), free, t
+
+    # 1. Same speed.
+    if s_des > 1e-6:
+        if n_thr == 1:  # paper: MinDeflectionSingle -> point B (near generatrix)
+            j = threats[:1]
+            vb, okb = cs.boundary(j, np.zeros(1), np.zeros(1, int), s_des, w1, w2)
+            if okb[0] and not cs.collide(vb)[0].any():
+                v = vb[0]
+                return Avoidance(v, "avoid", 1, _angle(v_des, v), True,
+                                 float(cs.collide(vb)[1].min()), 1)
+        v, n_c = _same_speed(cs, threats, s_des, v_des, w1, w2, samples, max_generators, pick,
+                             pool_v)
+        if v is not None:
+            return Avoidance(v, "avoid", n_thr, _angle(v_des, v), True,
+                             float(cs.collide(v[None])[1].min()), n_c)
+    # 2. Other speeds, all at once: closest to v_des wins.
+    if s_des > 1e-6:
+        fr = np.array([0.75, 0.5, 0.25])
+        speeds = np.concatenate([fr * s_des, s_des + (max_speed - s_des) * np.array([0.5, 1.0])])
+    else:
+        speeds = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
+    speeds = np.unique(speeds[(speeds > 1e-3) & (speeds <= max_speed + 1e-12)
+                              & (np.abs(speeds - s_des) > 1e-6)])
+    if len(speeds):
+        gen = _generators(cs, threats, max_generators)
+        k = np.arange(samples) * (2.0 * np.pi / samples)
+        g_idx = np.repeat(gen, samples * 2 * len(speeds))
+        phi = np.tile(np.repeat(k, 2 * len(speeds)), len(gen))
+        root = np.tile(np.repeat(np.array([0, 1]), len(speeds)), samples * len(gen))
+        spd = np.tile(speeds, 2 * samples * len(gen))
+        vb, okb = cs.boundary(g_idx, phi, root, spd, w1, w2)
+        vb = vb[okb]
+        if s_des > 1e-6:
+            vb = np.vstack([vb, np.outer(speeds / s_des, v_des)])
+        pool_v.append(vb)
+        best, free, _ = pick(vb)
+        if free.any():
+            v = vb[best]
+            return Avoidance(v, "speed", n_thr, _angle(v_des, v), True,
+                             float(cs.collide(v[None])[1].min()), len(vb))
+    # 3. Brake: zero if safe, else the least bad candidate (largest min ttc, then slowest).
+    pool = np.vstack(pool_v)
+    h, t = cs.collide(pool)
+    worst = t.min(axis=1)
+    if not h[0].any():
+        return Avoidance(np.zeros(3), "brake", n_thr, _angle(v_des, np.zeros(3)), True,
+                         float(worst[0]), len(pool))
+    best = int(np.lexsort((_norm(pool), -worst))[0])
+    v = pool[best]
+    return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, float(worst[best]), len(pool))
+
+
+def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
+    """Cones whose boundaries generate candidates: the threats, most urgent first."""
+    order = np.argsort(cs.ttc[threats], kind="stable")
+    return threats[order][:limit]
+
+
+def _same_speed(cs, threats, s, v_des, w1, w2, samples, max_generators, pick, pool_v):
+    """Least-deflection point at speed s on the boundary of the union of cones.
+
+    Active set: start from the cones containing v_des; candidates are cap-circle
+    intersections (Eq. 27) of overlapping caps and samples of every generator's exact
+    boundary curve; cones that block the best candidates join the generators (at most 3
+    rounds). The best sample is refined twice on a finer grid around it (corner or
+    smooth minimum). Returns (velocity or None, candidates evaluated).
+    """
+    gen = _generators(cs, threats, max_generators)
+    k = np.arange(samples) * (2.0 * np.pi / samples)
+    step = 2.0 * np.pi / samples
+    n_eval = 0
+    for _ in range(3):
+        g_idx = np.repeat(gen, 2 * samples)
+        phi = np.tile(np.repeat(k, 2), len(gen))
+        root = np.tile(np.array([0, 1]), samples * len(gen))
+        vb, okb = cs.boundary(g_idx, phi, root, s, w1, w2)
+        keep = np.flatnonzero(okb)
+        vb, g_idx, phi, root = vb[keep], g_idx[keep], phi[keep], root[keep]
+        vk = _cap_candidates(cs, gen, s, v_des)
+        cand = np.vstack([vb, vk]) if len(vk) else vb
+        if len(cand) == 0:
+            return None, n_eval
+        n_eval += len(cand)
+        pool_v.append(cand)
+        best, free, _ = pick(cand)
+        if free.any():
+            if best >= len(vb):  # a cap intersection K is best
+                return cand[best], n_eval
+            j, ph, rt = g_idx[best : best + 1], phi[best], root[best : best + 1]
+            v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
+            width = step
+            for _ref in range(2):
+                fine = ph + np.linspace(-width, width, 17)
+                vf, okf = cs.boundary(np.repeat(j, 17), fine, np.repeat(rt, 17), s, w1, w2)
+                vf = vf[okf]
+                n_eval += len(vf)
+                if len(vf) == 0:
+                    break
+                bf, ff, _ = pick(vf)
+                if ff.any() and np.linalg.norm(vf[bf] - v_des) < cost:
+                    v_best, cost = vf[bf], float(np.linalg.norm(vf[bf] - v_des))
+                    ph = fine[okf][bf]
+                width /= 8.0
+            return v_best, n_eval
+        # Blocked everywhere: add the cones that block the candidates nearest v_des.
+        h, _ = cs.collide(cand[np.argsort(_norm(cand - v_des))[:16]])
+        blockers = np.flatnonzero(h.any(axis=0))
+        new = np.setdiff1d(blockers, gen)
+        if len(new) == 0 or len(gen) >= max_generators:
+            return None, n_eval
+        urgent = new[np.argsort(cs.ttc[new], kind="stable")]
+        gen = np.concatenate([gen, urgent[: max_generators - len(gen)]])
+    return None, n_eval
+
+
+def _cap_candidates(cs: _ConeSet, gen: np.ndarray, s: float, v_des: np.ndarray) -> np.ndarray:
+    """Intersections K (Eq. 27) of the cap circles of overlapping generator caps, (P*2, 3)."""
+    if len(gen) < 2:
+        return np.zeros((0, 3))
+    alpha = cs.alpha_pad[gen]
+    caps = vosc_parameters(v_des, cs.v_obs[gen], cs.u[gen], alpha, speed=s)
+    i, j = np.triu_indices(len(gen), 1)
+    good = caps.ok[i] & caps.ok[j]
+    cosg = np.einsum("ij,ij->i", caps.axis[i], caps.axis[j])
+    good &= cosg > np.cos(caps.half_size[i] + caps.half_size[j])  # caps overlap
+    i, j = i[good], j[good]
+    if len(i) == 0:
+        return np.zeros((0, 3))
+    k, ok = cap_intersections(caps.axis[i], caps.half_size[i], caps.axis[j],
+                              caps.half_size[j], s)
+    return k[ok].reshape(-1, 3)
