@@ -1,0 +1,736 @@
+"""Cubic uniform B-splines (Cox-de Boor) and the trajectories built on them.
+
+Frame ENU, metres, seconds. Three layers:
+
+- B-spline mathematics: `cox_de_boor` (full basis matrix by the recursion), `BSpline`
+  (evaluation vectorised over parameters, derivatives as lower-degree B-splines from
+  control point differences), `curvature` (|C' x C''| / |C'|^3, zero where C' = 0).
+- `GlobalTrajectory.through_waypoints`: a clamped cubic B-spline interpolating the route
+  (every waypoint, not only start and goal), time-parametrised by a speed profile along arc
+  length so |v| <= max_speed and |a| <= max_accel; starts and ends at rest.
+- `local_bspline`: a short cubic B-spline in time for replanning, from the current state
+  through insertion point(s) to a rejoin point on the global trajectory, position and
+  velocity continuous at both ends, duration chosen so the limits hold.
+
+See docs/trajectories.md for the construction choices.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from vosc_mission.core import timing
+
+DEGREE = 3
+_DUP_TOL = 1e-6  # m, consecutive waypoints closer than this are one waypoint
+_ACCEL_SAFETY = 0.97  # the speed profile plans for this fraction of max_accel
+
+
+# ----------------------------------------------------------------------------------------
+# B-spline mathematics
+# ----------------------------------------------------------------------------------------
+
+
+def open_uniform_knots(n_intervals: int, degree: int = DEGREE) -> np.ndarray:
+    """Clamped uniform knot vector on [0, n_intervals]: end knots repeated degree+1 times."""
+    if n_intervals < 1:
+        raise ValueError(f"n_intervals must be >= 1, got {n_intervals}")
+    inner = np.arange(1, n_intervals, dtype=float)
+    return np.concatenate(
+        (np.zeros(degree + 1), inner, np.full(degree + 1, float(n_intervals)))
+    )
+
+
+def cox_de_boor(knots: np.ndarray, degree: int, u: np.ndarray | float) -> np.ndarray:
+    """All basis functions N_(i,degree)(u) by the Cox-de Boor recursion.
+
+    knots: (n + degree + 1,) non-decreasing; u: (K,) or scalar. Returns (K, n) with
+    n = len(knots) - degree - 1. The last non-empty knot interval is closed on the right, so
+    the basis also sums to one at u = knots[-1]. 0/0 terms (repeated knots) count as 0.
+    """
+    t = np.asarray(knots, float)
+    u = np.atleast_1d(np.asarray(u, float))
+    n = t.size - degree - 1
+    if n < 1:
+        raise ValueError(f"need at least degree+2 knots, got {t.size} for degree {degree}")
+    # degree 0: indicator of [t_j, t_(j+1)), the last non-empty interval closed
+    left, right = t[:-1], t[1:]
+    basis = ((u[:, None] >= left) & (u[:, None] < right)).astype(float)
+    nonempty = np.nonzero(right > left)[0]
+    if nonempty.size:
+        last = nonempty[-1]
+        basis[:, last] = np.where(u == right[last], 1.0, basis[:, last])
+    for p in range(1, degree + 1):
+        m = t.size - p - 1
+        d1 = t[p : p + m] - t[:m]
+        d2 = t[p + 1 : p + 1 + m] - t[1 : 1 + m]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w1 = np.where(d1 > 0, (u[:, None] - t[:m]) / d1, 0.0)
+            w2 = np.where(d2 > 0, (t[p + 1 : p + 1 + m] - u[:, None]) / d2, 0.0)
+        basis = w1 * basis[:, :m] + w2 * basis[:, 1 : m + 1]
+    return basis[:, :n]
+
+
+def _nonzero_basis(
+    knots: np.ndarray, degree: int, span: np.ndarray, u: np.ndarray
+) -> np.ndarray:
+    """The degree+1 non-zero basis values at u in knot span `span` (triangular Cox-de Boor).
+
+    Same recursion as `cox_de_boor`, restricted to the non-zero functions (NURBS Book A2.2),
+    vectorised over K parameters. Returns (K, degree+1): N_(span-degree .. span).
+    """
+    k = u.size
+    out = np.zeros((k, degree + 1))
+    out[:, 0] = 1.0
+    left = np.zeros((k, degree + 1))
+    right = np.zeros((k, degree + 1))
+    for j in range(1, degree + 1):
+        left[:, j] = u - knots[span + 1 - j]
+        right[:, j] = knots[span + j] - u
+        saved = np.zeros(k)
+        for r in range(j):
+            den = right[:, r + 1] + left[:, j - r]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tmp = np.where(den != 0, out[:, r] / den, 0.0)
+            out[:, r] = saved + right[:, r + 1] * tmp
+            saved = left[:, j - r] * tmp
+        out[:, j] = saved
+    return out
+
+
+@dataclass(frozen=True)
+class BSpline:
+    """A B-spline curve C(u) = sum_i N_(i,degree)(u) P_i.
+
+    knots: (n + degree + 1,), control: (n, d) control points (m for positions). Parameters
+    outside [knots[degree], knots[n]] are clamped to that domain.
+    """
+
+    knots: np.ndarray
+    control: np.ndarray
+    degree: int = DEGREE
+
+    def __post_init__(self) -> None:
+        n = len(self.knots) - self.degree - 1
+        if self.control.ndim != 2 or self.control.shape[0] != n:
+            raise ValueError(
+                f"control points {self.control.shape} do not fit {len(self.knots)} knots "
+                f"of degree {self.degree}"
+            )
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        n = self.control.shape[0]
+        return float(self.knots[self.degree]), float(self.knots[n])
+
+    def _span(self, u: np.ndarray) -> np.ndarray:
+        n = self.control.shape[0]
+        span = np.searchsorted(self.knots, u, side="right") - 1
+        return np.clip(span, self.degree, n - 1)
+
+    def __call__(self, u: np.ndarray | float) -> np.ndarray:
+        """Points (K, d) at parameters u (K,), or (d,) for a scalar u."""
+        scalar = np.ndim(u) == 0
+        lo, hi = self.domain
+        uu = np.clip(np.atleast_1d(np.asarray(u, float)), lo, hi)
+        span = self._span(uu)
+        basis = _nonzero_basis(self.knots, self.degree, span, uu)
+        idx = span[:, None] - self.degree + np.arange(self.degree + 1)
+        pts = np.einsum("kj,kjd->kd", basis, self.control[idx])
+        return pts[0] if scalar else pts
+
+    def derivative(self, order: int = 1) -> BSpline:
+        """dC/du as a B-spline of degree-1 with control points p (P_(i+1) - P_i)/(t_(i+p+1) - t_(i+1)).
+
+        Repeated-knot zero denominators give zero control points. Degree 0 derivatives are
+        the zero curve.
+        """
+        spline = self
+        for _ in range(order):
+            p = spline.degree
+            if p == 0:
+                zero = np.zeros_like(spline.control)
+                spline = BSpline(spline.knots, zero, 0)
+                continue
+            t, c = spline.knots, spline.control
+            n = c.shape[0]
+            den = t[p + 1 : p + n] - t[1:n]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                scale = np.where(den > 0, p / den, 0.0)
+            dctrl = (c[1:] - c[:-1]) * scale[:, None]
+            spline = BSpline(t[1:-1], dctrl, p - 1)
+        return spline
+
+
+def curvature(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Curvature |C' x C''| / |C'|^3 (1/m) from first and second derivatives (..., 3).
+
+    Zero where |C'| is (numerically) zero: a stationary point has no defined curvature; the
+    time parametrisation treats such cusps separately.
+    """
+    d1 = np.asarray(d1, float)
+    d2 = np.asarray(d2, float)
+    cross = np.linalg.norm(np.cross(d1, d2), axis=-1)
+    speed = np.linalg.norm(d1, axis=-1)
+    tiny = speed <= 1e-12 * (1.0 + np.linalg.norm(d2, axis=-1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(tiny, 0.0, cross / np.where(tiny, 1.0, speed) ** 3)
+    return k
+
+
+def interpolating_spline(
+    points: np.ndarray, start_tangent: np.ndarray, end_tangent: np.ndarray
+) -> BSpline:
+    """Clamped uniform cubic B-spline with C(j) = points[j] (j = 0..m) and given end tangents.
+
+    Knots open-uniform on [0, m]; m + 3 control points from one sparse linear solve. The
+    tangents are dC/du at u = 0 and u = m (m per unit parameter).
+    """
+    q = np.asarray(points, float)
+    m = q.shape[0] - 1
+    if m < 1:
+        raise ValueError("need at least two points to interpolate")
+    knots = open_uniform_knots(m)
+    n = m + 3
+    u = np.arange(m + 1, dtype=float)
+    colloc = cox_de_boor(knots, DEGREE, u)  # (m+1, n), 3 non-zeros a row
+    d_ends = BSpline(knots, np.eye(n)).derivative()(np.array([0.0, float(m)]))  # (2, n)
+    rows = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
+    rhs = np.vstack((q[:1], start_tangent[None], q[1:-1], end_tangent[None], q[-1:]))
+    a = sp.csc_matrix(rows)
+    ctrl = spla.splu(a).solve(rhs)
+    return BSpline(knots, np.asarray(ctrl), DEGREE)
+
+
+# ----------------------------------------------------------------------------------------
+# Trajectories
+# ----------------------------------------------------------------------------------------
+
+
+class Trajectory(Protocol):
+    """Evaluation interface shared by the global and the local trajectories.
+
+    t in seconds (scalar -> (3,), array (K,) -> (K, 3)); t outside [0, duration] clamps.
+    """
+
+    duration: float
+
+    def position(self, t: np.ndarray | float) -> np.ndarray: ...
+
+    def velocity(self, t: np.ndarray | float) -> np.ndarray: ...
+
+    def acceleration(self, t: np.ndarray | float) -> np.ndarray: ...
+
+
+def _as_times(t: np.ndarray | float, duration: float) -> tuple[np.ndarray, bool]:
+    scalar = np.ndim(t) == 0
+    tt = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, duration)
+    return tt, scalar
+
+
+def _out(x: np.ndarray, scalar: bool) -> np.ndarray:
+    return x[0] if scalar else x
+
+
+def _clean_route(route: np.ndarray) -> np.ndarray:
+    r = np.asarray(route, float)
+    if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
+        raise ValueError(f"route must have shape (M, 3) with M >= 1, got {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("route contains non-finite coordinates")
+    step = np.linalg.norm(np.diff(r, axis=0), axis=1)
+    keep = np.concatenate(([True], step > _DUP_TOL))
+    return r[keep]
+
+
+def _check_limits(max_speed: float, max_accel: float) -> None:
+    for name, val in (("max_speed", max_speed), ("max_accel", max_accel)):
+        if not (math.isfinite(val) and val > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {val}")
+
+
+@dataclass
+class GlobalTrajectory:
+    """Time-parametrised cubic B-spline through a route (ENU, m, s).
+
+    Built by `through_waypoints`; all arrays are over a dense sample grid (G,) along the
+    spline parameter u: arc length `_s` (m), speed `_v` (m/s), time `_t` (s), positions
+    `_p` (G, 3). Between samples the tangential acceleration is constant and u(s) is a
+    cubic Hermite interpolant with du/ds = 1/|C'(u)|.
+    """
+
+    spline: BSpline | None
+    route: np.ndarray  # (M', 3) waypoints after removing consecutive duplicates
+    waypoint_u: np.ndarray  # (M',) spline parameter of each waypoint
+    max_speed: float
+    max_accel: float
+    spacing: float
+    _u: np.ndarray
+    _s: np.ndarray
+    _v: np.ndarray
+    _t: np.ndarray
+    _at: np.ndarray  # (G-1,) tangential acceleration per interval, m/s^2
+    _p: np.ndarray
+    _dsdu: np.ndarray  # (G,) |C'(u)| at samples
+    _tan_int: np.ndarray  # (G-1, 3) unit chord direction per interval (fallback tangent)
+    duration: float = 0.0
+    arc_length: float = 0.0
+    _d1: BSpline | None = field(default=None, repr=False)
+    _d2: BSpline | None = field(default=None, repr=False)
+
+    # -- construction ---------------------------------------------------------------------
+
+    @classmethod
+    def through_waypoints(
+        cls,
+        route: np.ndarray,
+        max_speed: float,
+        max_accel: float,
+        spacing: float = 5.0,
+        samples_per_interval: int | None = None,
+    ) -> GlobalTrajectory:
+        """Interpolating cubic B-spline through every waypoint, at rest at both ends.
+
+        route: (M, 3) ENU m, M >= 1 (consecutive duplicates are merged; one distinct point
+        gives a stationary trajectory of duration 0). spacing: control point spacing dl (m):
+        leg i of length L_i gets n_i = ceil(L_i/dl) intervals, so the spline interpolates
+        sum n_i + 1 points (= ceil(L/dl) + 1 for a straight route: the paper's N) and has
+        sum n_i + 3 control points. Speed <= max_speed (m/s), |accel| <= max_accel (m/s^2).
+        """
+        _check_limits(max_speed, max_accel)
+        if not (math.isfinite(spacing) and spacing > 0):
+            raise ValueError(f"spacing must be finite and > 0, got {spacing}")
+        pts = _clean_route(route)
+        if pts.shape[0] == 1:
+            return cls._stationary(pts, max_speed, max_accel, spacing)
+
+        legs = np.diff(pts, axis=0)
+        leg_len = np.linalg.norm(legs, axis=1)
+        n_int = np.maximum(1, np.ceil(leg_len / spacing - 1e-9)).astype(int)
+        data = [pts[:1]]
+        for a, d, k in zip(pts[:-1], legs, n_int, strict=True):
+            frac = np.arange(1, k + 1, dtype=float)[:, None] / k
+            data.append(a + frac * d)
+        q = np.vstack(data)
+        waypoint_u = np.concatenate(([0.0], np.cumsum(n_int))).astype(float)
+        m = q.shape[0] - 1
+        spline = interpolating_spline(q, q[1] - q[0], q[-1] - q[-2])
+
+        h_max = float(np.max(leg_len / n_int))
+        if samples_per_interval is None:
+            samples_per_interval = int(np.clip(math.ceil(h_max / 0.2), 16, 64))
+        g = max(4, min(samples_per_interval, max(4, 200_000 // m)))
+        return cls._from_spline(spline, pts, waypoint_u, max_speed, max_accel, spacing, g)
+
+    @classmethod
+    def _stationary(
+        cls, pts: np.ndarray, max_speed: float, max_accel: float, spacing: float
+    ) -> GlobalTrajectory:
+        p = pts[:1].copy()
+        return cls(
+            spline=None, route=pts, waypoint_u=np.zeros(1), max_speed=max_speed,
+            max_accel=max_accel, spacing=spacing, _u=np.zeros(1), _s=np.zeros(1),
+            _v=np.zeros(1), _t=np.zeros(1), _at=np.zeros(0), _p=p, _dsdu=np.zeros(1),
+            _tan_int=np.zeros((0, 3)), duration=0.0, arc_length=0.0,
+        )  # fmt: skip
+
+    @classmethod
+    def _from_spline(
+        cls,
+        spline: BSpline,
+        pts: np.ndarray,
+        waypoint_u: np.ndarray,
+        max_speed: float,
+        max_accel: float,
+        spacing: float,
+        g: int,
+    ) -> GlobalTrajectory:
+        d1s, d2s = spline.derivative(), spline.derivative(2)
+        lo, hi = spline.domain
+        n_s = int(round(hi - lo)) * g
+        u = np.linspace(lo, hi, n_s + 1)
+        p = spline(u)
+        d1, d2 = d1s(u), d2s(u)
+        speed_u = np.linalg.norm(d1, axis=1)
+        # arc length: 2-point Gauss-Legendre on every sub-interval
+        du = np.diff(u)
+        mid = 0.5 * (u[:-1] + u[1:])
+        off = du / (2.0 * math.sqrt(3.0))
+        ga = np.linalg.norm(d1s(mid - off), axis=1)
+        gb = np.linalg.norm(d1s(mid + off), axis=1)
+        ds = 0.5 * du * (ga + gb)
+        s = np.concatenate(([0.0], np.cumsum(ds)))
+
+        chord = np.diff(p, axis=0)
+        chord_len = np.linalg.norm(chord, axis=1)
+        tan_int = np.where(
+            chord_len[:, None] > 0, chord / np.maximum(chord_len, 1e-300)[:, None], 0.0
+        )
+        # curvature bound per sample: analytic curvature at samples and interval midpoints,
+        # and the discrete turning rate (angle between successive chords / arc length) that
+        # also catches cusps where C' = 0; then the max over each sample's neighbourhood.
+        k_samp = curvature(d1, d2)
+        k_mid = curvature(d1s(mid), d2s(mid))
+        k_int = np.maximum(k_mid, np.maximum(k_samp[:-1], k_samp[1:]))
+        if tan_int.shape[0] > 1:
+            cosang = np.clip(np.sum(tan_int[:-1] * tan_int[1:], axis=1), -1.0, 1.0)
+            turn = np.arccos(cosang) / np.maximum(0.5 * (ds[:-1] + ds[1:]), 1e-300)
+            turn_int = np.zeros_like(k_int)
+            turn_int[:-1] = np.maximum(turn_int[:-1], turn)
+            turn_int[1:] = np.maximum(turn_int[1:], turn)
+            k_int = np.maximum(k_int, turn_int)
+        kappa = np.zeros(n_s + 1)
+        kappa[:-1] = k_int
+        kappa[1:] = np.maximum(kappa[1:], k_int)
+
+        a_plan = _ACCEL_SAFETY * max_accel
+        cap = timing.curvature_speed_cap(kappa, max_speed, a_plan)
+        # a cusp (C' vanishes: the route reverses) must be passed at rest
+        cusp = speed_u <= 1e-9 * max(1.0, float(np.max(speed_u)))
+        cap[cusp] = 0.0
+        v = timing.speed_profile(ds, kappa, cap, a_plan)
+        t, at = timing.times_from_profile(ds, v)
+        traj = cls(
+            spline=spline, route=pts, waypoint_u=waypoint_u, max_speed=max_speed,
+            max_accel=max_accel, spacing=spacing, _u=u, _s=s, _v=v, _t=t, _at=at, _p=p,
+            _dsdu=speed_u, _tan_int=tan_int, duration=float(t[-1]), arc_length=float(s[-1]),
+            _d1=d1s, _d2=d2s,
+        )  # fmt: skip
+        return traj
+
+    # -- evaluation -------------------------------------------------------------------------
+
+    @property
+    def goal(self) -> np.ndarray:
+        """Last waypoint (3,), m."""
+        return self.route[-1].copy()
+
+    @property
+    def start(self) -> np.ndarray:
+        """First waypoint (3,), m."""
+        return self.route[0].copy()
+
+    @property
+    def waypoint_times(self) -> np.ndarray:
+        """Time (s) at which the trajectory passes each (de-duplicated) waypoint."""
+        return self._time_at_u(self.waypoint_u)
+
+    def _time_at_u(self, uq: np.ndarray) -> np.ndarray:
+        if self.spline is None:
+            return np.zeros(np.size(uq))
+        return np.interp(uq, self._u, self._t)
+
+    def _state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(u, speed, tangential accel, interval index) at clamped times t (K,)."""
+        tg = self._t
+        i = np.clip(np.searchsorted(tg, t, side="right") - 1, 0, tg.size - 2)
+        tau = t - tg[i]
+        a = self._at[i]
+        v0 = self._v[i]
+        s0, s1 = self._s[i], self._s[i + 1]
+        sv = np.clip(s0 + v0 * tau + 0.5 * a * tau * tau, s0, s1)
+        v = np.clip(v0 + a * tau, 0.0, None)
+        # u(s): cubic Hermite on [s0, s1] with slopes du/ds = 1/|C'| (capped for monotonicity)
+        h = s1 - s0
+        u0, u1 = self._u[i], self._u[i + 1]
+        sec = np.where(h > 0, (u1 - u0) / np.where(h > 0, h, 1.0), 0.0)
+        with np.errstate(divide="ignore"):
+            m0 = np.minimum(1.0 / self._dsdu[i], 3.0 * sec)
+            m1 = np.minimum(1.0 / self._dsdu[i + 1], 3.0 * sec)
+        x = np.where(h > 0, (sv - s0) / np.where(h > 0, h, 1.0), 0.0)
+        x2, x3 = x * x, x * x * x
+        u = (
+            (2 * x3 - 3 * x2 + 1) * u0
+            + (x3 - 2 * x2 + x) * h * m0
+            + (-2 * x3 + 3 * x2) * u1
+            + (x3 - x2) * h * m1
+        )
+        return u, v, a, i
+
+    def position(self, t: np.ndarray | float) -> np.ndarray:
+        """Position (m) at time t (s): (3,) for scalar t, (K, 3) for t of shape (K,)."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.repeat(self._p, tt.size, axis=0), scalar)
+        u, _, _, _ = self._state(tt)
+        return _out(self.spline(u), scalar)
+
+    def _frames(self, tt: np.ndarray):
+        u, v, a, i = self._state(tt)
+        d1 = self._d1(u)
+        d2 = self._d2(u)
+        sp_u = np.linalg.norm(d1, axis=1)
+        ok = sp_u > 1e-12
+        tan = np.where(ok[:, None], d1 / np.where(ok, sp_u, 1.0)[:, None], self._tan_int[i])
+        normal_part = d2 - np.sum(d2 * tan, axis=1)[:, None] * tan
+        k_vec = np.where(ok[:, None], normal_part / np.where(ok, sp_u, 1.0)[:, None] ** 2, 0.0)
+        return v, a, tan, k_vec
+
+    def velocity(self, t: np.ndarray | float) -> np.ndarray:
+        """Velocity (m/s) at time t (s); zero at t <= 0 and t >= duration."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.zeros((tt.size, 3)), scalar)
+        v, _, tan, _ = self._frames(tt)
+        return _out(tan * v[:, None], scalar)
+
+    def acceleration(self, t: np.ndarray | float) -> np.ndarray:
+        """Acceleration (m/s^2): tangential dv/dt plus normal kappa v^2 (d^2C/ds^2 v^2)."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.zeros((tt.size, 3)), scalar)
+        v, a, tan, k_vec = self._frames(tt)
+        return _out(tan * a[:, None] + k_vec * (v * v)[:, None], scalar)
+
+    def curvature(self, t: np.ndarray | float) -> np.ndarray:
+        """Geometric curvature (1/m) of the path at time t: () for scalar t, (K,) else."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.zeros(tt.size), scalar)
+        u, _, _, _ = self._state(tt)
+        k = curvature(self._d1(u), self._d2(u))
+        return k[0] if scalar else k
+
+    def speed(self, t: np.ndarray | float) -> np.ndarray:
+        """Scheduled speed (m/s) at time t."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.zeros(tt.size), scalar)
+        _, v, _, _ = self._state(tt)
+        return v[0] if scalar else v
+
+    def arc_length_at(self, t: np.ndarray | float) -> np.ndarray:
+        """Arc length (m) travelled along the path at time t."""
+        tt, scalar = _as_times(t, self.duration)
+        if self.spline is None:
+            return _out(np.zeros(tt.size), scalar)
+        tg = self._t
+        i = np.clip(np.searchsorted(tg, tt, side="right") - 1, 0, tg.size - 2)
+        tau = tt - tg[i]
+        s = np.clip(self._s[i] + self._v[i] * tau + 0.5 * self._at[i] * tau**2,
+                    self._s[i], self._s[i + 1])  # fmt: skip
+        return s[0] if scalar else s
+
+    def nearest_time(
+        self, point: np.ndarray, t_lo: float = 0.0, t_hi: float | None = None
+    ) -> float:
+        """Time t in [t_lo, t_hi] (s) whose position is closest to `point` (3,) m.
+
+        Coarse: distances to the precomputed samples inside the window (vectorised).
+        Fine: projection onto the two chords around the best sample, then one Gauss-Newton
+        step on |C(t) - point|^2 (skipped where the trajectory is at rest).
+        """
+        if self.spline is None:
+            return 0.0
+        hi_t = self.duration if t_hi is None else min(float(t_hi), self.duration)
+        lo_t = min(max(float(t_lo), 0.0), hi_t)
+        tg = self._t
+        lo = max(int(np.searchsorted(tg, lo_t, side="left")) - 1, 0)
+        hi = min(int(np.searchsorted(tg, hi_t, side="right")), tg.size - 1)
+        q = np.asarray(point, float)
+        seg = self._p[lo : hi + 1]
+        diff = seg - q
+        j = lo + int(np.argmin(np.einsum("ij,ij->i", diff, diff)))
+        best_t, best_d = float(tg[j]), float(np.dot(self._p[j] - q, self._p[j] - q))
+        for a_i in (j - 1, j):
+            if a_i < lo or a_i + 1 > hi:
+                continue
+            pa, pb = self._p[a_i], self._p[a_i + 1]
+            ab = pb - pa
+            den = float(np.dot(ab, ab))
+            if den <= 0:
+                continue
+            f = min(max(float(np.dot(q - pa, ab)) / den, 0.0), 1.0)
+            foot = pa + f * ab
+            d = float(np.dot(foot - q, foot - q))
+            if d < best_d:
+                best_d = d
+                best_t = float(tg[a_i] + f * (tg[a_i + 1] - tg[a_i]))
+        best_t = min(max(best_t, lo_t), hi_t)
+        pos = self.position(best_t)
+        vel = self.velocity(best_t)
+        vv = float(np.dot(vel, vel))
+        if vv > 1e-12:
+            step = float(np.dot(q - pos, vel)) / vv
+            bound = float(tg[min(j + 1, tg.size - 1)] - tg[max(j - 1, 0)])
+            cand = min(max(best_t + max(min(step, bound), -bound), lo_t), hi_t)
+            pc = self.position(cand)
+            if float(np.dot(pc - q, pc - q)) < float(np.dot(pos - q, pos - q)):
+                best_t = cand
+        return best_t
+
+
+# ----------------------------------------------------------------------------------------
+# Local replanning spline
+# ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class LocalTrajectory:
+    """Cubic B-spline in time from the current state back onto the global trajectory.
+
+    `spline` is parametrised by sigma = t / h (h = duration / intervals, s) on
+    [0, intervals]; position(t) = C(t/h), velocity = C'(t/h)/h, acceleration = C''/h^2.
+    `via_times` (s) are when the via (insertion) points are passed. `feasible` is False
+    when no duration up to the search limit kept |v| <= max_speed and |a| <= max_accel
+    (the least violating duration is then used).
+    """
+
+    spline: BSpline
+    duration: float
+    via_times: np.ndarray
+    feasible: bool
+    max_speed: float
+    max_accel: float
+    _d1: BSpline = field(repr=False, default=None)  # type: ignore[assignment]
+    _d2: BSpline = field(repr=False, default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        self._d1 = self.spline.derivative()
+        self._d2 = self.spline.derivative(2)
+
+    @property
+    def _h(self) -> float:
+        lo, hi = self.spline.domain
+        return self.duration / (hi - lo)
+
+    @property
+    def goal(self) -> np.ndarray:
+        """Rejoin point (3,), m."""
+        return self.spline.control[-1].copy()
+
+    def position(self, t: np.ndarray | float) -> np.ndarray:
+        """Position (m) at time t (s) since the start of the local trajectory."""
+        tt, scalar = _as_times(t, self.duration)
+        return _out(self.spline(tt / self._h), scalar)
+
+    def velocity(self, t: np.ndarray | float) -> np.ndarray:
+        """Velocity (m/s) at time t (s)."""
+        tt, scalar = _as_times(t, self.duration)
+        return _out(self._d1(tt / self._h) / self._h, scalar)
+
+    def acceleration(self, t: np.ndarray | float) -> np.ndarray:
+        """Acceleration (m/s^2) at time t (s)."""
+        tt, scalar = _as_times(t, self.duration)
+        return _out(self._d2(tt / self._h) / self._h**2, scalar)
+
+    def curvature(self, t: np.ndarray | float) -> np.ndarray:
+        """Curvature (1/m) at time t (s)."""
+        tt, scalar = _as_times(t, self.duration)
+        k = curvature(self._d1(tt / self._h), self._d2(tt / self._h))
+        return k[0] if scalar else k
+
+    @property
+    def arc_length(self) -> float:
+        """Path length (m), by dense sampling."""
+        lo, hi = self.spline.domain
+        p = self.spline(np.linspace(lo, hi, 64 * int(round(hi - lo)) + 1))
+        return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+
+_LOCAL_SAMPLES = 16  # speed checks per interval (acceleration is exact at the knots)
+
+
+def local_bspline(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    via: np.ndarray,
+    rejoin_position: np.ndarray,
+    rejoin_velocity: np.ndarray,
+    max_speed: float,
+    max_accel: float,
+    duration: float | None = None,
+) -> LocalTrajectory:
+    """Local replanning trajectory (ENU m, m/s, s).
+
+    A clamped uniform cubic B-spline in time with K+1 equal intervals (K = number of via
+    points): C(0) = position, C'(0) = velocity, C(t_j) = via[j] at the interior knots
+    t_j = j T/(K+1), C(T) = rejoin_position, C'(T) = rejoin_velocity (pass the global
+    trajectory's state at the rejoin time). via: (3,) one insertion point, (K, 3), or (0, 3).
+
+    Without `duration` the shortest T from a geometric grid (starting at the polyline
+    length / max_speed and the velocity change / max_accel) is used whose speed stays
+    <= max(max_speed, |velocity|, |rejoin_velocity|) and acceleration <= max_accel; a fixed
+    `duration` (s) is taken as given and only reported through `.feasible`.
+    """
+    _check_limits(max_speed, max_accel)
+    p0 = np.asarray(position, float).reshape(3)
+    v0 = np.asarray(velocity, float).reshape(3)
+    pr = np.asarray(rejoin_position, float).reshape(3)
+    vr = np.asarray(rejoin_velocity, float).reshape(3)
+    vias = np.asarray(via, float).reshape(-1, 3)
+    for name, arr in (("position", p0), ("velocity", v0), ("via", vias),
+                      ("rejoin_position", pr), ("rejoin_velocity", vr)):  # fmt: skip
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"local_bspline: {name} is not finite")
+    k = vias.shape[0]
+    n_int = k + 1
+    knots = open_uniform_knots(n_int)
+    n = n_int + 3
+    sig_nodes = np.arange(n_int + 1, dtype=float)
+    colloc = cox_de_boor(knots, DEGREE, sig_nodes)
+    d_ends = BSpline(knots, np.eye(n)).derivative()(np.array([0.0, float(n_int)]))
+    a = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
+    zero = np.zeros((1, 3))
+    b0 = np.vstack((p0[None], zero, vias, zero, pr[None]))  # position part
+    b1 = np.vstack((zero, v0[None], np.zeros((k, 3)), vr[None], zero))  # times h
+    x = np.linalg.solve(a, b0)
+    y = np.linalg.solve(a, b1)
+
+    # derivative basis matrices on a sample grid in sigma
+    sig = np.linspace(0.0, float(n_int), _LOCAL_SAMPLES * n_int + 1)
+    eye = BSpline(knots, np.eye(n))
+    bd1 = eye.derivative()(sig)  # (S, n)
+    bd2 = eye.derivative(2)(sig_nodes)  # acceleration is linear per interval: knots suffice
+    vx, vy = bd1 @ x, bd1 @ y  # velocity(h) = vx / h + vy
+    ax, ay = bd2 @ x, bd2 @ y  # acceleration(h) = ax / h^2 + ay / h
+    v_allow = max(max_speed, float(np.linalg.norm(v0)), float(np.linalg.norm(vr))) * (1 + 1e-9)
+
+    def violation(h: np.ndarray) -> np.ndarray:
+        hh = h[:, None, None]
+        spd = np.linalg.norm(vx[None] / hh + vy[None], axis=2).max(axis=1)
+        acc = np.linalg.norm(ax[None] / hh**2 + ay[None] / hh, axis=2).max(axis=1)
+        return np.maximum(spd / v_allow, acc / (max_accel * (1 + 1e-9)))
+
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"local_bspline: duration must be finite and > 0, got {duration}")
+        h_best = duration / n_int
+        feasible = bool(violation(np.array([h_best]))[0] <= 1.0)
+    else:
+        poly = np.vstack((p0[None], vias, pr[None]))
+        length = float(np.sum(np.linalg.norm(np.diff(poly, axis=0), axis=1)))
+        t_min = max(length / max_speed, float(np.linalg.norm(vr - v0)) / max_accel, 1e-3)
+        cand = t_min * np.geomspace(1.0, 64.0, 97)
+        viol = violation(cand / n_int)
+        ok = np.nonzero(viol <= 1.0)[0]
+        if ok.size:
+            i = int(ok[0])
+            if i > 0:  # refine between the last infeasible and the first feasible duration
+                fine = np.linspace(cand[i - 1], cand[i], 9)
+                vf = violation(fine / n_int)
+                cand_t = fine[int(np.nonzero(vf <= 1.0)[0][0])]
+            else:
+                cand_t = cand[0]
+            feasible = True
+        else:
+            cand_t = cand[int(np.argmin(viol))]
+            feasible = False
+        h_best = float(cand_t) / n_int
+    ctrl = x + h_best * y
+    spline = BSpline(knots, ctrl, DEGREE)
+    total = h_best * n_int
+    return LocalTrajectory(
+        spline=spline,
+        duration=float(total),
+        via_times=np.arange(1, k + 1, dtype=float) * h_best,
+        feasible=feasible,
+        max_speed=max_speed,
+        max_accel=max_accel,
+    )
