@@ -35,5 +35,37 @@ def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> N
     typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
 
 
+@app.command()
+def simulate(
+    mission: Path = typer.Argument(..., help="Mission YAML file"),
+    planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
+    out: Optional[Path] = typer.Option(
+        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json"
+    ),
+    seed: Optional[int] = typer.Option(
+        None, "--seed", help="Overrides random_obstacles.seed; also seeds perception noise"
+    ),
+    rate: float = typer.Option(50.0, "--rate", help="Simulation rate (Hz)"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress lines on stderr"),
+) -> None:
+    """Fly a mission in the lock-step simulator (exit 0 goal without contact, 3 failed, 2 bad input)."""
+    from vosc_mission.sim.commands import simulate_cmd
+
+    raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
+
+
+@app.command()
+def plot(
+    run_dir: Path = typer.Argument(..., help="Run directory (trajectory.csv + obstacles.csv)"),
+    mission: Optional[Path] = typer.Option(
+        None, "--mission", "-m", help="Mission YAML, to draw the route and the goal"
+    ),
+) -> None:
+    """Write DIR/trajectory_3d.png and DIR/velocity.png from a simulated or flown run."""
+    from vosc_mission.sim.commands import plot_cmd
+
+    raise typer.Exit(plot_cmd(run_dir, mission))
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -1,0 +1,284 @@
+"""Lock-step simulation of one mission with one planner, faster than real time.
+
+Each step of dt = 1/rate_hz s: the obstacles' true states come from mission.world(seed)
+at mission time t; the vehicle senses those whose centre is within vehicle.sensing_range
+(optionally with Gaussian position noise and the matching covariance); the planner decides
+a velocity command (its wall-clock decision time is measured); the point-mass plant
+(core.plant.point_mass_step, mission max_accel, lag PLANT_LAG_S) tracks that command,
+clipped to max_speed as an autopilot would.
+
+The run stops when the goal is reached (the planner says so, or the vehicle is within
+planner.goal_tolerance of the last waypoint) or at the time budget
+TIMEOUT_FACTOR x (route length / cruise speed) + TIMEOUT_EXTRA_S. Contact and clearance are
+judged between samples too (sim.metrics.clearance). Frame ENU, units m, s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vosc_mission.core.plant import point_mass_step
+from vosc_mission.core.types import Obstacles, Planner
+from vosc_mission.core.world import World
+from vosc_mission.mission import Mission
+from vosc_mission.planners import make_planner
+from vosc_mission.sim import metrics
+
+PLANT_LAG_S = 0.1  # s, first-order lag of the velocity tracking (a short autopilot lag)
+TIMEOUT_FACTOR = 3.0  # x the time to fly the route's legs at cruise speed
+TIMEOUT_EXTRA_S = 30.0  # s, added to the budget (take-off-free slack for slow detours)
+PROGRESS_EVERY_S = 1.0  # s of simulated time between progress callbacks
+
+TRAJECTORY_HEADER = (
+    "t,x,y,z,vx,vy,vz,cmd_vx,cmd_vy,cmd_vz,mode,threats,replanned,sensed,plan_ms"
+)
+OBSTACLES_HEADER = "t,id,x,y,z,radius"
+
+
+class SimulationError(RuntimeError):
+    """The simulation could not continue (e.g. a planner returned a non-finite command)."""
+
+
+@dataclass(frozen=True)
+class SimSummary:
+    """Outcome of one run; the fields of summary.json."""
+
+    success: bool  # reached the goal with no contact
+    reached_goal: bool
+    contact: bool  # clearance < 0 at some instant, between samples included
+    min_clearance_m: float | None  # centre distance - both radii; None: no obstacle
+    path_length_m: float
+    flight_time_s: float  # time at the end of the run (goal or time-out)
+    max_speed_mps: float
+    max_accel_mps2: float
+    jerk_rms: float  # m/s^3, from second differences of the velocity at rate_hz
+    replans: int  # steps where the planner made a new local trajectory
+    plan_ms_p50: float  # planner decision time (wall clock), median, ms
+    plan_ms_p99: float
+    planner: str
+    seed: int | None
+    mission: str
+    steps: int  # rows of trajectory.csv
+    end_reason: str  # goal | timeout | planner_done (planner stopped off the goal)
+    contact_t_s: float | None
+    min_clearance_t_s: float | None
+    min_clearance_id: str | None
+    final_distance_m: float  # to the goal, at the end
+    plan_ms_max: float
+    cmd_clipped: int  # commands above max_speed that the sim clipped
+    obstacles: int
+    rate_hz: float
+    time_budget_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def route_length(route: np.ndarray) -> float:
+    """Length (m) of the polyline through the route's waypoints."""
+    return metrics.path_length(np.asarray(route, float))
+
+
+def time_budget(mission: Mission) -> float:
+    """Time-out (s): TIMEOUT_FACTOR x route length / cruise speed + TIMEOUT_EXTRA_S."""
+    cruise = mission.planner.cruise_speed or mission.vehicle.max_speed
+    return TIMEOUT_FACTOR * route_length(mission.route) / cruise + TIMEOUT_EXTRA_S
+
+
+def _sense(
+    truth: Obstacles, position: np.ndarray, sensing_range: float, noise: float,
+    rng: np.random.Generator,
+) -> Obstacles:
+    """Obstacles within range (true centre distance); Gaussian position noise if noise > 0."""
+    seen = truth.within(position, sensing_range)
+    if noise <= 0.0 or len(seen) == 0:
+        return seen
+    n = len(seen)
+    noisy = seen.position + rng.normal(0.0, noise, size=(n, 3))
+    cov = np.broadcast_to(np.eye(3) * noise**2, (n, 3, 3)).copy()
+    return Obstacles(seen.ids, noisy, seen.velocity, seen.radius, cov)
+
+
+def _resolve_seed(mission: Mission, seed: int | None) -> int | None:
+    if seed is not None:
+        return int(seed)
+    if mission.random_obstacles is not None:
+        return int(mission.random_obstacles.seed)
+    return None
+
+
+def run_simulation(
+    mission: Mission,
+    planner: str | Planner = "vosc",
+    out_dir: Path | None = None,
+    seed: int | None = None,
+    rate_hz: float = 50.0,
+    progress: Callable[[float], None] | None = None,
+    world: World | None = None,
+) -> SimSummary:
+    """Fly `mission` with `planner` (a registry name or a Planner object) in lock step.
+
+    seed overrides random_obstacles.seed and seeds the perception noise; world overrides
+    mission.world(seed) (tests, custom scenarios). progress(fraction of the time budget)
+    is called about once per simulated second and with 1.0 at the end. Writes
+    trajectory.csv, obstacles.csv and summary.json into out_dir when given.
+    """
+    if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be a positive number (got {rate_hz!r})")
+    dt = 1.0 / rate_hz
+    used_seed = _resolve_seed(mission, seed)
+    if world is None:
+        world = mission.world(used_seed)
+    plan_obj = make_planner(planner, mission) if isinstance(planner, str) else planner
+    planner_name = planner if isinstance(planner, str) else str(getattr(planner, "name", "custom"))
+    rng = np.random.default_rng([0 if used_seed is None else used_seed, 7919])
+
+    limits = mission.vehicle
+    goal = np.asarray(mission.route[-1], float)
+    tol = float(mission.planner.goal_tolerance)
+    noise = float(mission.perception.position_noise)
+    budget = time_budget(mission)
+    max_steps = int(math.ceil(budget * rate_hz)) + 1
+    n_obs = len(world)
+
+    t_log = np.zeros(max_steps)
+    pos_log = np.zeros((max_steps, 3))
+    vel_log = np.zeros((max_steps, 3))
+    cmd_log = np.zeros((max_steps, 3))
+    obs_log = np.zeros((max_steps, n_obs, 3))
+    threats = np.zeros(max_steps, int)
+    replanned = np.zeros(max_steps, bool)
+    sensed_n = np.zeros(max_steps, int)
+    plan_s = np.zeros(max_steps)
+    modes: list[str] = []
+
+    p = np.asarray(mission.route[0], float).copy()
+    v = np.zeros(3)
+    end_reason = "timeout"
+    clipped = 0
+    next_progress = PROGRESS_EVERY_S
+    k = 0
+    while True:
+        t = k * dt
+        truth = world.at(t)
+        sensed = _sense(truth, p, limits.sensing_range, noise, rng)
+        start = time.perf_counter()
+        decision = plan_obj.plan(t, p.copy(), v.copy(), sensed)
+        plan_s[k] = time.perf_counter() - start
+        cmd = np.asarray(decision.velocity, float).reshape(3)
+        if not np.isfinite(cmd).all():
+            raise SimulationError(
+                f"planner {planner_name!r} returned a non-finite velocity {cmd.tolist()} "
+                f"at t = {t:.3f} s"
+            )
+        speed = float(np.linalg.norm(cmd))
+        if speed > limits.max_speed * (1.0 + 1e-6):
+            cmd = cmd * (limits.max_speed / speed)
+            clipped += 1
+        t_log[k], pos_log[k], vel_log[k], cmd_log[k] = t, p, v, cmd
+        obs_log[k] = truth.position
+        threats[k], replanned[k], sensed_n[k] = decision.threats, decision.replanned, len(sensed)
+        modes.append(decision.mode)
+        k += 1
+        if float(np.linalg.norm(p - goal)) <= tol:
+            end_reason = "goal"
+            break
+        if decision.goal_reached:
+            end_reason = "planner_done"
+            break
+        if k >= max_steps:
+            break
+        p, v, _ = point_mass_step(p, v, cmd, dt, limits.max_accel, PLANT_LAG_S)
+        if progress is not None and t + dt >= next_progress:
+            next_progress += PROGRESS_EVERY_S
+            progress(min((t + dt) / budget, 1.0))
+
+    t_log, pos_log, vel_log, cmd_log = t_log[:k], pos_log[:k], vel_log[:k], cmd_log[:k]
+    obs_log = obs_log[:k]
+    clear = metrics.clearance(t_log, pos_log, obs_log, world.radius, limits.body_radius)
+    reached = metrics.goal_reached_index(pos_log, goal, tol) is not None
+    p50, p99, pmax = metrics.percentiles_ms(plan_s[:k])
+    summary = SimSummary(
+        success=reached and not clear.contact,
+        reached_goal=reached,
+        contact=clear.contact,
+        min_clearance_m=clear.min_clearance_m,
+        path_length_m=metrics.path_length(pos_log),
+        flight_time_s=float(t_log[-1]),
+        max_speed_mps=metrics.max_speed(vel_log),
+        max_accel_mps2=metrics.max_accel(t_log, vel_log),
+        jerk_rms=metrics.jerk_rms(t_log, vel_log),
+        replans=int(replanned[:k].sum()),
+        plan_ms_p50=p50,
+        plan_ms_p99=p99,
+        planner=planner_name,
+        seed=used_seed,
+        mission=mission.name,
+        steps=k,
+        end_reason=end_reason,
+        contact_t_s=clear.contact_t_s,
+        min_clearance_t_s=clear.min_clearance_t_s,
+        min_clearance_id=(
+            None if clear.min_clearance_index is None else world.ids[clear.min_clearance_index]
+        ),
+        final_distance_m=float(np.linalg.norm(pos_log[-1] - goal)),
+        plan_ms_max=pmax,
+        cmd_clipped=clipped,
+        obstacles=n_obs,
+        rate_hz=float(rate_hz),
+        time_budget_s=budget,
+    )
+    if out_dir is not None:
+        write_run(
+            Path(out_dir), summary, t_log, pos_log, vel_log, cmd_log, modes,
+            threats[:k], replanned[:k], sensed_n[:k], plan_s[:k], world, obs_log,
+        )
+    if progress is not None:
+        progress(1.0)
+    return summary
+
+
+def write_run(
+    out_dir: Path,
+    summary: SimSummary,
+    t: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    command: np.ndarray,
+    modes: list[str],
+    threats: np.ndarray,
+    replanned: np.ndarray,
+    sensed: np.ndarray,
+    plan_s: np.ndarray,
+    world: World,
+    obs_position: np.ndarray,
+) -> None:
+    """Write trajectory.csv, obstacles.csv and summary.json into out_dir (created)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fmt = "%.6f," * 10 + "%s,%d,%d,%d,%.4f"
+    columns = [t, *position.T, *velocity.T, *command.T]
+    rows = zip(
+        *(c.tolist() for c in columns), modes, threats.tolist(), replanned.astype(int).tolist(),
+        sensed.tolist(), (plan_s * 1e3).tolist(), strict=True,
+    )
+    body = "\n".join([fmt % r for r in rows])
+    (out_dir / "trajectory.csv").write_text(TRAJECTORY_HEADER + "\n" + body + "\n")
+
+    k, n = obs_position.shape[:2]
+    with (out_dir / "obstacles.csv").open("w") as fh:
+        fh.write(OBSTACLES_HEADER + "\n")
+        if n:
+            flat = obs_position.reshape(k * n, 3)
+            rows = zip(
+                np.repeat(t, n).tolist(), list(world.ids) * k, *flat.T.tolist(),
+                np.tile(world.radius, k).tolist(), strict=True,
+            )
+            fh.write("\n".join(["%.6f,%s,%.6f,%.6f,%.6f,%.4f" % r for r in rows]) + "\n")
+    (out_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
