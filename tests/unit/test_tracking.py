@@ -1,0 +1,152 @@
+"""Constant-velocity Kalman filter and the bounded track table (core/tracking.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vosc_mission.core import tracking
+from vosc_mission.core.tracking import TrackingParams, TrackTable
+from vosc_mission.tracks import Track
+
+
+def _det(tid: str, t: float, pos, vel=None, cov=None, radius: float = 0.5) -> Track:
+    return Track(tid, t, np.asarray(pos, float), radius, None if vel is None else np.asarray(vel, float), cov)
+
+
+def test_measurement_matrix_selects_each_axis_not_the_kinematic_kf_sum() -> None:
+    H = tracking.measurement_matrix()
+    assert H.shape == (3, 6)
+    np.testing.assert_array_equal(H, np.hstack([np.eye(3), np.zeros((3, 3))]))
+    # filterpy's kinematic_kf(dim=3, order=1) H sums x+y+z: ours measures (x, y, z) itself.
+    state = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    np.testing.assert_array_equal(H @ state, [1.0, 2.0, 3.0])
+
+
+def test_transition_matrix_moves_position_by_velocity() -> None:
+    F = tracking.transition_matrix(0.5)
+    state = np.array([1.0, 2.0, 3.0, 2.0, -4.0, 1.0])
+    np.testing.assert_allclose(F @ state, [2.0, 0.0, 3.5, 2.0, -4.0, 1.0])
+
+
+def test_process_noise_is_additive_over_time() -> None:
+    q = 0.7
+    a, b = 0.3, 0.45
+    Qa = tracking.process_noise(a, q)
+    Fb = tracking.transition_matrix(b)
+    composed = Fb @ Qa @ Fb.T + tracking.process_noise(b, q)
+    np.testing.assert_allclose(composed, tracking.process_noise(a + b, q), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(tracking.process_noise(0.2, q)) >= -1e-12)
+
+
+def test_filter_converges_to_true_velocity_and_covariance_shrinks() -> None:
+    rng = np.random.default_rng(7)
+    v_true = np.array([1.5, -0.8, 0.4])
+    p0 = np.array([10.0, 5.0, 3.0])
+    table = TrackTable(TrackingParams(meas_std=0.1, accel_psd=0.05, max_age=5.0))
+    vel_var = []
+    for k in range(100):  # 5 s at 20 Hz
+        t = 100.0 + 0.05 * k
+        z = p0 + v_true * (t - 100.0) + rng.normal(0.0, 0.1, 3)
+        table.ingest(_det("a", t, z))
+        _, P, _ = table.state("a")
+        vel_var.append(np.trace(P[3:, 3:]))
+    x, P, _ = table.state("a")
+    np.testing.assert_allclose(x[3:], v_true, atol=0.15)
+    assert vel_var[-1] < 0.05 * vel_var[0]
+    assert vel_var[-1] < vel_var[10] < vel_var[1]
+    obs = table.obstacles(100.0 + 0.05 * 99)
+    np.testing.assert_allclose(obs.velocity[0], v_true, atol=0.15)
+    assert obs.covariance is not None and obs.covariance.shape == (1, 3, 3)
+
+
+def test_propagation_to_planning_time_and_covariance_growth() -> None:
+    table = TrackTable(TrackingParams(max_age=2.0))
+    table.ingest(_det("b", 10.0, [0, 0, 5], vel=[2.0, 0.0, -1.0]))
+    now = table.obstacles(10.0)
+    later = table.obstacles(10.5)
+    np.testing.assert_allclose(later.position[0], [1.0, 0.0, 4.5])
+    np.testing.assert_allclose(later.velocity[0], [2.0, 0.0, -1.0])
+    assert np.all(np.diag(later.covariance[0]) > np.diag(now.covariance[0]))
+
+
+def test_stale_tracks_age_out() -> None:
+    table = TrackTable(TrackingParams(max_age=1.0))
+    table.ingest(_det("old", 0.0, [0, 0, 0]))
+    table.ingest(_det("new", 0.8, [1, 0, 0]))
+    assert table.obstacles(0.9).ids == ("old", "new")
+    assert table.obstacles(1.5).ids == ("new",)
+    assert len(table) == 1
+    assert len(table.obstacles(3.0)) == 0
+    assert table.state("old") is None
+
+
+def test_out_of_order_and_duplicate_stamps_are_refused() -> None:
+    table = TrackTable()
+    assert table.ingest(_det("a", 5.0, [0, 0, 0])) == tracking.NEW
+    assert table.ingest(_det("a", 5.1, [0.1, 0, 0])) == tracking.UPDATED
+    assert table.ingest(_det("a", 5.1, [9, 9, 9])) == tracking.OUT_OF_ORDER
+    assert table.ingest(_det("a", 4.0, [9, 9, 9])) == tracking.OUT_OF_ORDER
+    x, _, stamp = table.state("a")
+    assert stamp == 5.1 and x[0] < 1.0
+
+
+def test_capacity_is_bounded_and_evicts_the_stalest() -> None:
+    table = TrackTable(TrackingParams(capacity=4, max_age=100.0))
+    for k in range(4):
+        assert table.ingest(_det(f"t{k}", 1.0 + k, [k, 0, 0])) == tracking.NEW
+    table.ingest(_det("t0", 10.0, [0, 0, 0]))  # t0 is fresh again; t1 is now the stalest
+    assert table.ingest(_det("intruder", 11.0, [5, 5, 5])) == tracking.EVICTED
+    ids = set(table.obstacles(11.0).ids)
+    assert ids == {"t0", "t2", "t3", "intruder"}
+    for k in range(1000):  # id churn cannot grow the table
+        table.ingest(_det(f"churn{k}", 20.0 + k, [0, 0, 0]))
+    assert len(table) == 4 and len(table._slot) == 4
+
+
+def test_reported_velocity_with_full_covariance_is_taken_as_is() -> None:
+    cov = np.diag([0.1, 0.2, 0.3, 0.01, 0.02, 0.03])
+    table = TrackTable()
+    table.ingest(_det("v", 1.0, [1, 2, 3], vel=[0.5, 0.0, 0.0], cov=cov))
+    x, P, _ = table.state("v")
+    np.testing.assert_allclose(x, [1, 2, 3, 0.5, 0, 0])
+    np.testing.assert_allclose(P, cov)
+
+
+def test_detection_covariance_is_the_measurement_noise() -> None:
+    tight, loose = TrackTable(), TrackTable()
+    for table, s in ((tight, 0.01), (loose, 1.0)):
+        for k in range(5):
+            table.ingest(_det("a", 1.0 + 0.1 * k, [0.1 * k, 0, 0], cov=s * np.eye(3)))
+    assert np.trace(tight.state("a")[1][:3, :3]) < np.trace(loose.state("a")[1][:3, :3])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["a", "b", "c", "d", "e"]),
+            st.floats(0.0, 10.0),
+            st.lists(st.floats(-1e4, 1e4), min_size=3, max_size=3),
+            st.booleans(),
+        ),
+        max_size=60,
+    ),
+    st.floats(0.0, 12.0),
+)
+def test_table_output_is_finite_and_psd_for_any_sequence(seq, t_query) -> None:
+    table = TrackTable(TrackingParams(capacity=3, max_age=3.0))
+    for tid, t, pos, with_vel in seq:
+        table.ingest(_det(tid, t, pos, vel=[1.0, 0.0, 0.0] if with_vel else None))
+    obs = table.obstacles(t_query)
+    assert len(obs) <= 3
+    assert np.all(np.isfinite(obs.position)) and np.all(np.isfinite(obs.velocity))
+    if len(obs):
+        assert np.all(np.linalg.eigvalsh(obs.covariance) > -1e-9)
+
+
+def test_capacity_must_be_positive() -> None:
+    with pytest.raises(ValueError):
+        TrackTable(TrackingParams(capacity=0))

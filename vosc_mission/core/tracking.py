@@ -1,0 +1,239 @@
+"""Obstacle tracking: a constant-velocity Kalman filter and a bounded track table.
+
+Pure: every time (s) is an argument, in whatever clock the caller stamps tracks with
+(the service uses UNIX time). State per track: [x, y, z, vx, vy, vz] in ENU (m, m/s).
+The model matrices are built here (filterpy's `kinematic_kf(dim=3, order=1)` builds a
+measurement matrix that sums x+y+z, see docs/tracks.md), and filterpy runs the update.
+Storage is a fixed set of slots held in numpy arrays, so propagating every track to the
+planning time is one vectorised expression and memory is bounded by `capacity`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from vosc_mission.core.types import Obstacles
+
+_I3 = np.eye(3)
+
+# ingest() outcomes (the service counts them)
+NEW = "new"
+UPDATED = "updated"
+OUT_OF_ORDER = "out_of_order"  # stamp not newer than the track's last one: dropped
+EVICTED = "evicted"  # table full: the stalest track made room for this one
+
+
+def transition_matrix(dt: float) -> np.ndarray:
+    """F (6x6) of the constant-velocity model over dt seconds: p' = p + v dt, v' = v."""
+    return np.kron(np.array([[1.0, dt], [0.0, 1.0]]), _I3)
+
+
+def measurement_matrix() -> np.ndarray:
+    """H (3x6): a detection measures the position only, one axis per row."""
+    return np.kron(np.array([[1.0, 0.0]]), _I3)
+
+
+def process_noise(dt: float, accel_psd: float) -> np.ndarray:
+    """Q (6x6) for continuous white-noise acceleration of spectral density accel_psd (m^2/s^3).
+
+    Additive over time (Q(a) propagated plus Q(b) equals Q(a+b)), so tracks can be
+    propagated to any planning time in one step.
+    """
+    block = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    return accel_psd * np.kron(block, _I3)
+
+
+def make_cv_filter(meas_std: float, vel_std: float, accel_psd: float) -> KalmanFilter:
+    """A filterpy KalmanFilter for one 3D constant-velocity target.
+
+    meas_std: m, default position measurement noise (per axis); vel_std: m/s, prior
+    velocity uncertainty of a new track; accel_psd: m^2/s^3, process noise density.
+    """
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.F = transition_matrix(0.0)
+    kf.H = measurement_matrix()
+    kf.R = meas_std**2 * _I3
+    kf.Q = process_noise(0.0, accel_psd)
+    kf.P = np.diag([meas_std**2] * 3 + [vel_std**2] * 3)
+    return kf
+
+
+class Observation(Protocol):
+    """What the table needs from a track message (vosc_mission.tracks.Track fits)."""
+
+    id: str
+    stamp: float  # s
+    position: np.ndarray  # (3,) m ENU
+    radius: float  # m
+    velocity: np.ndarray | None  # (3,) m/s ENU, None = estimate it
+    covariance: np.ndarray | None  # (3,3) or (6,6), None = defaults
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """Tuning of the track table. Units in the names' comments."""
+
+    capacity: int = 64  # tracks held at most (bounded memory)
+    max_age: float = 1.0  # s, a track not updated for this long is dropped
+    meas_std: float = 0.2  # m, position noise of a detection without covariance
+    vel_std: float = 3.0  # m/s, velocity prior of a new track without velocity
+    vel_meas_std: float = 0.3  # m/s, noise of a reported velocity without covariance
+    accel_psd: float = 1.0  # m^2/s^3, white-noise acceleration density of targets
+
+
+class TrackTable:
+    """Bounded table of obstacle tracks, fed with observations, read as Obstacles."""
+
+    def __init__(self, params: TrackingParams | None = None) -> None:
+        self.params = params or TrackingParams()
+        n = self.params.capacity
+        if n < 1:
+            raise ValueError("capacity must be at least 1")
+        self._kf = make_cv_filter(self.params.meas_std, self.params.vel_std, self.params.accel_psd)
+        self._x = np.zeros((n, 6))
+        self._P = np.zeros((n, 6, 6))
+        self._stamp = np.full(n, -np.inf)
+        self._radius = np.zeros(n)
+        self._active = np.zeros(n, dtype=bool)
+        self._updates = np.zeros(n, dtype=np.int64)
+        self._ids: list[str | None] = [None] * n
+        self._slot: dict[str, int] = {}
+        self._ids_cache: tuple[np.ndarray, tuple[str, ...]] | None = None
+
+    def __len__(self) -> int:
+        return len(self._slot)
+
+    # ---- writing ------------------------------------------------------------------
+    def ingest(self, obs: Observation) -> str:
+        """Take one observation in. Returns NEW, UPDATED, OUT_OF_ORDER or EVICTED."""
+        slot = self._slot.get(obs.id)
+        if slot is not None:
+            if not obs.stamp > self._stamp[slot]:
+                return OUT_OF_ORDER
+            self._update(slot, obs)
+            return UPDATED
+        outcome = NEW
+        if len(self._slot) >= self.params.capacity:
+            slot = int(np.argmin(np.where(self._active, self._stamp, np.inf)))
+            self._free(slot)
+            outcome = EVICTED
+        else:
+            slot = int(np.flatnonzero(~self._active)[0])
+        self._ids[slot] = obs.id
+        self._slot[obs.id] = slot
+        self._active[slot] = True
+        self._updates[slot] = 0
+        self._ids_cache = None
+        self._init(slot, obs)
+        return outcome
+
+    def _init(self, slot: int, obs: Observation) -> None:
+        p = self.params
+        pos = np.asarray(obs.position, float)
+        if obs.velocity is not None:
+            self._set_direct(slot, obs)
+            return
+        self._x[slot] = np.concatenate([pos, np.zeros(3)])
+        P = np.diag([p.meas_std**2] * 3 + [p.vel_std**2] * 3)
+        if obs.covariance is not None:
+            P[:3, :3] = np.asarray(obs.covariance, float)[:3, :3]
+        self._P[slot] = P
+        self._stamp[slot] = obs.stamp
+        self._radius[slot] = obs.radius
+        self._updates[slot] = 1
+
+    def _set_direct(self, slot: int, obs: Observation) -> None:
+        """A reported velocity (already estimated by the sender) replaces the state."""
+        p = self.params
+        self._x[slot, :3] = obs.position
+        self._x[slot, 3:] = obs.velocity
+        P = np.diag([p.meas_std**2] * 3 + [p.vel_meas_std**2] * 3)
+        if obs.covariance is not None:
+            cov = np.asarray(obs.covariance, float)
+            if cov.shape == (6, 6):
+                P = cov.copy()
+            else:
+                P[:3, :3] = cov
+        self._P[slot] = P
+        self._stamp[slot] = obs.stamp
+        self._radius[slot] = obs.radius
+        self._updates[slot] += 1
+
+    def _update(self, slot: int, obs: Observation) -> None:
+        if obs.velocity is not None:
+            self._set_direct(slot, obs)
+            return
+        p = self.params
+        dt = float(obs.stamp - self._stamp[slot])
+        kf = self._kf
+        kf.x = self._x[slot].reshape(6, 1).copy()
+        kf.P = self._P[slot].copy()
+        kf.predict(F=transition_matrix(dt), Q=process_noise(dt, p.accel_psd))
+        R = p.meas_std**2 * _I3
+        if obs.covariance is not None:
+            R = np.asarray(obs.covariance, float)[:3, :3]
+            R = R + 1e-9 * _I3  # a zero covariance must not make S singular
+        kf.update(np.asarray(obs.position, float).reshape(3, 1), R=R)
+        self._x[slot] = kf.x.ravel()
+        self._P[slot] = 0.5 * (kf.P + kf.P.T)
+        self._stamp[slot] = obs.stamp
+        self._radius[slot] = obs.radius
+        self._updates[slot] += 1
+
+    def _free(self, slot: int) -> None:
+        tid = self._ids[slot]
+        if tid is not None:
+            del self._slot[tid]
+        self._ids[slot] = None
+        self._active[slot] = False
+        self._stamp[slot] = -np.inf
+        self._ids_cache = None
+
+    def prune(self, t: float) -> int:
+        """Drop tracks whose last observation is older than max_age at time t. Returns count."""
+        stale = np.flatnonzero(self._active & (t - self._stamp > self.params.max_age))
+        for slot in stale:
+            self._free(int(slot))
+        return len(stale)
+
+    def clear(self) -> None:
+        for slot in np.flatnonzero(self._active):
+            self._free(int(slot))
+
+    # ---- reading ------------------------------------------------------------------
+    def state(self, track_id: str) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(x (6,), P (6,6), stamp) of one track as last updated, or None."""
+        slot = self._slot.get(track_id)
+        if slot is None:
+            return None
+        return self._x[slot].copy(), self._P[slot].copy(), float(self._stamp[slot])
+
+    def obstacles(self, t: float, own_position_var: float = 0.0) -> Obstacles:
+        """Every live track propagated to time t (s), as one Obstacles batch.
+
+        Stale tracks are pruned first. covariance = propagated track position covariance
+        plus own_position_var (m^2, the vehicle's own position uncertainty) on the diagonal.
+        """
+        self.prune(t)
+        if self._ids_cache is None:
+            idx = np.flatnonzero(self._active)
+            self._ids_cache = (idx, tuple(self._ids[i] for i in idx))  # type: ignore[misc]
+        idx, ids = self._ids_cache
+        if len(idx) == 0:
+            return Obstacles.empty()
+        x = self._x[idx]
+        P = self._P[idx]
+        dt = np.maximum(t - self._stamp[idx], 0.0)
+        pos = x[:, :3] + x[:, 3:] * dt[:, None]
+        d1 = dt[:, None, None]
+        cov = (
+            P[:, :3, :3]
+            + d1 * (P[:, :3, 3:] + P[:, 3:, :3])
+            + d1**2 * P[:, 3:, 3:]
+            + (self.params.accel_psd * d1**3 / 3.0 + own_position_var) * _I3
+        )
+        return Obstacles(ids, pos, x[:, 3:].copy(), self._radius[idx].copy(), cov)
