@@ -80,9 +80,11 @@ class RouteGuide:
     """Preferred velocity along the route: a look-ahead point ("carrot") on the path.
 
     Follows the global B-spline (core.bspline.GlobalTrajectory, time-parametrised within
-    the limits) by its nearest point, progress kept monotone; the carrot is `lookahead`
-    seconds further along it. Speed = cruise speed, reduced near the goal so that the
-    vehicle can stop with half its max acceleration.
+    the limits), sampled once every `resolution` seconds at construction so that a step
+    costs one windowed nearest-sample search (no spline evaluation per step). Progress along
+    the path is kept monotone; the carrot is `lookahead` seconds of path further. Speed =
+    cruise speed, reduced near the goal so that the vehicle can stop with its max
+    acceleration (v = sqrt(a_max * distance), i.e. braking at half of a_max).
     """
 
     def __init__(
@@ -90,7 +92,8 @@ class RouteGuide:
         route: np.ndarray,
         limits: VehicleLimits,
         params: PlannerParams,
-        lookahead: float = 0.8,
+        lookahead: float = 0.8,  # s of path ahead of the nearest point
+        resolution: float = 0.02,  # s between path samples
     ) -> None:
         route = np.asarray(route, float).reshape(-1, 3)
         if len(route) < 2:
@@ -101,29 +104,23 @@ class RouteGuide:
         cruise = params.cruise_speed if params.cruise_speed is not None else limits.max_speed
         self.cruise = float(min(cruise, limits.max_speed))
         self.lookahead = lookahead
-        self._traj = _global_trajectory(route, self.cruise, limits.max_accel, params.spacing)
-        self._progress = 0.0  # s along the trajectory (or m along the polyline)
-        if self._traj is None:
-            self._poly = _Polyline(route)
-        else:
-            self._poly = None
+        self._times, self._points = _sampled_path(
+            route, self.cruise, limits.max_accel, params.spacing, resolution
+        )
+        self._res = resolution
+        self._window = int(math.ceil(max(4.0 * lookahead, 2.0) / resolution))
+        self._ahead = int(round(lookahead / resolution))
+        self._i = 0  # index of the progress sample
 
     def distance_to_goal(self, position: np.ndarray) -> float:
         return float(np.linalg.norm(self.goal - position))
 
     def carrot(self, position: np.ndarray) -> np.ndarray:
         """The look-ahead point (m) for a vehicle at `position`; advances the progress."""
-        if self._traj is not None:
-            tr = self._traj
-            hi = min(self._progress + max(4.0 * self.lookahead, 2.0), tr.duration)
-            t_near = float(tr.nearest_time(position, self._progress, hi))
-            self._progress = max(self._progress, t_near)
-            t_c = min(self._progress + self.lookahead, tr.duration)
-            return np.asarray(tr.position(t_c), float).reshape(3)
-        poly = self._poly
-        s_near = poly.nearest(position, self._progress, self._progress + 4.0 * self.cruise)
-        self._progress = max(self._progress, s_near)
-        return poly.point(self._progress + self.lookahead * self.cruise)
+        pts = self._points[self._i : self._i + self._window + 1]
+        d2 = np.einsum("ij,ij->i", pts - position, pts - position)
+        self._i += int(np.argmin(d2))
+        return self._points[min(self._i + self._ahead, len(self._points) - 1)]
 
     def preferred(self, position: np.ndarray) -> np.ndarray:
         """Preferred velocity (m/s) toward the carrot, slowed near the goal."""
@@ -131,6 +128,8 @@ class RouteGuide:
         c = self.carrot(position)
         dist_goal = self.distance_to_goal(position)
         speed = min(self.cruise, math.sqrt(max(self.limits.max_accel * dist_goal, 0.0)))
+        if dist_goal < self.cruise * self.lookahead:
+            c = self.goal  # last stretch: head for the goal itself
         d = c - position
         n = float(np.linalg.norm(d))
         if n < 1e-9:
@@ -138,46 +137,24 @@ class RouteGuide:
             n = float(np.linalg.norm(d))
             if n < 1e-9:
                 return np.zeros(3)
-        if dist_goal < self.cruise * self.lookahead:
-            # last stretch: head for the goal itself, speed proportional to distance
-            d = self.goal - position
-            n = max(float(np.linalg.norm(d)), 1e-9)
         return d / n * speed
 
 
-def _global_trajectory(route, cruise, max_accel, spacing):
-    """GlobalTrajectory through the route, or None when core.bspline is not available."""
+def _sampled_path(route, cruise, max_accel, spacing, resolution):
+    """(times (G,) s, points (G, 3) m) along the global B-spline, or along the polyline
+    at cruise speed when core.bspline is not available."""
     try:
         from vosc_mission.core.bspline import GlobalTrajectory
     except ModuleNotFoundError as exc:  # only the missing module, not a broken one
         if exc.name != "vosc_mission.core.bspline":
             raise
-        return None
-    return GlobalTrajectory.through_waypoints(route, cruise, max_accel, spacing)
-
-
-class _Polyline:
-    """Arc-length parametrised polyline through the waypoints (m)."""
-
-    def __init__(self, route: np.ndarray) -> None:
-        self.pts = route
-        seg = np.diff(route, axis=0)
-        self.seg = seg
-        self.seg_len = np.linalg.norm(seg, axis=1)
-        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
-        self.length = float(self.cum[-1])
-
-    def point(self, s: float) -> np.ndarray:
-        s = min(max(s, 0.0), self.length)
-        i = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.seg) - 1))
-        frac = (s - self.cum[i]) / max(self.seg_len[i], 1e-12)
-        return self.pts[i] + self.seg[i] * frac
-
-    def nearest(self, p: np.ndarray, s_lo: float, s_hi: float) -> float:
-        """Arc length (m) of the point of the polyline nearest to p with s in [s_lo, s_hi]."""
-        rel = p - self.pts[:-1]
-        u = np.einsum("ij,ij->i", rel, self.seg) / np.maximum(self.seg_len**2, 1e-12)
-        s = self.cum[:-1] + np.clip(u, 0.0, 1.0) * self.seg_len
-        s = np.clip(s, s_lo, min(s_hi, self.length))
-        pts = np.array([self.point(x) for x in s])
-        return float(s[int(np.argmin(np.linalg.norm(pts - p, axis=1)))])
+        seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)]) / cruise
+        times = np.arange(0.0, cum[-1] + resolution, resolution)
+        times[-1] = min(times[-1], cum[-1])
+        pts = np.stack([np.interp(times, cum, route[:, j]) for j in range(3)], axis=1)
+        return times, pts
+    traj = GlobalTrajectory.through_waypoints(route, cruise, max_accel, spacing)
+    times = np.arange(0.0, traj.duration + resolution, resolution)
+    times[-1] = min(times[-1], traj.duration)
+    return times, np.asarray(traj.position(times), float).reshape(-1, 3)

@@ -96,6 +96,19 @@ class OrcaPlanner:
         self, t: float, position: np.ndarray, velocity: np.ndarray, obstacles: Obstacles
     ) -> PlanDecision:
         """Velocity command (ENU m/s) for time t (s); see the module docstring."""
+        early, ctx = self.load(t, position, velocity, obstacles)
+        if early is not None:
+            return early
+        self._sim.doStep()
+        return self.finish(ctx)
+
+    def load(self, t: float, position: np.ndarray, velocity: np.ndarray,
+             obstacles: Obstacles) -> tuple[PlanDecision | None, tuple]:
+        """First half of plan(): write the state into the RVO2 simulator.
+
+        Returns (decision, None) when no ORCA step is needed (goal, bad input), else
+        (None, context for finish()). Split so the bench can time doStep alone.
+        """
         p = np.asarray(position, float).reshape(3)
         v = np.asarray(velocity, float).reshape(3)
         if not np.all(np.isfinite(v)):
@@ -106,11 +119,11 @@ class OrcaPlanner:
         if not np.all(np.isfinite(p)):
             cmd = lim.limit(np.zeros(3), ref, dt)
             lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="brake")
+            return PlanDecision(cmd, mode="brake"), ()
         if self._guide.distance_to_goal(p) <= self.params.goal_tolerance:
             cmd = lim.limit(np.zeros(3), ref, dt)
             lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="done", goal_reached=True)
+            return PlanDecision(cmd, mode="done", goal_reached=True), ()
 
         pref = self._guide.preferred(p)
         sim = self._sim
@@ -135,11 +148,16 @@ class OrcaPlanner:
             sim.setAgentVelocity(a, (0.0, 0.0, 0.0))
             sim.setAgentPrefVelocity(a, (0.0, 0.0, 0.0))
         self._active = n
-        sim.doStep()
+        return None, (t, pref, ref, dt)
+
+    def finish(self, ctx: tuple) -> PlanDecision:
+        """Second half of plan(), after doStep: read and limit the ego's new velocity."""
+        t, pref, ref, dt = ctx
+        sim = self._sim
         new_v = np.array(sim.getAgentVelocity(self._ego), float)
         deviated = float(np.linalg.norm(new_v - pref)) > 1e-3 * max(self.limits.max_speed, 1.0)
-        cmd = lim.limit(new_v, ref, dt)
-        lim.commit(t, cmd)
+        cmd = self._limiter.limit(new_v, ref, dt)
+        self._limiter.commit(t, cmd)
         return PlanDecision(
             cmd,
             mode="avoid" if deviated else "track",

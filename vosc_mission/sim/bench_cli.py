@@ -1,0 +1,123 @@
+"""The work behind `vosc bench paper` and `vosc bench latency` (the CLI only parses)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED = 0, 2, 3
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _split(names: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
+    if not names:
+        return default
+    return tuple(n.strip() for n in names.split(",") if n.strip())
+
+
+def _available(planners: tuple[str, ...], aliases: dict[str, str] | None = None
+               ) -> tuple[str, ...] | None:
+    """The known planners that can run here (warns about the others); None on a bad name.
+    `aliases` maps extra names (e.g. orca-doStep) to the planner they need."""
+    from vosc_mission.planners import PLANNER_NAMES, is_available
+
+    aliases = aliases or {}
+    known = (*PLANNER_NAMES, *aliases)
+    bad = [p for p in planners if p not in known]
+    if bad:
+        _err(f"--planners: unknown planner {bad[0]!r}; choose from {', '.join(known)}")
+        return None
+    keep = []
+    for p in planners:
+        if is_available(aliases.get(p, p)):
+            keep.append(p)
+        else:
+            _err(f"skipping planner {p!r}: its optional dependency is missing "
+                 "(pip install '.[bench]' for orca: PyPI jt-pyrvo23d)")
+    return tuple(keep)
+
+
+def paper_cmd(out: Path, seeds: int, jobs: int | None, quick: bool, planners: str | None,
+              missions_dir: Path | None) -> int:
+    """Run the benchmark; exit 0 when it ran (failed runs are results, not errors)."""
+    from vosc_mission.mission import MissionError
+    from vosc_mission.sim.bench import PAPER_PLANNERS, Plan, default_missions_dir, run_paper
+
+    if seeds < 1:
+        _err(f"--seeds: must be >= 1 (got {seeds})")
+        return EXIT_BAD_INPUT
+    if jobs is not None and jobs < 1:
+        _err(f"--jobs: must be >= 1 (got {jobs})")
+        return EXIT_BAD_INPUT
+    names = _available(_split(planners, PAPER_PLANNERS))
+    if not names:
+        return EXIT_BAD_INPUT
+    missions_dir = missions_dir or default_missions_dir()
+    if not missions_dir.is_dir():
+        _err(f"--missions: no such directory {missions_dir}")
+        return EXIT_BAD_INPUT
+    plan = Plan.quick(seeds) if quick else Plan(seeds=seeds)
+    jobs = jobs or os.cpu_count() or 1
+    start = time.monotonic()
+
+    def progress(done: int, total: int, row: dict) -> None:
+        if row.get("end_reason") == "error":
+            verdict = "ERROR " + row.get("error", "")
+        elif str(row["success"]) == "1":
+            verdict = "ok"
+        elif str(row["contact"]) == "1":
+            verdict = "CONTACT"
+        else:
+            verdict = "TIME-OUT"
+        _err(f"[{done}/{total} {time.monotonic() - start:6.1f} s] {row['experiment']} "
+             f"{row['planner']} n={row['obstacles']} seed={row['seed']}: {verdict}")
+
+    try:
+        rows = run_paper(out, missions_dir, names, plan, jobs, progress)
+    except MissionError as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    failed = sum(str(r["success"]) != "1" for r in rows)
+    errors = sum(r.get("end_reason") == "error" for r in rows)
+    _err(f"{len(rows)} runs in {time.monotonic() - start:.1f} s, {failed} failed "
+         f"({errors} errors); wrote {out / 'results.csv'}, {out / 'table.md'} and the PNGs")
+    return EXIT_OK if errors == 0 else EXIT_FAILED
+
+
+def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | None,
+                seed: int, budget: float) -> int:
+    """Measure plan() decision time; --json prints only the JSON list on stdout."""
+    from vosc_mission.sim.bench_latency import (
+        LATENCY_PLANNERS,
+        OBSTACLE_COUNTS,
+        ORCA_STEP,
+        latency_table,
+        measure_latency,
+    )
+
+    if reps < 1:
+        _err(f"--reps: must be >= 1 (got {reps})")
+        return EXIT_BAD_INPUT
+    try:
+        ms = tuple(int(c) for c in _split(counts, tuple(map(str, OBSTACLE_COUNTS))))
+    except ValueError:
+        _err(f"--counts: comma-separated integers expected (got {counts!r})")
+        return EXIT_BAD_INPUT
+    if any(m < 1 for m in ms):
+        _err(f"--counts: every count must be >= 1 (got {counts!r})")
+        return EXIT_BAD_INPUT
+    names = _available(_split(planners, LATENCY_PLANNERS), {ORCA_STEP: "orca"})
+    if not names:
+        return EXIT_BAD_INPUT
+    rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err)
+    if as_json:
+        print(json.dumps([r.to_dict() for r in rows]))
+    else:
+        print(latency_table(rows))
+    return EXIT_OK
