@@ -67,5 +67,43 @@ def plot(
     raise typer.Exit(plot_cmd(run_dir, mission))
 
 
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: paper experiments, latency.")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("paper")
+def bench_paper(
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md, PNGs)"),
+    seeds: int = typer.Option(10, "--seeds", help="Seeds per random family and count"),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Parallel runs (default: CPUs)"),
+    quick: bool = typer.Option(False, "--quick", help="Few counts per family (smoke run)"),
+    planners: Optional[str] = typer.Option(
+        None, "--planners", help="Comma-separated subset of vosc,bspline,dwa,orca"
+    ),
+    missions: Optional[Path] = typer.Option(
+        None, "--missions", help="Directory with the paper_*.yaml missions (default: repo missions/)"
+    ),
+) -> None:
+    """Experiments 1-3 and harder families for every planner (exit 0 ran, 2 bad input)."""
+    from vosc_mission.sim.bench_cli import paper_cmd
+
+    raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions))
+
+
+@bench_app.command("latency")
+def bench_latency(
+    as_json: bool = typer.Option(False, "--json", help="Print only a JSON list on stdout"),
+    reps: int = typer.Option(1000, "--reps", help="Timed plan() calls per planner and count"),
+    planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca,orca-doStep,dwa"),
+    counts: Optional[str] = typer.Option(None, "--counts", help="Default 1,2,4,...,256"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the random threatening geometry"),
+    budget: float = typer.Option(4.0, "--budget", help="Max timed seconds per planner and count"),
+) -> None:
+    """Decision time of one plan() step against M obstacles in range, side by side."""
+    from vosc_mission.sim.bench_cli import latency_cmd
+
+    raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget))
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()
