@@ -305,11 +305,15 @@ def _where(mark: Any) -> str:
 
 
 def _read_yaml(text: str, source: str) -> Any:
-    loader = _StrictLoader(text)
+    loader = None
     try:
+        loader = _StrictLoader(text)
         return loader.get_single_data()
     except _Refused as e:
         raise MissionError(source, _where(e.mark), e.message) from None
+    except yaml.reader.ReaderError as e:
+        raise MissionError(source, "<yaml>", f"YAML error: unacceptable character "
+                           f"#x{e.character:04x} at position {e.position}: {e.reason}") from None
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         problem = " ".join(str(e.problem or e.context or "unparseable").split())
@@ -319,7 +323,8 @@ def _read_yaml(text: str, source: str) -> Any:
     except RecursionError:
         raise MissionError(source, "<yaml>", "nesting too deep") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _decode(raw: bytes, source: str) -> str:
@@ -411,12 +416,13 @@ class _V:
     def mapping(
         self, value: Any, path: str, required: tuple[str, ...], optional: tuple[str, ...] = ()
     ) -> dict[str, Any]:
+        where = path or "<document>"
         if not isinstance(value, dict):
-            raise self.fail(path, f"must be a mapping, got {_kind(value)} {_show(value)}")
+            raise self.fail(where, f"must be a mapping, got {_kind(value)} {_show(value)}")
         allowed = required + optional
         for key in value:
             if not isinstance(key, str):
-                raise self.fail(path, f"keys must be strings, got {_kind(key)} key {_show(key)}")
+                raise self.fail(where, f"keys must be strings, got {_kind(key)} key {_show(key)}")
             if key not in allowed:
                 close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
                 hint = f" (did you mean {close[0]!r}?)" if close else (
