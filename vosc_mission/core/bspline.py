@@ -30,6 +30,7 @@ from vosc_mission.core import timing
 DEGREE = 3
 _DUP_TOL = 1e-6  # m, consecutive waypoints closer than this are one waypoint
 _ACCEL_SAFETY = 0.97  # the speed profile plans for this fraction of max_accel
+_VERIFY_ROUNDS = 8  # max re-profiling rounds when the between-sample check finds |a| too big
 
 
 # ----------------------------------------------------------------------------------------
@@ -208,6 +209,63 @@ def interpolating_spline(
     return BSpline(knots, np.asarray(ctrl), DEGREE)
 
 
+
+def _golden(f, a: np.ndarray, b: np.ndarray, iters: int = 40) -> np.ndarray:
+    """Vectorised golden-section search: argmin of f on each bracket [a_i, b_i]."""
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = a.copy(), b.copy()
+    c, d = b - r * (b - a), a + r * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(iters):
+        left = fc < fd
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        c_new = b - r * (b - a)
+        d_new = a + r * (b - a)
+        c, d = np.where(left, c_new, d), np.where(left, c, d_new)
+        fnew = f(np.where(left, c, d))
+        fc, fd = np.where(left, fnew, fd), np.where(left, fc, fnew)
+    return 0.5 * (a + b)
+
+
+def _sample_grid(
+    spline: BSpline, d1s: BSpline, d2s: BSpline, g: int, max_speed: float, max_accel: float
+) -> np.ndarray:
+    """Parameter samples for the time parametrisation: g per knot interval plus refined
+    curvature peaks and |C'| minima (near-cusps), so the sharpest points are samples."""
+    lo, hi = spline.domain
+    n_s = int(round(hi - lo)) * g
+    base = np.linspace(lo, hi, n_s + 1)
+    half = np.linspace(lo, hi, 2 * n_s + 1)
+    dh = (hi - lo) / (2 * n_s)
+    k = curvature(d1s(half), d2s(half))
+    sp_h = np.linalg.norm(d1s(half), axis=1)
+    k_bind = 0.05 * max_accel / max_speed**2
+    peak = np.nonzero((k[1:-1] >= k[:-2]) & (k[1:-1] >= k[2:]) & (k[1:-1] > k_bind))[0] + 1
+    scale = float(np.median(sp_h)) if sp_h.size else 0.0
+    dip = np.nonzero((sp_h[1:-1] <= sp_h[:-2]) & (sp_h[1:-1] <= sp_h[2:])
+                     & (sp_h[1:-1] < 0.5 * scale))[0] + 1  # fmt: skip
+    extra = []
+    if peak.size:
+        def neg_k(x: np.ndarray) -> np.ndarray:
+            return -curvature(d1s(x), d2s(x))
+
+        extra.append(_golden(neg_k, half[peak] - dh, half[peak] + dh))
+    if dip.size:
+        def speed(x: np.ndarray) -> np.ndarray:
+            return np.linalg.norm(d1s(x), axis=1)
+
+        extra.append(_golden(speed, half[dip] - dh, half[dip] + dh))
+    if not extra:
+        return base
+    add = np.clip(np.concatenate(extra), lo, hi)
+    grid = np.unique(np.concatenate((base, add)))
+    keep = np.concatenate(([True], np.diff(grid) > 1e-9 * max(1.0, hi - lo)))
+    grid = grid[keep]
+    grid[-1] = hi
+    return grid
+
+
 # ----------------------------------------------------------------------------------------
 # Trajectories
 # ----------------------------------------------------------------------------------------
@@ -246,7 +304,9 @@ def _clean_route(route: np.ndarray) -> np.ndarray:
         raise ValueError("route contains non-finite coordinates")
     step = np.linalg.norm(np.diff(r, axis=0), axis=1)
     keep = np.concatenate(([True], step > _DUP_TOL))
-    return r[keep]
+    out = r[keep]
+    out[-1] = r[-1]  # the goal stays exactly the given last waypoint
+    return out
 
 
 def _check_limits(max_speed: float, max_accel: float) -> None:
@@ -352,9 +412,7 @@ class GlobalTrajectory:
         g: int,
     ) -> GlobalTrajectory:
         d1s, d2s = spline.derivative(), spline.derivative(2)
-        lo, hi = spline.domain
-        n_s = int(round(hi - lo)) * g
-        u = np.linspace(lo, hi, n_s + 1)
+        u = _sample_grid(spline, d1s, d2s, g, max_speed, max_accel)
         p = spline(u)
         d1, d2 = d1s(u), d2s(u)
         speed_u = np.linalg.norm(d1, axis=1)
@@ -385,7 +443,7 @@ class GlobalTrajectory:
             turn_int[:-1] = np.maximum(turn_int[:-1], turn)
             turn_int[1:] = np.maximum(turn_int[1:], turn)
             k_int = np.maximum(k_int, turn_int)
-        kappa = np.zeros(n_s + 1)
+        kappa = np.zeros(u.size)
         kappa[:-1] = k_int
         kappa[1:] = np.maximum(kappa[1:], k_int)
 
@@ -394,14 +452,27 @@ class GlobalTrajectory:
         # a cusp (C' vanishes: the route reverses) must be passed at rest
         cusp = speed_u <= 1e-9 * max(1.0, float(np.max(speed_u)))
         cap[cusp] = 0.0
-        v = timing.speed_profile(ds, kappa, cap, a_plan)
-        t, at = timing.times_from_profile(ds, v)
-        traj = cls(
-            spline=spline, route=pts, waypoint_u=waypoint_u, max_speed=max_speed,
-            max_accel=max_accel, spacing=spacing, _u=u, _s=s, _v=v, _t=t, _at=at, _p=p,
-            _dsdu=speed_u, _tan_int=tan_int, duration=float(t[-1]), arc_length=float(s[-1]),
-            _d1=d1s, _d2=d2s,
-        )  # fmt: skip
+        fractions = np.array([0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875])
+        for _ in range(_VERIFY_ROUNDS):
+            v = timing.speed_profile(ds, kappa, cap, a_plan)
+            t, at = timing.times_from_profile(ds, v)
+            traj = cls(
+                spline=spline, route=pts, waypoint_u=waypoint_u, max_speed=max_speed,
+                max_accel=max_accel, spacing=spacing, _u=u, _s=s, _v=v, _t=t, _at=at, _p=p,
+                _dsdu=speed_u, _tan_int=tan_int, duration=float(t[-1]),
+                arc_length=float(s[-1]), _d1=d1s, _d2=d2s,
+            )  # fmt: skip
+            # safety net: check |a| between samples, slow down where the bound was missed
+            tc = (t[:-1, None] + fractions[None] * np.diff(t)[:, None]).ravel()
+            acc = np.linalg.norm(traj.acceleration(tc), axis=1).reshape(-1, fractions.size)
+            worst = acc.max(axis=1)
+            bad = worst > max_accel * (1.0 - 1e-6)
+            if not np.any(bad):
+                break
+            factor = np.sqrt(a_plan / worst[bad]) * 0.9
+            ib = np.nonzero(bad)[0]
+            cap[ib] = np.minimum(cap[ib], v[ib] * factor)
+            cap[ib + 1] = np.minimum(cap[ib + 1], v[ib + 1] * factor)
         return traj
 
     # -- evaluation -------------------------------------------------------------------------
@@ -634,7 +705,6 @@ class LocalTrajectory:
         return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
-_LOCAL_SAMPLES = 16  # speed checks per interval (acceleration is exact at the knots)
 
 
 def local_bspline(
@@ -683,19 +753,41 @@ def local_bspline(
     x = np.linalg.solve(a, b0)
     y = np.linalg.solve(a, b1)
 
-    # derivative basis matrices on a sample grid in sigma
-    sig = np.linspace(0.0, float(n_int), _LOCAL_SAMPLES * n_int + 1)
+    # Exact limit checks, vectorised over candidate knot spacings h (s). On each interval
+    # C'(sigma) is a quadratic A + B x + C x^2 (x in [0, 1]), so the speed maximum is at an
+    # end or at a real root of d|C'|^2/dx (a cubic: companion-matrix eigenvalues); C'' is
+    # linear, so |acceleration| peaks at the knots.
     eye = BSpline(knots, np.eye(n))
-    bd1 = eye.derivative()(sig)  # (S, n)
-    bd2 = eye.derivative(2)(sig_nodes)  # acceleration is linear per interval: knots suffice
-    vx, vy = bd1 @ x, bd1 @ y  # velocity(h) = vx / h + vy
+    nodes3 = (np.arange(n_int)[:, None] + np.array([0.0, 0.5, 1.0])[None]).ravel()
+    bd1 = eye.derivative()(nodes3)  # (3 J, n)
+    bd2 = eye.derivative(2)(sig_nodes)  # (J + 1, n)
+    vx = (bd1 @ x).reshape(n_int, 3, 3)  # velocity(h) = vx / h + vy at x = 0, 0.5, 1
+    vy = (bd1 @ y).reshape(n_int, 3, 3)
     ax, ay = bd2 @ x, bd2 @ y  # acceleration(h) = ax / h^2 + ay / h
     v_allow = max(max_speed, float(np.linalg.norm(v0)), float(np.linalg.norm(vr))) * (1 + 1e-9)
 
     def violation(h: np.ndarray) -> np.ndarray:
-        hh = h[:, None, None]
-        spd = np.linalg.norm(vx[None] / hh + vy[None], axis=2).max(axis=1)
-        acc = np.linalg.norm(ax[None] / hh**2 + ay[None] / hh, axis=2).max(axis=1)
+        hv = h[:, None, None, None]
+        q = vx[None] / hv + vy[None]  # (H, J, 3 nodes, 3)
+        q0, qh, q1 = q[:, :, 0], q[:, :, 1], q[:, :, 2]
+        ca, cb, cc = q0, -3 * q0 + 4 * qh - q1, 2 * q0 - 4 * qh + 2 * q1
+        c3 = 2 * np.sum(cc * cc, axis=-1)
+        c2 = 3 * np.sum(cb * cc, axis=-1)
+        c1 = np.sum(cb * cb, axis=-1) + 2 * np.sum(ca * cc, axis=-1)
+        c0 = np.sum(ca * cb, axis=-1)
+        scale = np.sum(ca * ca + cb * cb, axis=-1) + c3
+        cubic = c3 > 1e-12 * np.maximum(scale, 1e-300)
+        den = np.where(cubic, c3, 1.0)
+        comp = np.zeros(c3.shape + (3, 3))
+        comp[..., 0, 0], comp[..., 0, 1], comp[..., 0, 2] = -c2 / den, -c1 / den, -c0 / den
+        comp[..., 1, 0] = comp[..., 2, 1] = 1.0
+        comp = np.where(cubic[..., None, None], comp, 0.0)
+        roots = np.clip(np.linalg.eigvals(comp).real, 0.0, 1.0)  # (H, J, 3)
+        xs = np.concatenate((np.zeros(c3.shape + (1,)), np.ones(c3.shape + (1,)), roots), -1)
+        vel = (ca[..., None, :] + cb[..., None, :] * xs[..., None]
+               + cc[..., None, :] * xs[..., None] ** 2)  # fmt: skip
+        spd = np.linalg.norm(vel, axis=-1).max(axis=(1, 2))
+        acc = np.linalg.norm(ax[None] / hv[..., 0] ** 2 + ay[None] / hv[..., 0], axis=2).max(1)
         return np.maximum(spd / v_allow, acc / (max_accel * (1 + 1e-9)))
 
     if duration is not None:
