@@ -10,6 +10,7 @@ inside each step is found in closed form (clearance and contact "between samples
 from __future__ import annotations
 
 import csv
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -257,7 +258,9 @@ def read_trajectory(path: str | Path) -> TrajectoryLog:
     if tuple(header[:7]) != TRAJECTORY_COLUMNS:
         raise RunLogError(f"{path}: header must start with {','.join(TRAJECTORY_COLUMNS)}")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
+        with warnings.catch_warnings():  # no rows: reported below as "no samples"
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
     except ValueError as exc:
         raise RunLogError(f"{path}: unreadable numbers ({exc})") from None
     if len(data) == 0:
@@ -274,7 +277,10 @@ def read_obstacles(path: str | Path) -> ObstacleLog:
     if tuple(header[:6]) != OBSTACLE_COLUMNS:
         raise RunLogError(f"{path}: header must start with {','.join(OBSTACLE_COLUMNS)}")
     try:
-        raw = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(6), dtype=str, ndmin=2)
+        with warnings.catch_warnings():  # a header-only file is a valid empty log
+            warnings.simplefilter("ignore", UserWarning)
+            raw = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(6), dtype=str,
+                             ndmin=2)
         nums = raw[:, [0, 2, 3, 4, 5]].astype(float)
     except ValueError as exc:
         raise RunLogError(f"{path}: unreadable numbers ({exc})") from None

@@ -1,0 +1,163 @@
+"""Run metrics: known answers, properties, and the judge of run logs on foreign time grids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from vosc_mission.sim import metrics
+from vosc_mission.sim.metrics import ObstacleLog, RunLogError, TrajectoryLog
+
+finite = st.floats(-50, 50, allow_nan=False, allow_infinity=False)
+vec3 = arrays(np.float64, (3,), elements=finite)
+
+
+def test_path_length_known() -> None:
+    square = np.array([[0, 0, 0], [3, 0, 0], [3, 4, 0], [0, 4, 0], [0, 0, 0]], float)
+    assert metrics.path_length(square) == pytest.approx(14.0)
+    assert metrics.path_length(square[:1]) == 0.0
+    assert metrics.path_length(np.array([[0, 0, 0], [1, 2, 2]], float)) == pytest.approx(3.0)
+
+
+def test_accel_and_jerk_known_answers() -> None:
+    t = np.arange(0.0, 5.0, 0.02)
+    c = 0.7  # jerk (m/s^3): v = c t^2 / 2 along x, a = c t
+    v = np.zeros((len(t), 3))
+    v[:, 0] = 0.5 * c * t**2
+    assert metrics.jerk_rms(t, v) == pytest.approx(c, rel=1e-9)
+    assert metrics.max_accel(t, v) == pytest.approx(c * (t[-1] - 0.01), rel=1e-9)
+    lin = np.outer(t, [1.0, 2.0, 2.0])  # constant acceleration 3 m/s^2, zero jerk
+    assert metrics.max_accel(t, lin) == pytest.approx(3.0)
+    assert metrics.jerk_rms(t, lin) == pytest.approx(0.0, abs=1e-9)
+    assert metrics.max_speed(lin) == pytest.approx(3.0 * t[-1])
+
+
+def test_percentiles_ms() -> None:
+    d = np.arange(1, 101) * 1e-3  # 1..100 ms
+    p50, p99, pmax = metrics.percentiles_ms(d)
+    assert p50 == pytest.approx(50.5) and p99 == pytest.approx(99.01) and pmax == pytest.approx(100)
+    assert metrics.percentiles_ms(np.zeros(0)) == (0.0, 0.0, 0.0)
+
+
+def test_segment_min_distance_known() -> None:
+    d, s = metrics.segment_min_distance(np.array([-5.0, 1.0, 0.0]), np.array([5.0, 1.0, 0.0]))
+    assert d == pytest.approx(1.0) and s == pytest.approx(0.5)
+    d, s = metrics.segment_min_distance(np.array([2.0, 0, 0]), np.array([5.0, 0, 0]))
+    assert d == pytest.approx(2.0) and s == 0.0  # receding: the start is closest
+    d, s = metrics.segment_min_distance(np.array([5.0, 0, 0]), np.array([2.0, 0, 0]))
+    assert d == pytest.approx(2.0) and s == 1.0
+    d, s = metrics.segment_min_distance(np.array([0, 3.0, 4.0]), np.array([0, 3.0, 4.0]))
+    assert d == pytest.approx(5.0) and s == 0.0  # no relative motion, no division by zero
+
+
+@settings(max_examples=200, deadline=None)
+@given(vec3, vec3)
+def test_segment_min_distance_is_the_minimum(r0: np.ndarray, r1: np.ndarray) -> None:
+    d, s = metrics.segment_min_distance(r0, r1)
+    dense = np.linspace(0, 1, 2001)
+    along = np.linalg.norm(r0 + dense[:, None] * (r1 - r0), axis=1)
+    assert 0.0 <= s <= 1.0
+    assert d <= along.min() + 1e-9
+    assert d >= along.min() - np.linalg.norm(r1 - r0) / 2000 - 1e-9
+    assert d == pytest.approx(np.linalg.norm(r0 + s * (r1 - r0)), abs=1e-9)
+
+
+def test_clearance_vectorised_and_validity() -> None:
+    t = np.array([0.0, 1.0, 2.0])
+    pos = np.zeros((3, 3))
+    obs = np.zeros((3, 2, 3))
+    obs[:, 0] = [[-4, 1, 0], [4, 1, 0], [8, 1, 0]]  # passes 1 m away between t=0 and 1
+    obs[:, 1] = [[0, 0.2, 0], [0, 0.2, 0], [0, 0.2, 0]]  # would be contact, but never valid...
+    valid = np.array([[True, False], [True, False], [True, True]])  # ...except at t=2
+    c = metrics.clearance(t, pos, obs, np.array([0.5, 0.5]), 0.1, valid)
+    assert c.per_obstacle_m[0] == pytest.approx(0.4)
+    assert c.per_obstacle_m[1] == pytest.approx(0.2 - 0.6)  # its one valid sample counts
+    assert c.contact and c.contact_t_s == pytest.approx(2.0)
+    assert c.min_clearance_index == 1
+    none = metrics.clearance(t, pos, np.zeros((3, 0, 3)), np.zeros(0), 0.1)
+    assert none.min_clearance_m is None and not none.contact
+
+
+def _passing_logs(traj_rate: float, obs_rate: float) -> tuple[TrajectoryLog, ObstacleLog]:
+    """Vehicle along x at 2 m/s; obstacle along y at 3 m/s, crossing 0.5 m above its path."""
+    tv = np.arange(0.0, 10.0 + 1e-9, 1 / traj_rate)
+    traj = TrajectoryLog(tv, np.outer(tv, [2.0, 0, 0]), np.tile([2.0, 0, 0], (len(tv), 1)))
+    to = np.arange(0.0, 10.0 + 1e-9, 1 / obs_rate)
+    # at t = 5 the vehicle is at (10, 0, 0), the obstacle at (10, 0, 0.5)
+    opos = np.column_stack([np.full_like(to, 10.0), 3.0 * (to - 5.0), np.full_like(to, 0.5)])
+    obs = ObstacleLog(to, np.zeros(len(to), int), opos, np.array([0.2]), ("crosser",))
+    return traj, obs
+
+
+@pytest.mark.parametrize(("traj_rate", "obs_rate"), [(50.0, 50.0), (50.0, 7.0), (3.0, 20.0)])
+def test_judge_on_different_time_grids(traj_rate: float, obs_rate: float) -> None:
+    traj, obs = _passing_logs(traj_rate, obs_rate)
+    j = metrics.judge_arrays(traj, obs, np.array([20.0, 0, 0]), 0.3, 0.1)
+    # exact closest approach of the two straight motions: relative = (10-2t, 3t-15, 0.5)
+    tt = np.linspace(0, 10, 200001)
+    exact = np.sqrt((10 - 2 * tt) ** 2 + (3 * tt - 15) ** 2 + 0.25).min() - 0.3
+    assert j.min_clearance_m == pytest.approx(exact, abs=1e-6)
+    assert j.contact is False and j.reached_goal and j.success
+    assert j.min_clearance_id == "crosser"
+    assert j.path_length_m == pytest.approx(20.0 - 0.0, abs=0.6)
+    assert j.flight_time_s <= 10.0
+
+
+def test_judge_obstacle_outside_its_logged_span_is_ignored() -> None:
+    traj, obs = _passing_logs(50.0, 20.0)
+    late = obs.t > 6.0  # only logged after the crossing
+    obs = ObstacleLog(obs.t[late], obs.index[late], obs.position[late], obs.radius, obs.ids)
+    j = metrics.judge_arrays(traj, obs, np.array([20.0, 0, 0]), 0.3, 0.1)
+    assert j.min_clearance_t_s >= 6.0 - 1e-9
+
+
+def test_judge_contact_and_goal_cut(tmp_path: Path) -> None:
+    t = np.arange(0.0, 5.0 + 1e-9, 0.1)
+    pos = np.outer(t, [1.0, 0, 0])
+    traj = TrajectoryLog(t, pos, np.tile([1.0, 0, 0], (len(t), 1)))
+    # an obstacle sitting beyond the goal: only reachable if the run is not cut at the goal
+    obs = ObstacleLog(np.array([0.0, 5.0]), np.array([0, 0]), np.array([[4.5, 0, 0]] * 2),
+                      np.array([0.3]), ("past-goal",))
+    j = metrics.judge_arrays(traj, obs, np.array([3.0, 0, 0]), 0.2, 0.0)
+    assert j.reached_goal and not j.contact
+    assert j.flight_time_s == pytest.approx(2.8, abs=1e-9)  # first sample within 0.2 m
+    assert j.min_clearance_m == pytest.approx(4.5 - 2.8 - 0.3, abs=1e-9)
+    j2 = metrics.judge_arrays(traj, obs, np.array([30.0, 0, 0]), 0.2, 0.0)
+    assert j2.contact and not j2.reached_goal and not j2.success
+    assert j2.contact_t_s == pytest.approx(4.2, abs=1e-9)
+
+
+def test_read_logs_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "trajectory.csv"
+    bad.write_text("time,x,y,z,vx,vy,vz\n0,0,0,0,0,0,0\n")
+    with pytest.raises(RunLogError, match="header"):
+        metrics.read_trajectory(bad)
+    bad.write_text("t,x,y,z,vx,vy,vz\n0,0,zero,0,0,0,0\n")
+    with pytest.raises(RunLogError, match="unreadable"):
+        metrics.read_trajectory(bad)
+    bad.write_text("t,x,y,z,vx,vy,vz\n0,0,nan,0,0,0,0\n")
+    with pytest.raises(RunLogError, match="non-finite"):
+        metrics.read_trajectory(bad)
+    bad.write_text("")
+    with pytest.raises(RunLogError, match="empty"):
+        metrics.read_trajectory(bad)
+    obs = tmp_path / "obstacles.csv"
+    obs.write_text("t,id,x,y,z,radius\n")
+    log = metrics.read_obstacles(obs)
+    assert log.ids == () and len(log.t) == 0
+    obs.write_text("t,id,x,y,z,radius\n0,a,1,2,3,0.5\n0.1,b,1,2,3,0.7\n0.1,a,1,2,3,0.5\n")
+    log = metrics.read_obstacles(obs)
+    assert log.ids == ("a", "b") and log.radius.tolist() == [0.5, 0.7]
+    assert log.index.tolist() == [0, 1, 0]
+
+
+def test_header_only_trajectory_is_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "trajectory.csv"
+    bad.write_text("t,x,y,z,vx,vy,vz,mode\n")
+    with pytest.raises(RunLogError, match="no samples"):
+        metrics.read_trajectory(bad)
