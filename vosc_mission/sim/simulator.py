@@ -33,7 +33,7 @@ from vosc_mission.sim import metrics
 
 PLANT_LAG_S = 0.1  # s, first-order lag of the velocity tracking (a short autopilot lag)
 TIMEOUT_FACTOR = 3.0  # x the time to fly the route's legs at cruise speed
-TIMEOUT_EXTRA_S = 30.0  # s, added to the budget (take-off-free slack for slow detours)
+TIMEOUT_EXTRA_S = 30.0  # s, added to the budget (slack for short routes and long detours)
 PROGRESS_EVERY_S = 1.0  # s of simulated time between progress callbacks
 
 TRAJECTORY_HEADER = (
