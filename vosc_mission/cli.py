@@ -74,7 +74,9 @@ app.add_typer(bench_app, name="bench")
 @bench_app.command("paper")
 def bench_paper(
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md, PNGs)"),
-    seeds: int = typer.Option(10, "--seeds", help="Seeds per random family and count"),
+    seeds: Optional[int] = typer.Option(
+        None, "--seeds", help="Seeds per random family and count (default 10, --quick 1)"
+    ),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Parallel runs (default: CPUs)"),
     quick: bool = typer.Option(False, "--quick", help="Few counts per family (smoke run)"),
     planners: Optional[str] = typer.Option(

@@ -43,12 +43,14 @@ def _available(planners: tuple[str, ...], aliases: dict[str, str] | None = None
     return tuple(keep)
 
 
-def paper_cmd(out: Path, seeds: int, jobs: int | None, quick: bool, planners: str | None,
+def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, planners: str | None,
               missions_dir: Path | None) -> int:
     """Run the benchmark; exit 0 when it ran (failed runs are results, not errors)."""
     from vosc_mission.mission import MissionError
     from vosc_mission.sim.bench import PAPER_PLANNERS, Plan, default_missions_dir, run_paper
 
+    if seeds is None:
+        seeds = 1 if quick else 10
     if seeds < 1:
         _err(f"--seeds: must be >= 1 (got {seeds})")
         return EXIT_BAD_INPUT

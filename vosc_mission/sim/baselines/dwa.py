@@ -88,7 +88,7 @@ class DwaPlanner:
         samples = np.vstack([greedy[None, :], ref + w * self._unit])
         samples = clip_norms(samples, v_max)  # (K, 3)
 
-        clear, mean_clear = self._clearance(p, v, samples, obstacles)  # (K,) m
+        clear, escape = self._clearance(p, v, samples, obstacles)  # (K,) m, (K,)
         ok = clear > 0.0
         threats = 0
         if len(obstacles):
@@ -96,8 +96,8 @@ class DwaPlanner:
 
         if not ok.any():
             # every sample meets an obstacle within the horizon (or we are inside one):
-            # the sample that keeps the largest clearance on average over the horizon
-            k = int(np.argmax(mean_clear))
+            # the latest first contact, then the largest mean clearance over the horizon
+            k = int(np.argmax(escape))
             mode = "brake"
         else:
             wh, wc, ws = self.weights
@@ -139,7 +139,8 @@ class DwaPlanner:
         self, p: np.ndarray, v: np.ndarray, samples: np.ndarray, obs: Obstacles
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per sample (K,): min over horizon and obstacles of centre distance - expanded
-        radius (m), and the time mean of the per-segment min over obstacles (m)."""
+        radius (m), and an escape score for when every sample collides: index of the first
+        colliding segment plus a squashed time-mean clearance (larger = better)."""
         if len(obs) == 0:
             inf = np.full(len(samples), np.inf)
             return inf, inf
@@ -156,7 +157,11 @@ class DwaPlanner:
         dist = np.sqrt(np.einsum("ktnj,ktnj->ktn", closest, closest))  # (K, T, N)
         expanded = obs.radius + self.limits.body_radius + self.params.margin  # (N,)
         per_seg = (dist - expanded).min(axis=2)  # (K, T)
-        return per_seg.min(axis=1), per_seg.mean(axis=1)
+        hit = per_seg <= 0.0
+        first = np.where(hit.any(axis=1), hit.argmax(axis=1), per_seg.shape[1])
+        # penetration already at the start is common to all samples: rank by mean clearance
+        escape = first + 0.5 * (1.0 + np.tanh(per_seg.mean(axis=1)))
+        return per_seg.min(axis=1), escape
 
     def _threats(self, p: np.ndarray, v: np.ndarray, ref: np.ndarray, obs: Obstacles) -> int:
         """Obstacles met within the horizon if the current command were kept."""
