@@ -414,3 +414,15 @@ def test_cli_plot_bad_dir_exit_2(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["plot", str(tmp_path)])
     assert result.exit_code == 2
     assert "trajectory.csv" in result.stderr and "Traceback" not in result.output
+
+
+def test_geofence_violation_reported(tmp_path: Path) -> None:
+    fence = "geofence: {min: [-1, -1, -1], max: [25, 1, 1]}\n"
+    s = run_simulation(mission(extra=fence), ConstantPlanner([0.0, 0.0, 1.0]), rate_hz=10.0,
+                       out_dir=tmp_path)
+    z = metrics.read_trajectory(tmp_path / "trajectory.csv").position[:, 2]
+    assert s.geofence_violation_m == pytest.approx(z.max() - 1.0, abs=1e-5)
+    assert s.geofence_violation_m > 10.0
+    inside = run_simulation(mission(extra=fence), HoverPlanner(), rate_hz=10.0)
+    assert inside.geofence_violation_m == 0.0
+    assert run_simulation(mission(), HoverPlanner(), rate_hz=10.0).geofence_violation_m is None

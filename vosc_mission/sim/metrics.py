@@ -186,6 +186,13 @@ def _first_contact(t: np.ndarray, rel: np.ndarray, reach: np.ndarray, ok: np.nda
     return best
 
 
+def box_violation(position: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Largest distance (m) of a position (K, 3) outside the box [lower, upper]; 0 inside."""
+    p = np.asarray(position, float)
+    out = np.maximum(np.asarray(lower, float) - p, 0.0) + np.maximum(p - np.asarray(upper, float), 0.0)
+    return float(np.linalg.norm(out, axis=1).max()) if len(p) else 0.0
+
+
 def goal_reached_index(position: np.ndarray, goal: np.ndarray, tolerance: float) -> int | None:
     """Index of the first sample within `tolerance` m of `goal`, or None."""
     dist = np.linalg.norm(np.asarray(position, float) - np.asarray(goal, float), axis=1)

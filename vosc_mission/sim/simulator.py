@@ -76,6 +76,7 @@ class SimSummary:
     obstacles: int
     rate_hz: float
     time_budget_s: float
+    geofence_violation_m: float | None  # farthest centre excursion outside the geofence
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -234,6 +235,10 @@ def run_simulation(
         obstacles=n_obs,
         rate_hz=float(rate_hz),
         time_budget_s=budget,
+        geofence_violation_m=(
+            None if mission.geofence is None
+            else metrics.box_violation(pos_log, mission.geofence[0], mission.geofence[1])
+        ),
     )
     if out_dir is not None:
         write_run(
