@@ -107,5 +107,22 @@ def bench_latency(
     raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget))
 
 
+@app.command()
+def check(
+    connect: Optional[str] = typer.Option(
+        None, "--connect", help="MAVSDK URL of the vehicle (default: start the built-in mock)"
+    ),
+    mission: Optional[Path] = typer.Option(
+        None, "--mission", "-m", help="Mission YAML: can it fly with the vehicle's limits?"
+    ),
+    timeout: float = typer.Option(10.0, "--timeout", help="Seconds to wait for the autopilot"),
+    as_json: bool = typer.Option(False, "--json", help="Print the report as one JSON object"),
+) -> None:
+    """Preflight: firmware, health, mode, limits; can the mission fly? (0 ready, 3 not ready, 4 no vehicle, 2 bad input)."""
+    from vosc_mission.vehicle.mavsdk_check import check_cmd
+
+    raise typer.Exit(check_cmd(connect, mission, timeout, as_json))
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

@@ -70,13 +70,17 @@ class VehicleReport:
     errors: dict[str, str] = field(default_factory=dict)  # item -> why it is missing
 
     def to_dict(self) -> dict[str, object]:
+        """JSON-ready: non-finite parameter values become None."""
+        params = {
+            k: (v if v is None or math.isfinite(float(v)) else None) for k, v in self.params.items()
+        }
         return {
             "firmware": self.firmware,
             "health": dict(self.health),
             "flight_mode": self.flight_mode,
             "armed": self.armed,
             "rc_available": self.rc_available,
-            "params": dict(self.params),
+            "params": params,
             "errors": dict(self.errors),
         }
 

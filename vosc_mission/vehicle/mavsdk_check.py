@@ -9,10 +9,15 @@ vehicle.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
+import math
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
+from mavsdk import LogLevel, log_subscribe, log_unsubscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
 from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
@@ -20,9 +25,23 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.info import InfoError, InfoResult
 from mavsdk.plugins.param import ParamError, ParamResult
 
-from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport
+from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport, assess, format_report
 
 log = logging.getLogger(__name__)
+mavsdk_log = logging.getLogger("vosc_mission.mavsdk")
+_LEVELS = {
+    LogLevel.DEBUG: logging.DEBUG,
+    LogLevel.INFO: logging.INFO,
+    LogLevel.WARN: logging.WARNING,
+    LogLevel.ERROR: logging.ERROR,
+}
+
+
+def _to_logging(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    """MAVSDK's C++ log lines to Python logging (else they go to stdout and spoil --json)."""
+    mavsdk_log.log(_LEVELS.get(level, logging.INFO), "%s", message)
+    return True  # handled: no default print
+
 
 URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://", "udp://", "tcp://")
 
@@ -110,6 +129,7 @@ async def read_vehicle(
     Raises CheckUrlError (bad URL), CheckTimeout (no autopilot).
     """
     validate_url(url)
+    log_subscribe(_to_logging)
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         try:
@@ -156,8 +176,63 @@ async def read_vehicle(
         )
     finally:
         sdk.destroy()
+        log_unsubscribe()
 
 
 def run_check(url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0) -> VehicleReport:
     """Blocking `read_vehicle` for the CLI."""
     return asyncio.run(read_vehicle(url, timeout_s, read_timeout_s))
+
+
+# Exit codes of `vosc check`.
+EXIT_READY = 0
+EXIT_BAD_INPUT = 2
+EXIT_NOT_READY = 3
+EXIT_NO_VEHICLE = 4  # no autopilot heartbeat within --timeout
+
+
+def check_cmd(
+    connect: str | None, mission_path: Path | None, timeout_s: float, as_json: bool
+) -> int:
+    """Body of `vosc check`: report on stdout, errors on stderr, returns the exit code.
+
+    Without `connect` it starts the built-in mock vehicle (with the mission's world when
+    given) on a free loopback port and checks that, as fly-mission does.
+    """
+    from vosc_mission.mission import MissionError, load_mission
+
+    if not (math.isfinite(timeout_s) and 0 < timeout_s <= 3600):
+        print(f"error: --timeout: must be in (0, 3600] s (got {timeout_s:g})", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        if connect is not None:
+            validate_url(connect)
+        mission = load_mission(mission_path) if mission_path is not None else None
+    except (MissionError, CheckUrlError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        if connect is None:
+            from vosc_mission.vehicle.mock.process import start_mock
+
+            with start_mock(mission=mission_path) as mock:
+                url = f"udpout://127.0.0.1:{mock.mavlink_port}"
+                report = run_check(url, timeout_s)
+        else:
+            url = connect
+            report = run_check(url, timeout_s)
+    except CheckUrlError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except CheckTimeout as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_NO_VEHICLE
+    result = assess(report, mission)
+    if as_json:
+        doc = {"connect": url, "mission": mission.source if mission else None}
+        doc |= {"vehicle": report.to_dict()} | result.to_dict()
+        print(json.dumps(doc, allow_nan=False, default=str))
+    else:
+        print(f"vehicle: {url}")
+        print(format_report(report, result))
+    return EXIT_READY if result.ready else EXIT_NOT_READY
