@@ -1,0 +1,106 @@
+"""Smoke runs of `vosc bench paper --quick` and `vosc bench latency --json` (marker bench)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from vosc_mission.cli import app
+from vosc_mission.mission import load_mission
+from vosc_mission.planners import is_available
+from vosc_mission.sim.bench import EXP1, EXP2, EXP3, RESULT_COLUMNS, Plan
+from vosc_mission.sim.bench_latency import threatening_scene
+
+pytestmark = pytest.mark.bench
+
+AGREED = ("experiment,planner,obstacles,seed,success,contact,min_clearance_m,path_length_m,"
+          "flight_time_s,jerk_rms,plan_ms_p50,plan_ms_p99,run_dir").split(",")
+
+
+def test_bench_paper_quick(tmp_path: Path):
+    planners = [p for p in ("vosc", "dwa", "orca") if is_available(p)]
+    out = tmp_path / "bench"
+    res = CliRunner().invoke(app, ["bench", "paper", "--out", str(out), "--quick", "--jobs", "2",
+                                   "--planners", ",".join(planners)])
+    assert res.exit_code == 0, res.output
+    with (out / "results.csv").open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        header = reader.fieldnames
+        rows = list(reader)
+    assert header[: len(AGREED)] == AGREED
+    assert tuple(header) == RESULT_COLUMNS
+    q = Plan.quick(1)
+    per_planner = 2 + len(q.exp3_counts) + len(q.dense_counts) + len(q.noisy_counts) + len(
+        q.fast_counts)
+    assert len(rows) == per_planner * len(planners)
+    assert {r["planner"] for r in rows} == set(planners)
+    assert {r["experiment"] for r in rows} >= {EXP1, EXP2, EXP3}
+    assert any("random" in r["experiment"] for r in rows)
+    for r in rows:
+        assert r["end_reason"] != "error", r
+        run = out / r["run_dir"]
+        assert not Path(r["run_dir"]).is_absolute()
+        for name in ("trajectory.csv", "obstacles.csv", "summary.json", "mission.yaml"):
+            assert (run / name).is_file(), run / name
+        summary = json.loads((run / "summary.json").read_text())
+        assert bool(summary["success"]) == (r["success"] == "1")
+        flown = load_mission(run / "mission.yaml")
+        if r["experiment"] not in (EXP1, EXP2):
+            assert flown.random_obstacles.seed == int(r["seed"])
+            assert flown.random_obstacles.count == int(r["obstacles"])
+        if r["experiment"] == "random-noisy":
+            assert flown.perception.position_noise > 0
+    table = (out / "table.md").read_text()
+    for heading in ("Experiment 1", "Experiment 2", "Experiment 3", "success rate",
+                    "decision time", "Failed runs"):
+        assert heading in table
+    for png in ("fig10_exp1_trajectories.png", "fig13_exp2_trajectories.png",
+                "fig11_exp1_velocity.png", "table3_exp3_metrics.png"):
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_bench_paper_bad_input(tmp_path: Path):
+    res = CliRunner().invoke(app, ["bench", "paper", "--out", str(tmp_path), "--planners", "nope"])
+    assert res.exit_code == 2
+    res = CliRunner().invoke(app, ["bench", "paper", "--out", str(tmp_path), "--seeds", "0"])
+    assert res.exit_code == 2
+
+
+def test_bench_latency_json_only_on_stdout():
+    proc = subprocess.run(
+        [sys.executable, "-m", "vosc_mission.cli", "bench", "latency", "--json", "--reps", "5",
+         "--counts", "1,8", "--planners", "dwa" + (",orca,orca-doStep" if is_available("orca")
+                                                  else "")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert isinstance(data, list) and data
+    for row in data:
+        assert set(row) == {"planner", "obstacles", "p50_ms", "p99_ms", "n"}
+        assert row["n"] == 5 and 0 <= row["p50_ms"] <= row["p99_ms"]
+    assert {r["obstacles"] for r in data} == {1, 8}
+
+
+def test_latency_geometry_is_threatening():
+    """Most generated obstacles have the current relative velocity inside their cone."""
+    import numpy as np
+
+    from vosc_mission.sim.bench_latency import LIMITS, POSITION
+
+    rng = np.random.default_rng(1)
+    v, obs = threatening_scene(rng, 400)
+    d = obs.position - POSITION
+    dist = np.linalg.norm(d, axis=1)
+    assert np.all(dist <= LIMITS.sensing_range)
+    rel = v - obs.velocity
+    expanded = obs.radius + LIMITS.body_radius + 0.1
+    cosb = np.einsum("ij,ij->i", rel, d) / (np.linalg.norm(rel, axis=1) * dist)
+    inside = np.arccos(np.clip(cosb, -1, 1)) < np.arcsin(np.clip(expanded / dist, 0, 1))
+    assert 0.7 < inside.mean() < 0.95
