@@ -428,7 +428,8 @@ class _V:
                 hint = f" (did you mean {close[0]!r}?)" if close else (
                     f" (allowed: {', '.join(allowed)})"
                 )
-                raise self.fail(_join(path, key), f"unknown key {key!r}{hint}")
+                shown = key if len(key) <= 40 else key[:37] + "..."
+                raise self.fail(_join(path, shown), f"unknown key {_show(key)}{hint}")
         for key in required:
             if key not in value:
                 raise self.fail(_join(path, key), "missing required field")

@@ -403,3 +403,13 @@ def test_cli_validate_subprocess_no_traceback(tmp_path: Path) -> None:
     assert proc.stdout == ""
     assert proc.stderr.strip() == f"{path}: obstacles[1].radius: must be > 0 m, got -1"
     assert "Traceback" not in proc.stderr
+
+
+def test_long_and_control_character_keys_stay_one_short_line() -> None:
+    for key in ("k" * 10000, "a\nb", "\x1b[31mred", "ключ"):
+        doc = _apply(BASE, ("vehicle", key), 1)
+        with pytest.raises(MissionError) as info:
+            mission_from_dict(doc, "k.yaml")
+        msg = str(info.value)
+        assert msg.startswith("k.yaml: vehicle.") and "unknown key" in msg
+        assert "\n" not in msg and "\x1b" not in msg and len(msg) < 300, msg
