@@ -178,43 +178,125 @@ class Avoidance:
 
 
 class _ConeSet:
-    """Relevant cones in the form the batched tests need (all arrays over T cones)."""
+    """Relevant cones in the form the batched tests need (all arrays over T cones).
 
-    def __init__(self, cones: Cones, pad: float, horizon: float):
+    With `v_now` (3,) m/s the test also follows the velocity change: the vehicle keeps
+    v_now for `latency` s, then ramps to the candidate v at max_accel (tau = |v - v_now| /
+    a_max); the ramp is checked through its two control-polygon legs and the straight
+    flight after it through the exact ray/sphere test (horizon counted from now).
+    """
+
+    def __init__(self, cones: Cones, pad: float, horizon: float,
+                 v_now: np.ndarray | None = None, max_accel: float = np.inf,
+                 latency: float = 0.0):
         self.d = cones.d
         self.v_obs = cones.v_obs
         self.u = cones.u
         self.dd = cones.dist * cones.dist
-        self.c = self.dd - cones.radius * cones.radius
+        self.r2 = cones.radius * cones.radius
+        self.c = self.dd - self.r2
         self.ob_d = np.einsum("ij,ij->i", cones.v_obs, cones.d)
         self.ob_ob = np.einsum("ij,ij->i", cones.v_obs, cones.v_obs)
         self.alpha_pad = np.minimum(cones.alpha + pad, 0.5 * np.pi - 1e-9)
         self.horizon = horizon
         self.ttc = cones.ttc
+        self.ramp = v_now is not None and np.isfinite(max_accel) and max_accel > 0
+        if self.ramp:
+            self.v_now = np.asarray(v_now, float).reshape(3)
+            self.max_accel = float(max_accel)
+            self.latency = float(latency)
+            self.w = self.v_now - cones.v_obs  # (T, 3) relative velocity before the change
+            self.dw = np.einsum("ij,ij->i", cones.d, self.w)
+            self.ww = np.einsum("ij,ij->i", self.w, self.w)
+            self.ob_w = np.einsum("ij,ij->i", cones.v_obs, self.w)
 
     def __len__(self) -> int:
         return len(self.c)
 
     def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
-        b = v @ self.d.T - self.ob_d
-        a = np.einsum("ij,ij->i", v, v)[:, None] - 2.0 * (v @ self.v_obs.T) + self.ob_ob
+        vd = v @ self.d.T
+        vo = v @ self.v_obs.T
+        vv = np.einsum("ij,ij->i", v, v)[:, None]
+        b = vd - self.ob_d
+        a = vv - 2.0 * vo + self.ob_ob
         disc = b * b - a * self.c
         hit = (b > 0.0) & (disc > _INSIDE_TOL * a * self.dd) & (a > TINY * TINY)
         ttc = np.where(hit, self.c / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)), 1.0),
                        np.inf)
-        return hit & (ttc <= self.horizon), ttc
+        hit &= ttc <= self.horizon
+        if not self.ramp:
+            return hit, ttc
+        tau = (_norm(v - self.v_now) / self.max_accel)[:, None]  # (C, 1) s
+        k = self.latency + 0.5 * tau  # leg A: d_A = w k
+        # leg A: from 0 to w k (relative frame, obstacle centre at d)
+        aa = k * k * self.ww
+        da = k * self.dw
+        f = np.clip(da / np.maximum(aa, TINY), 0.0, 1.0)
+        hit_a = self.dd - 2.0 * f * da + f * f * aa < self.r2
+        # leg B: from w k to w k + g, g = (v - v_obs) tau / 2
+        vw = v @ self.w.T - self.ob_w  # (v - v_obs) . w
+        dg = 0.5 * tau * b  # d . g
+        ag = k * 0.5 * tau * vw  # (w k) . g
+        gg = 0.25 * tau * tau * a
+        dag = dg - ag  # (d - w k) . g
+        dda = self.dd - 2.0 * da + aa  # |d - w k|^2
+        f = np.clip(dag / np.maximum(gg, TINY), 0.0, 1.0)
+        hit_b = dda - 2.0 * f * dag + f * f * gg < self.r2
+        # straight flight after the change: ray from w k + g with relative velocity v - v_obs
+        b_e = b - k * vw - 0.5 * tau * a  # (v - v_obs) . (d - w k - g)
+        c_e = dda - 2.0 * dag + gg - self.r2
+        disc_e = b_e * b_e - a * c_e
+        hit_e = (b_e > 0.0) & (disc_e > _INSIDE_TOL * a * self.dd) & (a > TINY * TINY)
+        ttc_e = np.where(hit_e, np.maximum(c_e, 0.0)
+                         / np.where(hit_e, b_e + np.sqrt(np.maximum(disc_e, 0.0)), 1.0), np.inf)
+        t_lead = self.latency + tau
+        hit_e &= ttc_e + t_lead <= self.horizon
+        ttc_e = np.where(c_e <= 0.0, 0.0, ttc_e)
+        hit_e |= c_e <= 0.0
+        ramp_hit = hit_a | hit_b | hit_e
+        ttc = np.minimum(ttc, np.where(hit_a | hit_b, 0.5 * t_lead, ttc_e + t_lead))
+        return hit | ramp_hit, ttc
 
     def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed, w1, w2):
-        """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok."""
-        ca = np.cos(self.alpha_pad[idx])[:, None]
-        sa = np.sin(self.alpha_pad[idx])[:, None]
-        e = ca * self.u[idx] + sa * (np.cos(phi)[:, None] * w1[idx]
-                                     + np.sin(phi)[:, None] * w2[idx])
-        lam, ok = speed_roots(self.v_obs[idx], e, speed)
-        lam_r = np.where(root == 0, lam[:, 0], lam[:, 1])
-        ok_r = np.where(root == 0, ok[:, 0], ok[:, 1])
-        return self.v_obs[idx] + lam_r[:, None] * e, ok_r
+        """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok.
+
+        phi is measured around the axis from w1 toward w2. With the velocity-change model
+        the cone is re-seen from where the vehicle will be once it flies the point (fixed
+        point, 3 rounds): the relative position shifts by the ramp displacement.
+        """
+        d = self.d[idx]
+        r2 = self.r2[idx]
+        vo = self.v_obs[idx]
+        a1, a2 = w1[idx], w2[idx]
+        cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
+        pad = self.alpha_pad[idx] - np.arcsin(np.sqrt(np.clip(r2 / np.maximum(
+            self.dd[idx], TINY), 0.0, 1.0)))
+        ok = np.ones(len(idx), bool)
+        v = vo
+        for it in range(3 if self.ramp else 1):
+            if it == 0:
+                u, b1, b2, alpha = self.u[idx], a1, a2, self.alpha_pad[idx]
+            else:
+                tau = (_norm(v - self.v_now) / self.max_accel)[:, None]
+                shift = self.w[idx] * (self.latency + 0.5 * tau) + (v - vo) * (0.5 * tau)
+                dp = d - shift
+                dist = _norm(dp)
+                ok &= dist * dist > r2
+                u = dp / np.maximum(dist, TINY)[:, None]
+                alpha = np.minimum(np.arcsin(np.sqrt(np.clip(r2 / np.maximum(dist * dist, TINY),
+                                                             0.0, 1.0))) + pad,
+                                   0.5 * np.pi - 1e-9)
+                b1 = a1 - np.einsum("ij,ij->i", a1, u)[:, None] * u
+                b1 = b1 / np.maximum(_norm(b1), TINY)[:, None]
+                b2 = np.cross(u, b1)
+            ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+            e = ca * u + sa * (cphi * b1 + sphi * b2)
+            lam, okl = speed_roots(vo, e, speed)
+            lam_r = np.where(root == 0, lam[:, 0], lam[:, 1])
+            ok_r = np.where(root == 0, okl[:, 0], okl[:, 1])
+            v = vo + lam_r[:, None] * e
+        return v, ok & ok_r
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -242,6 +324,11 @@ def avoid(
     samples: int = 32,
     pad: float = 1e-4,
     max_generators: int = 12,
+    v_now: np.ndarray | None = None,
+    max_accel: float = np.inf,
+    latency: float = 0.0,
+    buffer: float = 0.3,
+    push_gain: float = 2.0,
 ) -> Avoidance:
     """The velocity closest to `v_des` (3,) m/s that leaves every relevant cone.
 
@@ -253,7 +340,12 @@ def avoid(
     union); other speeds (smaller, then larger, up to max_speed; closest to v_des wins);
     zero velocity; the least bad candidate (largest time to collision). Inside an
     inflated radius: escape along the contact normal at max_speed. `pad` (rad) widens the
-    cones when generating boundary candidates so they are outside with a margin.
+    cones when generating boundary candidates so they are outside with a margin. With the
+    current velocity `v_now` (m/s) and `max_accel` (m/s^2), a candidate must also stay
+    clear while the vehicle changes to it (after `latency` s), see _ConeSet. Obstacles
+    closer than R~ + `buffer` (m) first remove the approaching part of v_des and add an
+    outward push of push_gain (1/s) times the intrusion, so the vehicle never parks on
+    an inflated surface where every tangent is numerically a graze.
     """
     v_des = np.asarray(v_des, float).reshape(3)
     if not np.all(np.isfinite(v_des)):
@@ -266,11 +358,15 @@ def avoid(
     if inside.any():
         v = _escape(cones, inside, max_speed)
         return Avoidance(v, "escape", int(inside.sum()), _angle(v_des, v), False, 0.0)
+    near = cones.in_range & (cones.dist < cones.radius + buffer)
+    if near.any():
+        v_des = _push_out(v_des, cones, near, buffer, push_gain, max_speed)
+        s_des = float(np.linalg.norm(v_des))
     reach = (cones.dist - cones.radius) <= horizon * (max_speed + _norm(cones.v_obs))
     rel = cones.take(np.flatnonzero(cones.in_range & reach))
     if len(rel) == 0:
         return Avoidance(v_des, "free", 0, 0.0, True, np.inf)
-    cs = _ConeSet(rel, pad, horizon)
+    cs = _ConeSet(rel, pad, horizon, v_now, max_accel, latency)
     hit, ttc = cs.collide(v_des[None, :])
     threats = np.flatnonzero(hit[0])
     if len(threats) == 0:
@@ -334,6 +430,17 @@ def avoid(
     best = int(np.lexsort((_norm(pool), -worst))[0])
     v = pool[best]
     return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, float(worst[best]), len(pool))
+
+
+def _push_out(v_des, cones: Cones, near, buffer, gain, max_speed) -> np.ndarray:
+    """v_des without its approach toward near obstacles, plus an outward push (m/s)."""
+    u = cones.u[near]
+    closing = np.einsum("ij,ij->i", v_des - cones.v_obs[near], u)
+    v = v_des - (np.maximum(closing, 0.0)[:, None] * u).sum(axis=0)
+    push = gain * (cones.radius[near] + buffer - cones.dist[near])
+    v = v - (push[:, None] * u).sum(axis=0)
+    n = float(np.linalg.norm(v))
+    return v * (max_speed / n) if n > max_speed else v
 
 
 def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:

@@ -1,0 +1,139 @@
+"""Trajectory tracking shared by the VOSC planner and the plain B-spline follower.
+
+Progress-based: the reference is the trajectory point nearest to the vehicle (searched
+only ahead of the previous one, so progress never goes back), not the point "now" on a
+clock, so delays or detours never make the vehicle chase a running schedule. Desired
+velocity = feed-forward trajectory velocity a short lead ahead + a bounded position
+correction toward the nearest point, capped by the cruise speed and by the speed from
+which the vehicle can still stop at the goal. ENU, m, s, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """`v` scaled down to norm <= limit; zeros for non-finite input."""
+    n = float(np.linalg.norm(v))
+    if not math.isfinite(n):
+        return np.zeros(3)
+    return v * (limit / n) if n > limit else v
+
+
+def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: float,
+                       hi: float) -> float:
+    """Time in [lo, hi] of the point nearest to q on the polyline through samples pts(times)."""
+    i0 = max(int(np.searchsorted(times, lo, side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(times, hi, side="left")), len(times) - 1)
+    if i1 <= i0:
+        return float(min(max(lo, times[0]), times[-1]))
+    a, b = pts[i0:i1], pts[i0 + 1 : i1 + 1]
+    ab = b - a
+    den = np.einsum("ij,ij->i", ab, ab)
+    f = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(den, 1e-18), 0.0, 1.0)
+    foot = a + f[:, None] * ab
+    dist = np.einsum("ij,ij->i", foot - q, foot - q)
+    j = int(np.argmin(dist))
+    t = times[i0 + j] + f[j] * (times[i0 + j + 1] - times[i0 + j])
+    return float(min(max(t, lo), hi))
+
+
+class Tracker:
+    """Progress-based tracking of one trajectory (global or local).
+
+    traj: anything with .duration (s), .position(t) and .velocity(t) accepting arrays; if
+    it has .nearest_time(point, t_lo, t_hi) that is used, else a sampled polyline.
+    gain: position correction (1/s); lead (s): feed-forward read this far ahead of the
+    nearest point (also starts the vehicle from rest); window (s): how far ahead the
+    nearest point is searched per call; max_correction (m/s): cap on the correction;
+    constant_speed: follow the path geometry at the cruise speed instead of the
+    trajectory's own timing (used for local replanning splines).
+    """
+
+    def __init__(self, traj, cruise: float, max_accel: float, gain: float = 1.2,
+                 lead: float = 0.3, window: float = 2.0, max_correction: float | None = None,
+                 progress: float = 0.0, constant_speed: bool = False) -> None:
+        self.traj = traj
+        self.cruise = float(cruise)
+        self.max_accel = float(max_accel)
+        self.gain = gain
+        self.lead = lead
+        self.window = window
+        self.max_correction = max(1.0, 0.6 * cruise) if max_correction is None else max_correction
+        self.progress = float(min(max(progress, 0.0), traj.duration))
+        self.constant_speed = constant_speed
+        self.end = np.asarray(traj.position(traj.duration), float).reshape(3)
+        if hasattr(traj, "nearest_time"):
+            self._samples = None
+        else:
+            n = max(16, int(math.ceil(traj.duration / 0.05)))
+            ts = np.linspace(0.0, traj.duration, min(n, 400) + 1)
+            self._samples = (ts, np.asarray(traj.position(ts), float))
+
+    @property
+    def finished(self) -> bool:
+        """Progress reached the end of the trajectory."""
+        return self.progress >= self.traj.duration - 1e-9
+
+    def nearest(self, position: np.ndarray) -> float:
+        lo, hi = self.progress, min(self.progress + self.window, self.traj.duration)
+        if self._samples is None:
+            t = float(self.traj.nearest_time(position, lo, hi))
+        else:
+            t = nearest_on_samples(self._samples[0], self._samples[1], position, lo, hi)
+        return t
+
+    def reference(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress."""
+        self.progress = max(self.progress, self.nearest(position))
+        tt = np.array([self.progress, min(self.progress + self.lead, self.traj.duration)])
+        pos = np.asarray(self.traj.position(tt), float)
+        vel = np.asarray(self.traj.velocity(tt), float)
+        corr = clip_norm(self.gain * (pos[0] - position), self.max_correction)
+        ff = vel[1]
+        if self.constant_speed:
+            n = float(np.linalg.norm(vel[1]))
+            ff = vel[1] * (self.cruise / n) if n > 1e-6 else ff
+        return clip_norm(ff + corr, self.cruise), pos[0]
+
+    def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """Cap |v| so that half of max_accel stops the vehicle at `goal` (m)."""
+        dist = float(np.linalg.norm(goal - position))
+        return clip_norm(v, math.sqrt(self.max_accel * dist) + 1e-9)
+
+
+class RateLimiter:
+    """Velocity commands within max speed (m/s) and max_accel * (t - t_prev) (m/s^2 * s).
+
+    Reference is the previous command, or the measured velocity on the first call; dt is
+    clamped to [0, max_dt] (a repeated or earlier time allows no change; the first call
+    uses first_dt).
+    """
+
+    def __init__(self, max_speed: float, max_accel: float, first_dt: float = 0.02,
+                 max_dt: float = 0.25) -> None:
+        self.max_speed = float(max_speed)
+        self.max_accel = float(max_accel)
+        self.first_dt = first_dt
+        self.max_dt = max_dt
+        self.t_prev: float | None = None
+        self.v_prev: np.ndarray | None = None
+
+    def __call__(self, t: float, target: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        if self.t_prev is None or self.v_prev is None:
+            ref = np.asarray(measured, float)
+            ref = ref if np.all(np.isfinite(ref)) else np.zeros(3)
+            dt = self.first_dt
+        else:
+            ref = self.v_prev
+            dt = min(max(t - self.t_prev, 0.0), self.max_dt) if math.isfinite(t) else 0.0
+        ref = clip_norm(ref, self.max_speed)
+        target = clip_norm(np.asarray(target, float), self.max_speed)
+        out = ref + clip_norm(target - ref, self.max_accel * dt)
+        if math.isfinite(t) and (self.t_prev is None or t >= self.t_prev):
+            self.t_prev = float(t)
+        self.v_prev = out
+        return out.copy()
