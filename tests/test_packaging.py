@@ -190,13 +190,16 @@ def test_launcher_runs_fly_mission_with_the_env_file_settings(board: dict[str, s
 
 @pytest.mark.parametrize(
     ("exit_code", "status", "may_fly_again"),
-    [("exited", "0", True), ("exited", "4", True), ("exited", "3", False),
-     ("exited", "1", False), ("killed", "KILL", False), ("dumped", "SEGV", False)],
+    [("exited", "0", True), ("exited", "2", True), ("exited", "4", True), ("exited", "5", True),
+     ("exited", "6", True), ("exited", "1", False), ("exited", "3", False),
+     ("exited", "7", False), ("exited", "8", False), ("exited", "9", False),
+     ("exited", "10", False), ("killed", "KILL", False), ("killed", "TERM", False),
+     ("dumped", "SEGV", False)],
 )  # fmt: skip
 def test_no_automatic_reflight_after_a_failed_flight(
     board: dict[str, str], exit_code: str, status: str, may_fly_again: bool
 ) -> None:
-    assert board["VOSC_RETRY_EXIT_CODES"].split() == ["4"]
+    assert board["VOSC_NOT_FLOWN_EXIT_CODES"].split() == ["2", "4", "5", "6"]
     assert launcher("run", board).returncode == 0
     token = Path(board["STATE_DIRECTORY"]) / "flight-attempted"
     assert token.exists()  # written before fly-mission runs

@@ -130,7 +130,9 @@ async def read_vehicle(
     """
     validate_url(url)
     log_subscribe(_to_logging)
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    # Same component type as fly-mission (vehicle/mavsdk_link.py): PX4 does not count it
+    # as a ground station, so disconnecting never looks like a GCS data-link loss.
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
     try:
         try:
             await sdk.add_any_connection(url)
