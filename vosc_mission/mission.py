@@ -355,6 +355,8 @@ def load_mission(path: str | Path) -> Mission:
             )
         with open(p, "rb") as f:
             raw = f.read(MAX_FILE_BYTES + 1)
+    except MissionError:
+        raise
     except FileNotFoundError:
         raise MissionError(source, "<file>", "no such file") from None
     except PermissionError:

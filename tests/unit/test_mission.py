@@ -241,7 +241,8 @@ def test_file_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     for word, path in cases.items():
         with pytest.raises(MissionError) as info:
             load_mission(path)
-        assert word in str(info.value) and str(path) in str(info.value)
+        assert str(info.value) == f"{path}: <file>: {info.value.message}"
+        assert word in info.value.message and str(path) not in info.value.message
         assert info.value.field == "<file>"
     # permission denied (the suite may run as root, so fake the OS refusal)
     locked = tmp_path / "locked.yaml"
@@ -262,6 +263,9 @@ def test_fifo_is_refused_without_blocking(tmp_path: Path) -> None:
     os.mkfifo(fifo)
     with pytest.raises(MissionError, match="not a regular file"):
         load_mission(fifo)
+    with pytest.raises(MissionError) as info:
+        load_mission("/dev/zero")
+    assert str(info.value) == "/dev/zero: <file>: not a regular file"
 
 
 def _assert_frozen(m: Mission) -> None:
