@@ -32,8 +32,10 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "experiment", "planner", "obstacles", "seed", "success", "contact", "min_clearance_m",
     "path_length_m", "flight_time_s", "jerk_rms", "plan_ms_p50", "plan_ms_p99", "run_dir",
     # extras after the agreed columns
-    "reached_goal", "end_reason", "contact_t_s", "final_distance_m", "replans", "error",
+    "reached_goal", "end_reason", "contact_t_s", "final_distance_m", "replans",
+    "geofence_violation_m", "error",
 )
+GEOFENCE_TOLERANCE_M = 0.1  # m outside the mission geofence that counts as leaving it
 PAPER_PLANNERS: tuple[str, ...] = ("vosc", "bspline", "dwa", "orca")
 EXP1, EXP2, EXP3 = "exp1-single-dynamic", "exp2-multi-dynamic", "exp3-random"
 DENSE, NOISY, FAST = "random-dense", "random-noisy", "random-fast"
@@ -153,6 +155,7 @@ def run_one(spec: RunSpec, out_root: str) -> dict:
         reached_goal=int(s.reached_goal), end_reason=s.end_reason,
         contact_t_s=_num(s.contact_t_s), final_distance_m=_num(s.final_distance_m),
         replans=s.replans,
+        geofence_violation_m=_num(getattr(s, "geofence_violation_m", None)),
     )
     return row
 
@@ -241,6 +244,8 @@ def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:
             "timeout": sum(r.get("end_reason") in ("timeout", "planner_done") and
                            str(r["contact"]) != "1" for r in rs),
             "error": sum(r.get("end_reason") == "error" for r in rs),
+            "geofence_out": sum(float(r.get("geofence_violation_m") or 0.0)
+                                > GEOFENCE_TOLERANCE_M for r in rs),
             "path_length_m": _mean(ok, "path_length_m"),
             "flight_time_s": _mean(ok, "flight_time_s"),
             "jerk_rms": _mean(ok, "jerk_rms"),

@@ -19,6 +19,7 @@ from vosc_mission.sim.bench import (
     EXP3,
     FAST,
     FAST_FACTOR,
+    GEOFENCE_TOLERANCE_M,
     NOISE_M,
     NOISY,
     Plan,
@@ -116,6 +117,14 @@ def _family_tables(exp: str, groups: dict, planners: Sequence[str]) -> list[str]
             cells = [_cell(groups.get((exp, p, c)), metric) for c in counts]
             lines.append(f"| {p} | " + " | ".join(cells) + " |")
         lines.append("")
+    out = []
+    for p in planners:
+        gs = [g for k, g in groups.items() if k[0] == exp and k[1] == p]
+        if gs:
+            out.append(f"{p} {sum(g['geofence_out'] for g in gs)}/{sum(g['n'] for g in gs)}")
+    lines += [f"Runs that left the room by more than {GEOFENCE_TOLERANCE_M} m (geofence; no "
+              "planner is told about it, success does not count it): " + ", ".join(out) + ".",
+              ""]
     return lines
 
 
