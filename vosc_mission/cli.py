@@ -107,6 +107,28 @@ def bench_latency(
     raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget))
 
 
+@app.command("fly-mission")
+def fly_mission(
+    mission: Path = typer.Argument(..., help="Mission YAML file"),
+    connect: Optional[str] = typer.Option(
+        None, "--connect", help="MAVSDK URL, e.g. udpin://0.0.0.0:14540 (default: start the built-in mock)"
+    ),
+    tracks: Optional[str] = typer.Option(
+        None, "--tracks", help="Track listener udp://HOST:PORT (default udp://127.0.0.1:14640; mock: a free port)"
+    ),
+    log: Optional[Path] = typer.Option(None, "--log", help="Flight log directory (default flight-logs/fly-<UTC>)"),
+    rate: float = typer.Option(50.0, "--rate", help="Setpoint rate (Hz)"),
+    on_exit: str = typer.Option("land", "--on-exit", help="At the goal and on SIGINT/SIGTERM: land | hold"),
+    planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
+    connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Seconds to wait for the autopilot"),
+    timeout: Optional[float] = typer.Option(None, "--timeout", help="Mission time limit, s (default from the route)"),
+) -> None:
+    """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
+    from vosc_mission.service.app import fly_cmd
+
+    raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout))
+
+
 @app.command()
 def check(
     connect: Optional[str] = typer.Option(

@@ -1,0 +1,54 @@
+"""Options of the fly-mission service and its exit codes (documented in docs/service.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+
+
+class ExitCode(IntEnum):
+    """Process exit codes of `vosc fly-mission`. The vehicle is left safe in every case."""
+
+    OK = 0  # goal reached, then held or landed as asked
+    BUG = 1  # an unexpected error (a traceback is in the log)
+    BAD_INPUT = 2  # unreadable mission, bad option or URL
+    FAILED = 3  # flew but did not finish: failsafe, vehicle left offboard, time-out
+    CONNECT_TIMEOUT = 4  # no autopilot heard on --connect within the timeout
+    NO_POSITION = 5  # no local position / not armable within the timeout
+    ARM_DENIED = 6  # the vehicle refused to arm
+    TAKEOFF_FAILED = 7  # takeoff refused or the climb did not finish
+    OFFBOARD_DENIED = 8  # the vehicle refused offboard mode
+    ALREADY_ARMED = 9  # found the vehicle armed at start: not taking control (restart safety)
+    INTERRUPTED = 10  # SIGINT / SIGTERM: offboard stopped, then held or landed
+
+
+DEFAULT_TRACKS_URL = "udp://127.0.0.1:14640"
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Everything the service needs besides the mission. Units: s, Hz, ms where named."""
+
+    connect_url: str
+    log_dir: Path
+    tracks_host: str = "127.0.0.1"
+    tracks_port: int = 14640
+    rate_hz: float = 50.0  # setpoint rate
+    on_exit: str = "land"  # land | hold
+    connect_timeout: float = 10.0  # s
+    ready_timeout: float = 30.0  # s, local position + armable
+    takeoff_timeout: float | None = None  # s, None = from the altitude
+    mission_timeout: float | None = None  # s of mission time, None = from the route
+    land_timeout: float | None = None  # s, None = from the altitude
+    pull_ms: float = 2.0  # ms, how much earlier than its slot a setpoint may go out
+    stale_brake: float = 0.25  # s without position -> zero velocity
+    stale_hold: float = 1.5  # s without position -> Hold, mission aborted
+    stall_brake: float = 0.1  # s without a setpoint from the loop -> watchdog brakes
+    stall_hold: float = 1.0  # s without a setpoint from the loop -> watchdog Hold
+    track_max_age: float = 1.0  # s, tracks older than this are dropped (and aged out)
+    track_max_future: float = 0.25  # s, stamps further ahead of our clock are dropped
+    track_capacity: int = 64  # tracks held at most
+    track_queue: int = 4096  # datagrams waiting at most (oldest dropped beyond)
+    intake_budget_ms: float = 3.0  # ms of track decoding per wake-up at most
+    planner: str = "vosc"

@@ -1,0 +1,166 @@
+"""The flight log: what the service saw and did, written and flushed as it flies.
+
+DIR/trajectory.csv  one row per setpoint: state (ENU, mission time), command, decision
+                    (header starts like the simulator's, so `vosc plot DIR` reads it)
+DIR/obstacles.csv   the obstacles handed to the planner each cycle (t,id,x,y,z,radius,...)
+DIR/tracks.csv      every accepted track as received (rate-capped under floods)
+DIR/events.jsonl    mode changes, failsafes, drop counters, one JSON object a line
+DIR/summary.json    written at the end: outcome, exit code, timing statistics, counters
+A crash loses at most the rows of the current cycle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TRAJECTORY_HEADER = (
+    "t,x,y,z,vx,vy,vz,cmd_vx,cmd_vy,cmd_vz,mode,threats,replanned,sensed,plan_ms,"
+    "yaw_deg,planner_vx,planner_vy,planner_vz,tracks,pos_age_ms,late_ms,"
+    "track_latency_ms,sent_unix,flight_mode"
+)
+OBSTACLES_HEADER = "t,id,x,y,z,radius,vx,vy,vz,sigma"
+TRACKS_HEADER = "t,arrival_unix,stamp,id,x,y,z,radius,vx,vy,vz,has_cov"
+TRACK_ROWS_PER_S = 2000  # cap of tracks.csv rows per second
+
+
+def _f(x: float, nd: int = 4) -> str:
+    return f"{x:.{nd}f}" if math.isfinite(x) else ""
+
+
+def _csv_id(text: str) -> str:
+    return '"' + text.replace('"', '""') + '"' if any(ch in text for ch in ',"\n\r') else text
+
+
+class FlightLog:
+    """Line-oriented writers for one flight. Thread-safe event(); rows from the loop only."""
+
+    def __init__(self, directory: Path) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._traj = (self.dir / "trajectory.csv").open("w", buffering=1 << 16)
+        self._obs = (self.dir / "obstacles.csv").open("w", buffering=1 << 16)
+        self._tracks = (self.dir / "tracks.csv").open("w", buffering=1 << 16)
+        self._events = (self.dir / "events.jsonl").open("w", buffering=1 << 16)
+        self._traj.write(TRAJECTORY_HEADER + "\n")
+        self._obs.write(OBSTACLES_HEADER + "\n")
+        self._tracks.write(TRACKS_HEADER + "\n")
+        self._lock = threading.Lock()
+        self._track_window = (0, 0)  # (second, rows in it)
+        self.tracks_suppressed = 0
+        self.flush()
+
+    def event(self, name: str, mission_t: float | None = None, **fields: Any) -> None:
+        rec = {"unix": round(time.time(), 6), "t": None if mission_t is None else round(mission_t, 4),
+               "event": name}
+        rec.update(fields)
+        line = json.dumps(_clean(rec), default=_json_default, allow_nan=False) + "\n"
+        with self._lock:
+            if not self._events.closed:
+                self._events.write(line)
+                self._events.flush()
+
+    def cycle(self, t: float, pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, mode: str,
+              threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
+              planner_v: np.ndarray, tracks: int, pos_age_ms: float, late_ms: float,
+              latency_ms: float, sent_unix: float, flight_mode: str) -> None:
+        row = ",".join((
+            _f(t), _f(pos[0]), _f(pos[1]), _f(pos[2]), _f(vel[0]), _f(vel[1]), _f(vel[2]),
+            _f(cmd[0]), _f(cmd[1]), _f(cmd[2]), mode, str(threats), str(int(replanned)),
+            str(sensed), _f(plan_ms, 3), _f(yaw_deg, 2), _f(planner_v[0]), _f(planner_v[1]),
+            _f(planner_v[2]), str(tracks), _f(pos_age_ms, 2), _f(late_ms, 3), _f(latency_ms, 3),
+            _f(sent_unix, 6), flight_mode,
+        ))
+        self._traj.write(row + "\n")
+
+    def obstacles(self, t: float, ids, pos: np.ndarray, radius: np.ndarray, vel: np.ndarray,
+                  cov: np.ndarray | None) -> None:
+        if len(ids) == 0:
+            return
+        sigma = (np.sqrt(np.maximum(np.trace(cov, axis1=1, axis2=2), 0.0) / 3.0)
+                 if cov is not None else np.zeros(len(ids)))
+        ts = _f(t)
+        lines = [
+            f"{ts},{_csv_id(i)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{r:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},{s:.4f}\n"
+            for i, p, r, v, s in zip(ids, pos, radius, vel, sigma, strict=True)
+        ]
+        self._obs.write("".join(lines))
+
+    def track(self, t: float, arrival: float, tr: Any) -> None:
+        sec = int(arrival)
+        window, rows = self._track_window
+        if sec != window:
+            window, rows = sec, 0
+        if rows >= TRACK_ROWS_PER_S:
+            self.tracks_suppressed += 1
+            self._track_window = (window, rows)
+            return
+        self._track_window = (window, rows + 1)
+        p = tr.position
+        v = tr.velocity if tr.velocity is not None else (math.nan,) * 3
+        self._tracks.write(
+            f"{_f(t)},{arrival:.6f},{tr.stamp:.6f},{_csv_id(tr.id)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},"
+            f"{tr.radius:.4f},{_f(v[0])},{_f(v[1])},{_f(v[2])},{int(tr.covariance is not None)}\n"
+        )
+
+    def flush(self) -> None:
+        for fh in (self._traj, self._obs, self._tracks):
+            if not fh.closed:
+                fh.flush()
+
+    def summary(self, data: dict) -> None:
+        path = self.dir / "summary.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_clean(data), indent=2, default=_json_default, allow_nan=False) + "\n")
+        tmp.replace(path)
+
+    def close(self) -> None:
+        self.flush()
+        with self._lock:
+            for fh in (self._traj, self._obs, self._tracks, self._events):
+                if not fh.closed:
+                    fh.close()
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: non-finite floats become None, numpy values become Python ones."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return str(obj)
+
+
+def stats_ms(values_s: list[float] | np.ndarray) -> dict[str, float | int]:
+    """n, mean, p50, p99, max of durations given in seconds, reported in ms."""
+    arr = np.asarray(values_s, dtype=float) * 1e3
+    arr = arr[np.isfinite(arr)]
+    if arr.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(arr.size),
+        "mean_ms": round(float(arr.mean()), 3),
+        "p50_ms": round(float(np.percentile(arr, 50)), 3),
+        "p99_ms": round(float(np.percentile(arr, 99)), 3),
+        "max_ms": round(float(arr.max()), 3),
+    }

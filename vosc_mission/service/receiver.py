@@ -1,0 +1,217 @@
+"""Track feed intake: a UDP listener on the event loop and a budgeted decoder.
+
+The socket is read in the event loop's reader callback in bounded batches (kernel receive
+time stamps via SO_TIMESTAMPNS where the OS has them); raw datagrams wait in a bounded
+deque. `TrackIntake.process` decodes them under a time budget, checks the stamps against
+the clock, feeds the track table and counts every refusal by reason. Nothing here raises
+on bad input: a flood costs bounded time per wake-up and bounded memory.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+import struct
+import sys
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+
+from vosc_mission.core import tracking
+from vosc_mission.core.tracking import TrackTable
+from vosc_mission.tracks import MAX_DATAGRAM, Track, TrackError, decode_message
+
+log = logging.getLogger(__name__)
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_TS = struct.Struct("@ll")
+READ_BATCH = 64  # datagrams read per reader callback at most
+
+
+def parse_udp_url(url: str) -> tuple[str, int]:
+    """'udp://HOST:PORT' -> (host, port). Raises ValueError with a one-line message."""
+    if not url.startswith("udp://"):
+        raise ValueError(f"--tracks: expected udp://HOST:PORT, got {url!r}")
+    host, sep, port = url[len("udp://") :].rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"--tracks: expected udp://HOST:PORT, got {url!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"--tracks: port {port!r} is not a number") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"--tracks: port {p} outside 0..65535")
+    return host.strip("[]"), p
+
+
+class TrackReceiver:
+    """Non-blocking UDP socket read on the event loop into a bounded queue of (data, arrival).
+
+    arrival is a UNIX time (s): the kernel's receive stamp where available.
+    """
+
+    def __init__(self, host: str, port: int, queue_max: int = 4096,
+                 on_arrival: Callable[[], None] | None = None) -> None:
+        self.host, self.port = host, port
+        self.queue: deque[tuple[bytes, float]] = deque(maxlen=queue_max)
+        self.counters: Counter[str] = Counter()
+        self.on_arrival = on_arrival
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._buf = bytearray(MAX_DATAGRAM + 1)
+        self._view = memoryview(self._buf)
+        self._kernel_ts = False
+
+    def bind(self) -> tuple[str, int]:
+        """Bind the socket (port 0 = a free one). Returns the bound (host, port). Raises OSError."""
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.bind((self.host, self.port))
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            if _SO_TIMESTAMPNS is not None:
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self._kernel_ts = True
+                except OSError:
+                    self._kernel_ts = False
+        except OSError:
+            sock.close()
+            raise
+        self._sock = sock
+        self.host, self.port = sock.getsockname()[:2]
+        return self.host, self.port
+
+    def attach(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Start reading on `loop` (binds first if needed)."""
+        if self._sock is None:
+            self.bind()
+        assert self._sock is not None
+        self._loop = loop
+        loop.add_reader(self._sock.fileno(), self._on_readable)
+
+    def close(self) -> None:
+        if self._sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                with contextlib.suppress(Exception):
+                    self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
+
+    def _on_readable(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        got = 0
+        anc = socket.CMSG_SPACE(_TS.size) if self._kernel_ts else 0
+        for _ in range(READ_BATCH):
+            try:
+                n, ancdata, flags, _addr = sock.recvmsg_into([self._view], anc)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP errors surfacing on the socket
+                self.counters["socket_error"] += 1
+                break
+            arrival = None
+            for level, kind, data in ancdata:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TS.size:
+                    sec, nsec = _TS.unpack_from(data)
+                    arrival = sec + nsec * 1e-9
+            if arrival is None:
+                arrival = time.time()
+            self.counters["datagrams"] += 1
+            if flags & socket.MSG_TRUNC or n > MAX_DATAGRAM:
+                self.counters["oversize"] += 1
+                continue
+            if len(self.queue) == self.queue.maxlen:
+                self.counters["queue_full"] += 1  # the oldest waiting datagram is dropped
+            self.queue.append((bytes(self._view[:n]), arrival))
+            got += 1
+        if got and self.on_arrival is not None:
+            self.on_arrival()
+
+
+class TrackIntake:
+    """Decode queued datagrams into the track table, with per-reason drop counters.
+
+    `answered()` hands out the arrival times of the datagrams that contributed tracks
+    since the last call, for track-to-setpoint latency.
+    """
+
+    def __init__(self, receiver: TrackReceiver, table: TrackTable, max_age: float,
+                 max_future: float, on_track: Callable[[Track, float], None] | None = None,
+                 max_pending: int = 4096) -> None:
+        self.receiver = receiver
+        self.table = table
+        self.max_age = max_age
+        self.max_future = max_future
+        self.on_track = on_track
+        self.counters = receiver.counters  # one Counter for the whole intake
+        self._pending: deque[float] = deque(maxlen=max_pending)
+
+    def waiting(self) -> int:
+        return len(self.receiver.queue)
+
+    def discard_waiting(self) -> int:
+        """Drop every waiting datagram unread (e.g. before the flight). Returns how many."""
+        n = len(self.receiver.queue)
+        self.receiver.queue.clear()
+        return n
+
+    def process(self, budget_s: float, now_unix: Callable[[], float] = time.time) -> int:
+        """Decode waiting datagrams for at most budget_s seconds. Returns tracks accepted."""
+        queue = self.receiver.queue
+        c = self.counters
+        accepted = 0
+        start = time.perf_counter()
+        while queue:
+            data, arrival = queue.popleft()
+            try:
+                tracks = decode_message(data)
+            except TrackError as exc:
+                c[f"drop_{exc.reason}"] += 1
+                c["dropped"] += 1
+                if c["dropped"] <= 5 or c["dropped"] % 1000 == 0:
+                    log.warning("track datagram dropped (%d so far): %s", c["dropped"], exc)
+                if time.perf_counter() - start > budget_s:
+                    break
+                continue
+            now = now_unix()
+            n_ok = 0
+            for tr in tracks:
+                if tr.stamp > now + self.max_future:
+                    c["drop_future"] += 1
+                    continue
+                if now - tr.stamp > self.max_age:
+                    c["drop_stale"] += 1
+                    continue
+                outcome = self.table.ingest(tr)
+                if outcome == tracking.OUT_OF_ORDER:
+                    c["drop_out_of_order"] += 1
+                    continue
+                if outcome == tracking.EVICTED:
+                    c["evicted"] += 1
+                n_ok += 1
+                if self.on_track is not None:
+                    self.on_track(tr, arrival)
+            c["messages_ok"] += 1
+            c["tracks_ok"] += n_ok
+            accepted += n_ok
+            if n_ok:
+                self._pending.append(arrival)
+            if time.perf_counter() - start > budget_s:
+                break
+        return accepted
+
+    def answered(self) -> list[float]:
+        """Arrival times (UNIX s) of datagrams taken in since the last call; clears them."""
+        out = list(self._pending)
+        self._pending.clear()
+        return out
+
+    def has_unanswered(self) -> bool:
+        return bool(self._pending)

@@ -1,0 +1,52 @@
+"""Setpoint shaping applied to every planner output before it leaves the service (ENU).
+
+Pure functions: speed clamp, acceleration (rate) clamp against the last sent setpoint,
+and a geofence that limits the velocity towards each wall to what can still stop inside.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def clamp_speed(v: np.ndarray, max_speed: float) -> np.ndarray:
+    """v scaled down to norm max_speed (m/s) if faster; non-finite input gives zeros."""
+    v = np.asarray(v, dtype=float)
+    if not np.all(np.isfinite(v)):
+        return np.zeros(3)
+    n = float(np.linalg.norm(v))
+    return v * (max_speed / n) if n > max_speed > 0.0 else v
+
+
+def clamp_accel(v: np.ndarray, v_prev: np.ndarray, dt: float, max_accel: float) -> np.ndarray:
+    """v moved towards v_prev so that |v - v_prev| <= max_accel * dt (m/s^2, s)."""
+    dv = np.asarray(v, float) - v_prev
+    n = float(np.linalg.norm(dv))
+    step = max_accel * max(dt, 0.0)
+    return v_prev + dv * (step / n) if n > step else np.asarray(v, float)
+
+
+def clamp_geofence(
+    v: np.ndarray, position: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_accel: float
+) -> np.ndarray:
+    """Per axis, limit the speed towards a wall at distance d to sqrt(2 a d) (stops inside).
+
+    Outside the box the speed outwards is zero (only moving back in is allowed).
+    """
+    a = max(max_accel, 1e-3)
+    room_hi = np.maximum(np.asarray(upper, float) - position, 0.0)
+    room_lo = np.maximum(position - np.asarray(lower, float), 0.0)
+    return np.clip(v, -np.sqrt(2.0 * a * room_lo), np.sqrt(2.0 * a * room_hi))
+
+
+def outside_by(position: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """How far (m) the position lies outside the box; 0 inside."""
+    over = np.maximum(np.maximum(lower - position, position - upper), 0.0)
+    return float(np.linalg.norm(over))
+
+
+def yaw_from_heading(heading_enu_deg: float) -> float:
+    """PX4 yaw (deg, 0 = north, clockwise) from an ENU heading (deg, 0 = east, counter-clockwise)."""
+    return math.remainder(90.0 - heading_enu_deg, 360.0)

@@ -1,0 +1,125 @@
+"""The vehicle link contract: what the fly-mission service needs from an autopilot.
+
+Frames: the link speaks PX4's local NED (north, east, down; m, m/s) and absolute yaw in
+degrees (0 = north, 90 = east). ENU <-> NED conversion happens in core/frames.py, called
+by the service, never here. Times are time.monotonic() seconds.
+
+Every command coroutine raises LinkCommandError (or a subclass) when the vehicle refuses
+or does not answer; `emergency_*` methods are synchronous and thread-safe so that a
+watchdog thread can stop the vehicle while the event loop is stuck.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+class LinkError(RuntimeError):
+    """Base class of link failures; str() is one line for the operator."""
+
+
+class ConnectTimeout(LinkError):
+    """No autopilot heard within the connect timeout."""
+
+
+class NoPosition(LinkError):
+    """The vehicle did not report a usable local position (or armable) in time."""
+
+
+class LinkCommandError(LinkError):
+    """A command was refused or not acknowledged. `.result` is the autopilot's answer."""
+
+    def __init__(self, command: str, result: str) -> None:
+        super().__init__(f"{command} failed: {result}")
+        self.command = command
+        self.result = result
+
+
+class ArmDenied(LinkCommandError):
+    """Arming refused."""
+
+
+class TakeoffFailed(LinkCommandError):
+    """Takeoff refused or the climb did not complete."""
+
+
+class OffboardDenied(LinkCommandError):
+    """Offboard start refused."""
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The latest telemetry snapshot. NaN where nothing has been received yet."""
+
+    position_ned: np.ndarray  # (3,) m, local NED
+    velocity_ned: np.ndarray  # (3,) m/s
+    position_time: float  # monotonic s when the position arrived (-inf = never)
+    armed: bool
+    in_air: bool
+    flight_mode: str  # e.g. "OFFBOARD", "HOLD", "LAND", "TAKEOFF", "UNKNOWN"
+    connected: bool
+    local_position_ok: bool
+    armable: bool
+
+    def position_age(self, now: float) -> float:
+        """Seconds since the last position update (inf when never)."""
+        return now - self.position_time
+
+
+class VehicleLink(Protocol):
+    """An autopilot reachable through some transport (MAVSDK for PX4, or a fake in tests)."""
+
+    async def connect(self, url: str, timeout_s: float) -> None:
+        """Open `url` and wait for an autopilot. Raises ConnectTimeout, LinkError (bad URL)."""
+        ...
+
+    async def wait_ready(self, timeout_s: float) -> VehicleState:
+        """Wait until a local position arrives and the vehicle is armable. Raises NoPosition."""
+        ...
+
+    def state(self) -> VehicleState:
+        """The latest telemetry, without waiting."""
+        ...
+
+    def set_state_listener(self, callback) -> None:
+        """Call `callback()` (on the event loop) whenever a new position arrives; None clears."""
+        ...
+
+    async def arm(self) -> None: ...
+
+    async def disarm(self) -> None: ...
+
+    async def takeoff(self, altitude_m: float) -> None:
+        """Command a takeoff to `altitude_m` above home (does not wait for the climb)."""
+        ...
+
+    async def land(self) -> None: ...
+
+    async def hold(self) -> None: ...
+
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        """Send one velocity setpoint now (non-blocking, safe on the event loop)."""
+        ...
+
+    async def start_offboard(self) -> None:
+        """Switch to offboard; a setpoint must have been sent first. Raises OffboardDenied."""
+        ...
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard (PX4 goes to Hold)."""
+        ...
+
+    def emergency_brake(self) -> None:
+        """Thread-safe: send a zero-velocity setpoint from any thread."""
+        ...
+
+    def emergency_hold(self) -> None:
+        """Thread-safe, blocking (up to the command timeout): switch the vehicle to Hold."""
+        ...
+
+    async def close(self) -> None:
+        """Release the transport; subscriptions end. Never commands the vehicle."""
+        ...

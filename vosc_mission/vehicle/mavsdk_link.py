@@ -1,0 +1,293 @@
+"""VehicleLink over MAVSDK 4.x (the native binding): the service's only MAVSDK user.
+
+Telemetry comes from mavsdk.asyncio's TelemetryAsync subscriptions (async generators
+closed on exit). Offboard and Action use the synchronous plugins of the same system:
+`set_velocity_ned` only queues one MAVLink message in the C++ core, so it is called
+directly on the event loop (no thread hop on the hot path), and the watchdog thread can
+brake or switch to Hold while the event loop is stuck. One Offboard instance only: each
+instance re-sends its own last setpoint every 50 ms, so a second one would fight the first.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+import numpy as np
+from mavsdk import Configuration as SyncConfiguration
+from mavsdk import Mavsdk as SyncMavsdk
+from mavsdk.asyncio import ComponentType, System
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.exceptions import MavsdkError
+from mavsdk.logging import LogLevel, log_subscribe
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.offboard import Offboard, OffboardError, VelocityNedYaw
+
+from vosc_mission.vehicle.link import (
+    ArmDenied,
+    ConnectTimeout,
+    LinkCommandError,
+    LinkError,
+    NoPosition,
+    OffboardDenied,
+    TakeoffFailed,
+    VehicleState,
+)
+
+log = logging.getLogger(__name__)
+
+URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
+
+
+def check_url(url: str) -> str:
+    """`url` if MAVSDK can open that kind of connection, else LinkError (one line)."""
+    if not url.startswith(URL_SCHEMES) or len(url) <= url.index("://") + 3:
+        raise LinkError(
+            f"--connect: unsupported connection URL {url!r}; use udpin://0.0.0.0:14540, "
+            "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyAMA0:921600"
+        )
+    if url.startswith("serial://") and not url.rsplit(":", 1)[-1].isdigit():
+        raise LinkError(f"--connect: a serial URL needs a baud rate ({url!r})")
+    return url
+
+
+_MAVSDK_LOG = logging.getLogger("mavsdk")
+_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
+           LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+_log_routed = False
+
+
+def route_mavsdk_log() -> None:
+    """Send the C++ core's console messages to the Python logger "mavsdk" instead of stdout."""
+    global _log_routed
+    if _log_routed:
+        return
+    _log_routed = True
+
+    def forward(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        _MAVSDK_LOG.log(_LEVELS.get(level, logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(forward)
+
+
+def _result_name(exc: BaseException) -> str:
+    result = getattr(exc, "result", None)
+    return getattr(result, "name", None) or str(exc) or exc.__class__.__name__
+
+
+class MavsdkLink:
+    """A PX4 vehicle through MAVSDK. Implements vosc_mission.vehicle.link.VehicleLink."""
+
+    def __init__(self, component: str = "companion") -> None:
+        kind = ComponentType.COMPANION_COMPUTER if component == "companion" else ComponentType.GROUND_STATION
+        self._sdk = SyncMavsdk(SyncConfiguration.create_with_component_type(kind))
+        self._raw: Any = None
+        self._telemetry: TelemetryAsync | None = None
+        self._action: Action | None = None
+        self._offboard: Offboard | None = None
+        self._tasks: set[asyncio.Task] = set()
+        self._lock = threading.Lock()
+        self._last_yaw_deg = 0.0
+        self._pos = np.full(3, np.nan)
+        self._vel = np.full(3, np.nan)
+        self._pos_time = -math.inf
+        self._armed = False
+        self._in_air = False
+        self._mode = "UNKNOWN"
+        self._connected = False
+        self._local_ok = False
+        self._armable = False
+        self._mode_listener: Callable[[str], None] | None = None
+        self._closed = False
+
+    # ---- connection -------------------------------------------------------------
+    async def connect(self, url: str, timeout_s: float) -> None:
+        check_url(url)
+        route_mavsdk_log()
+        loop = asyncio.get_running_loop()
+        try:
+            await loop.run_in_executor(None, self._sdk.add_any_connection_with_handle, url)
+        except MavsdkError as exc:
+            raise LinkError(f"--connect {url}: cannot open ({exc})") from None
+        fut: asyncio.Future = loop.create_future()
+
+        def on_result(system: Any) -> None:  # MAVSDK's callback thread
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
+
+        handle = self._sdk.first_autopilot_async(timeout_s, on_result)
+        try:
+            raw = await asyncio.wait_for(fut, timeout_s + 1.0)
+        except asyncio.TimeoutError:
+            raw = None
+        finally:
+            self._sdk.cancel_first_autopilot(handle)
+        if raw is None:
+            raise ConnectTimeout(f"no autopilot heard on {url} within {timeout_s:g} s")
+        self._raw = raw
+        self._connected = True
+        system = System(raw)
+        self._telemetry = TelemetryAsync(system)
+        self._action = Action(raw)
+        self._offboard = Offboard(raw)
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_position_velocity_ned(TELEMETRY_RATE_HZ)
+        self._spawn(self._follow(self._telemetry.subscribe_position_velocity_ned(), self._on_pv))
+        self._spawn(self._follow(self._telemetry.subscribe_armed(), self._on_armed))
+        self._spawn(self._follow(self._telemetry.subscribe_in_air(), self._on_in_air))
+        self._spawn(self._follow(self._telemetry.subscribe_flight_mode(), self._on_mode))
+        self._spawn(self._follow(self._telemetry.subscribe_health(), self._on_health))
+        self._spawn(self._follow(system.is_connected_state(), self._on_connected))
+
+    def _spawn(self, coro) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    @staticmethod
+    async def _follow(gen: AsyncIterator, handler: Callable[[Any], None]) -> None:
+        """Feed every item of a MAVSDK subscription to `handler`; always unsubscribe."""
+        try:
+            async for item in gen:
+                handler(item)
+        finally:
+            await gen.aclose()  # type: ignore[attr-defined]
+
+    def _on_pv(self, pv: Any) -> None:
+        p, v = pv.position, pv.velocity
+        self._pos = np.array([p.north_m, p.east_m, p.down_m], dtype=float)
+        self._vel = np.array([v.north_m_s, v.east_m_s, v.down_m_s], dtype=float)
+        if np.all(np.isfinite(self._pos)) and np.all(np.isfinite(self._vel)):
+            self._pos_time = time.monotonic()
+
+    def _on_armed(self, armed: bool) -> None:
+        self._armed = bool(armed)
+
+    def _on_in_air(self, in_air: bool) -> None:
+        self._in_air = bool(in_air)
+
+    def _on_mode(self, mode: Any) -> None:
+        name = getattr(mode, "name", str(mode))
+        if name != self._mode:
+            self._mode = name
+            if self._mode_listener is not None:
+                self._mode_listener(name)
+
+    def _on_health(self, health: Any) -> None:
+        self._local_ok = bool(health.is_local_position_ok)
+        self._armable = bool(health.is_armable)
+
+    def _on_connected(self, connected: bool) -> None:
+        self._connected = bool(connected)
+
+    def set_mode_listener(self, callback: Callable[[str], None] | None) -> None:
+        """Call callback(mode_name) on the event loop whenever the flight mode changes."""
+        self._mode_listener = callback
+
+    def state(self) -> VehicleState:
+        return VehicleState(
+            position_ned=self._pos.copy(),
+            velocity_ned=self._vel.copy(),
+            position_time=self._pos_time,
+            armed=self._armed,
+            in_air=self._in_air,
+            flight_mode=self._mode,
+            connected=self._connected,
+            local_position_ok=self._local_ok,
+            armable=self._armable,
+        )
+
+    async def wait_ready(self, timeout_s: float) -> VehicleState:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.state()
+            if st.local_position_ok and st.armable and math.isfinite(st.position_time):
+                return st
+            if time.monotonic() >= deadline:
+                missing = []
+                if not math.isfinite(st.position_time):
+                    missing.append("no local position received")
+                elif not st.local_position_ok:
+                    missing.append("local position not ok")
+                if not st.armable:
+                    missing.append("not armable")
+                raise NoPosition(f"vehicle not ready within {timeout_s:g} s: {', '.join(missing)}")
+            await asyncio.sleep(0.05)
+
+    # ---- commands ---------------------------------------------------------------
+    def _need(self, plugin: Any) -> Any:
+        if plugin is None:
+            raise LinkError("not connected")
+        return plugin
+
+    async def _call(self, fn: Callable[[], Any], name: str, error: type[LinkCommandError]) -> None:
+        try:
+            await asyncio.get_running_loop().run_in_executor(None, fn)
+        except (ActionError, OffboardError) as exc:
+            raise error(name, _result_name(exc)) from None
+
+    async def arm(self) -> None:
+        await self._call(self._need(self._action).arm, "arm", ArmDenied)
+
+    async def disarm(self) -> None:
+        await self._call(self._need(self._action).disarm, "disarm", LinkCommandError)
+
+    async def takeoff(self, altitude_m: float) -> None:
+        action = self._need(self._action)
+        await self._call(lambda: action.set_takeoff_altitude(float(altitude_m)),
+                         "set takeoff altitude", TakeoffFailed)
+        await self._call(action.takeoff, "takeoff", TakeoffFailed)
+
+    async def land(self) -> None:
+        await self._call(self._need(self._action).land, "land", LinkCommandError)
+
+    async def hold(self) -> None:
+        await self._call(self._need(self._action).hold, "hold", LinkCommandError)
+
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        offboard = self._need(self._offboard)
+        self._last_yaw_deg = float(yaw_deg)
+        try:
+            offboard.set_velocity_ned(VelocityNedYaw(float(north), float(east), float(down), float(yaw_deg)))
+        except OffboardError as exc:
+            raise LinkCommandError("set_velocity_ned", _result_name(exc)) from None
+
+    async def start_offboard(self) -> None:
+        await self._call(self._need(self._offboard).start, "offboard start", OffboardDenied)
+
+    async def stop_offboard(self) -> None:
+        await self._call(self._need(self._offboard).stop, "offboard stop", LinkCommandError)
+
+    def emergency_brake(self) -> None:
+        if self._offboard is None:
+            return
+        with self._lock, contextlib.suppress(MavsdkError):
+            self._offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, self._last_yaw_deg))
+
+    def emergency_hold(self) -> None:
+        if self._action is None:
+            return
+        with self._lock:
+            self._action.hold()
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        for plugin in (self._offboard, self._action):
+            if plugin is not None:
+                with contextlib.suppress(Exception):
+                    plugin.destroy()
+        self._offboard = self._action = None
+        await asyncio.get_running_loop().run_in_executor(None, self._sdk.destroy)
