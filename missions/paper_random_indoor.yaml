@@ -35,7 +35,6 @@ random_obstacles:
   speed: [0.2, 1.0]   # m/s, our choice (not in the paper)
 planner:
   spacing: 1.0        # m: control points every metre in a 10 m room (default 5 m is too coarse)
-  goal_tolerance: 0.2 # m
 geofence: {min: [0, 0, 0], max: [10, 10, 3]}
 perception:
   position_noise: 0.0 # m
