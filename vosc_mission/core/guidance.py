@@ -44,8 +44,10 @@ def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: fl
 class Tracker:
     """Progress-based tracking of one trajectory (global or local).
 
-    traj: anything with .duration (s), .position(t) and .velocity(t) accepting arrays; if
-    it has .nearest_time(point, t_lo, t_hi) that is used, else a sampled polyline.
+    traj: anything with .duration (s) and array-valued .position(t), .velocity(t). The
+    trajectory is sampled once every `sample_dt` s (at most MAX_SAMPLES points); per step
+    the nearest point is searched on that polyline and the state interpolated linearly
+    (sub-millimetre error at 20 ms, and ~20 us instead of several spline evaluations).
     gain: position correction (1/s); lead (s): feed-forward read this far ahead of the
     nearest point (also starts the vehicle from rest); window (s): how far ahead the
     nearest point is searched per call; max_correction (m/s): cap on the correction;
@@ -53,51 +55,60 @@ class Tracker:
     trajectory's own timing (used for local replanning splines).
     """
 
+    MAX_SAMPLES = 200_000
+
     def __init__(self, traj, cruise: float, max_accel: float, gain: float = 1.2,
                  lead: float = 0.3, window: float = 2.0, max_correction: float | None = None,
-                 progress: float = 0.0, constant_speed: bool = False) -> None:
+                 progress: float = 0.0, constant_speed: bool = False,
+                 sample_dt: float = 0.02) -> None:
         self.traj = traj
+        self.duration = float(traj.duration)
         self.cruise = float(cruise)
         self.max_accel = float(max_accel)
         self.gain = gain
         self.lead = lead
         self.window = window
         self.max_correction = max(1.0, 0.6 * cruise) if max_correction is None else max_correction
-        self.progress = float(min(max(progress, 0.0), traj.duration))
+        self.progress = float(min(max(progress, 0.0), self.duration))
         self.constant_speed = constant_speed
-        self.end = np.asarray(traj.position(traj.duration), float).reshape(3)
-        if hasattr(traj, "nearest_time"):
-            self._samples = None
-        else:
-            n = max(16, int(math.ceil(traj.duration / 0.05)))
-            ts = np.linspace(0.0, traj.duration, min(n, 400) + 1)
-            self._samples = (ts, np.asarray(traj.position(ts), float))
+        n = int(min(max(math.ceil(self.duration / sample_dt), 1), self.MAX_SAMPLES))
+        self.times = np.linspace(0.0, self.duration, n + 1)
+        self.pos = np.asarray(traj.position(self.times), float).reshape(-1, 3)
+        self.vel = np.asarray(traj.velocity(self.times), float).reshape(-1, 3)
+        self.end = self.pos[-1].copy()
+        self._dt = self.duration / n if n else 1.0
 
     @property
     def finished(self) -> bool:
         """Progress reached the end of the trajectory."""
-        return self.progress >= self.traj.duration - 1e-9
+        return self.progress >= self.duration - 1e-9
 
     def nearest(self, position: np.ndarray) -> float:
-        lo, hi = self.progress, min(self.progress + self.window, self.traj.duration)
-        if self._samples is None:
-            t = float(self.traj.nearest_time(position, lo, hi))
-        else:
-            t = nearest_on_samples(self._samples[0], self._samples[1], position, lo, hi)
-        return t
+        """Time (s) of the sampled point nearest to `position`, within the search window."""
+        lo, hi = self.progress, min(self.progress + self.window, self.duration)
+        return nearest_on_samples(self.times, self.pos, position, lo, hi)
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) at time t (s), linear between samples."""
+        if self.duration <= 0.0:
+            return self.pos[0], self.vel[0]
+        x = min(max(t, 0.0), self.duration) / self._dt
+        i = min(int(x), len(self.times) - 2)
+        f = x - i
+        return (self.pos[i] + f * (self.pos[i + 1] - self.pos[i]),
+                self.vel[i] + f * (self.vel[i + 1] - self.vel[i]))
 
     def reference(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress."""
-        self.progress = max(self.progress, self.nearest(position))
-        tt = np.array([self.progress, min(self.progress + self.lead, self.traj.duration)])
-        pos = np.asarray(self.traj.position(tt), float)
-        vel = np.asarray(self.traj.velocity(tt), float)
-        corr = clip_norm(self.gain * (pos[0] - position), self.max_correction)
-        ff = vel[1]
+        if self.duration > 0.0:
+            self.progress = max(self.progress, self.nearest(position))
+        near, _ = self.state(self.progress)
+        _, ff = self.state(self.progress + self.lead)
+        corr = clip_norm(self.gain * (near - position), self.max_correction)
         if self.constant_speed:
-            n = float(np.linalg.norm(vel[1]))
-            ff = vel[1] * (self.cruise / n) if n > 1e-6 else ff
-        return clip_norm(ff + corr, self.cruise), pos[0]
+            n = float(np.linalg.norm(ff))
+            ff = ff * (self.cruise / n) if n > 1e-6 else ff
+        return clip_norm(ff + corr, self.cruise), near
 
     def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:
         """Cap |v| so that half of max_accel stops the vehicle at `goal` (m)."""

@@ -12,14 +12,15 @@ import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, relative_cones, risk_quantile
-from vosc_mission.core.guidance import RateLimiter, Tracker, clip_norm
+from vosc_mission.core.guidance import RateLimiter, Tracker, clip_norm, nearest_on_samples
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
 from vosc_mission.core.vosc import Avoidance, avoid, tangent_basis
 
-REPLAN_PERIOD = 0.25  # s, Algorithm 1 loops at most this often while threats remain
+REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats remain
 MIN_INSERTION_TIME = 0.3  # s, closer insertion points are left to the velocity filter
 LATENCY = 0.1  # s, assumed delay before a new velocity command takes effect
 BUFFER = 0.3  # m, kept between the vehicle and every inflated radius R~
+VIA_ANGLE = 50.0  # deg, flanking insertion points on the k R~ circle
 DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
 
 
@@ -116,97 +117,146 @@ class VoscPlanner(_Base):
 
     # -- reference ------------------------------------------------------------------------
 
-    def _reference(self, p: np.ndarray) -> tuple[np.ndarray, bool]:
-        """(desired velocity, local trajectory active). Global progress always advances."""
+    def _reference(self, p: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
+        """(desired velocity, local trajectory active, skipped a blocked stretch).
+
+        Global progress always advances. When the global trajectory near the vehicle runs
+        through a sensed obstacle (R~ + BUFFER), the reference is the first trajectory
+        point past the blocked stretch, flown at cruise speed: the VOSC filter then goes
+        around the obstacle instead of stalling in front of it (reactive local minimum).
+        """
+        g = self._global
         if self._local is not None:
-            g = self._global
             g.progress = max(g.progress, g.nearest(p))
             v_ref, near = self._local.reference(p)
             drift = float(np.linalg.norm(near - p))
             if (not self._local.finished and drift <= DRIFT_LIMIT
                     and g.progress < self._rejoin_t):
-                return self._global.stop_cap(v_ref, self.goal, p), True
+                return g.stop_cap(v_ref, self.goal, p), True, False
             self._local = None
-        return self._track(p), False
+        v_ref, _ = g.reference(p)
+        target = self._past_blockage(obstacles)
+        if target is not None:
+            d = target - p
+            n = float(np.linalg.norm(d))
+            if n > 1e-6:
+                return g.stop_cap(d * (self.cruise / n), self.goal, p), False, True
+        return g.stop_cap(v_ref, self.goal, p), False, False
+
+    def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
+        """First global-trajectory point past a blocked stretch starting near the progress."""
+        if len(obstacles) == 0:
+            return None
+        g = self._global
+        horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
+        step = max(1, int(round(0.2 / g._dt)))
+        i0 = int(g.progress / g._dt) if g.duration > 0 else 0
+        idx = np.arange(i0, min(i0 + int(horizon / g._dt) + 1, len(g.pos)), step)
+        if len(idx) < 2:
+            return None
+        pts = g.pos[idx]
+        r = obstacles.radius + self.limits.body_radius + self.params.margin + BUFFER
+        diff = pts[:, None, :] - obstacles.position[None]
+        blocked = (np.einsum("kni,kni->kn", diff, diff) < (r * r)[None]).any(axis=1)
+        lead = min(len(idx) - 1, max(1, int(round(self._global.lead / (step * g._dt)))))
+        if not blocked[: lead + 1].any():
+            return None
+        first = int(np.argmax(blocked))
+        clear = np.flatnonzero(~blocked[first:])
+        if len(clear) == 0:
+            return pts[-1]
+        return pts[first + int(clear[0])]
 
     # -- Algorithm 1 ----------------------------------------------------------------------
 
     def _replan(self, p: np.ndarray, v: np.ndarray, cones: Cones, av: Avoidance,
                 detail: dict[str, float]) -> bool:
+        """Algorithm 1, one round: a local B-spline around the most urgent threat.
+
+        Guidance time T = smallest time to collision (Eq. 30); the obstacle is predicted at
+        the closest approach under the VOSC velocity v* (Eq. 28); the insertion point lies
+        at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the side
+        opposite the obstacle's motion when that is within 60 deg of it, as the paper
+        puts it), flanked by two more points on the same circle (+-VIA_ANGLE along the
+        passing direction) so the cubic cannot cut the corner. The spline runs from the
+        current state through them to the first global-trajectory point past the obstacle
+        that is clear of every sensed obstacle; it is kept only if its samples stay
+        R~ + BUFFER away from every obstacle predicted at constant velocity.
+        """
         thr = np.flatnonzero(cones.threat)
         v_star = av.velocity
         if len(thr) == 0 or float(np.linalg.norm(v_star)) < 0.2:
             return False
         i = int(thr[np.argmin(cones.ttc[thr])])
-        t_guid = float(cones.ttc[i])
-        detail["t_guidance"] = t_guid
+        detail["t_guidance"] = float(cones.ttc[i])
         detail["t_change"] = float(np.linalg.norm(v_star - v)) / self.limits.max_accel
-        # Closest approach under the new velocity (relative motion, obstacle i).
-        d = cones.d[i]
-        vr = v_star - cones.v_obs[i]
+        d, vo, radius = cones.d[i], cones.v_obs[i], float(cones.radius[i])
+        vr = v_star - vo
         vv = float(vr @ vr)
         if vv < 1e-12:
             return False
-        t_ca = max(float(d @ vr) / vv, 0.0)
+        t_ca = max(float(d @ vr) / vv, 0.0)  # closest approach under v*, s
         if t_ca < MIN_INSERTION_TIME:
             return False
         rel = vr * t_ca - d  # vehicle relative to the obstacle centre at t_ca
         n_rel = float(np.linalg.norm(rel))
         if n_rel < 1e-6:
-            rel = tangent_basis(cones.u[i : i + 1], vr[None])[0][0]
-            n_rel = 1.0
+            rel, n_rel = tangent_basis(cones.u[i : i + 1], vr[None])[0][0], 1.0
         side = rel / n_rel
-        vo = cones.v_obs[i]
         so = float(np.linalg.norm(vo))
         if so > 0.1 and float(-vo @ side) / so >= 0.5:
-            side = -vo / so  # paper: opposite the obstacle's motion (when on the VOSC side)
-        centre = p + d + vo * t_ca  # Eq. 28, predicted obstacle centre
-        q = centre + self.params.expansion * cones.radius[i] * side  # Eq. 29
-        # Rejoin the global trajectory past the obstacle, at the first point (0.5 s grid)
-        # clear of every sensed obstacle by k R~ (obstacles moved at constant velocity).
-        g = self.trajectory
-        s0 = self._global.progress
+            side = -vo / so
+        along = vr - (vr @ side) * side
+        along = along / max(float(np.linalg.norm(along)), 1e-9)
         k = self.params.expansion
-        t_c = float(g.nearest_time(centre, s0, g.duration))
-        t_q = float(g.nearest_time(q, s0, g.duration))
-        if t_q <= s0 + 1e-3 and t_c <= s0 + 1e-3:
+        ang = np.radians(np.array([-VIA_ANGLE, 0.0, VIA_ANGLE]))
+        dt_via = k * radius * np.sin(ang) / math.sqrt(vv)  # s, when each via is abreast
+        t_via = np.maximum(t_ca + dt_via, 0.0)
+        centres = (p + d)[None] + vo[None] * t_via[:, None]  # Eq. 28
+        vias = centres + k * radius * (np.cos(ang)[:, None] * side + np.sin(ang)[:, None]
+                                       * along)  # Eq. 29 (middle row)
+        q = vias[1]
+        g, gt = self.trajectory, self._global
+        s0 = gt.progress
+        t_c = nearest_on_samples(gt.times, gt.pos, centres[1], s0, g.duration)
+        t_q = nearest_on_samples(gt.times, gt.pos, vias[2], s0, g.duration)
+        if max(t_c, t_q) <= s0 + 1e-3:
             return False  # nothing ahead to go around: leave it to the velocity filter
-        spare = k * cones.radius[i] / max(self.cruise, 1e-3)
-        ts = np.minimum(max(t_c, t_q) + spare + 0.5 * np.arange(24), g.duration)
-        pts = np.asarray(g.position(ts), float).reshape(-1, 3)
-        ahead = (ts - s0)[:, None, None]
-        obs_at = (p + cones.d)[None] + cones.v_obs[None] * ahead  # (K, N, 3)
-        gap = np.linalg.norm(pts[:, None, :] - obs_at, axis=2) - k * cones.radius[None]
-        clear = np.flatnonzero((gap > 0.0).all(axis=1)) if gap.size else np.arange(len(ts))
-        t_join = float(ts[clear[0]] if len(clear) else ts[-1])
-        # The insertion point itself must be clear of the other obstacles.
-        if len(cones) > 1:
-            gq = np.linalg.norm(q - (p + cones.d + cones.v_obs * t_ca), axis=1) - cones.radius
-            if (np.delete(gq, i) <= 0.0).any():
-                return False
-        p_j = np.asarray(g.position(t_join), float)
-        v_j = np.asarray(g.velocity(t_join), float)
+        obs_now = p + cones.d
+        # Rejoin: the first global point (0.1 s grid) past the obstacle that is clear of all
+        # sensed obstacles by k R~ and about as far from the last via as the legs between
+        # vias are long (the local spline is uniform in time: even legs, even speed).
+        leg = float(np.mean(np.linalg.norm(np.diff(np.vstack([p[None], vias]), axis=0),
+                                           axis=1)))
+        t0 = max(t_c, t_q)
+        ts = np.minimum(t0 + 0.1 * np.arange(1, 301), g.duration)
+        pts = gt.pos[np.minimum(np.rint(ts / gt._dt).astype(int), len(gt.pos) - 1)]
+        ahead = (t_ca + ts - t0)[:, None, None]
+        gap = (np.linalg.norm(pts[:, None, :] - (obs_now[None] + cones.v_obs[None] * ahead),
+                              axis=2) - k * cones.radius[None])
+        far = np.linalg.norm(pts - vias[-1], axis=1) >= leg
+        ok = np.flatnonzero((gap > 0.0).all(axis=1) & far)
+        t_join = float(ts[ok[0]] if len(ok) else ts[-1])
+        p_j, v_j = gt.state(t_join)
         try:
-            lt = local_bspline(p, clip_norm(v, self.limits.max_speed), q, p_j, v_j,
+            lt = local_bspline(p, clip_norm(v_star, self.limits.max_speed), vias, p_j, v_j,
                                self.cruise, self.limits.max_accel)
         except ValueError:
             return False
-        # Algorithm 1 keeps a local trajectory only if it clears every sensed obstacle
-        # (constant-velocity prediction, R~ + buffer) along its own timing.
-        ts = np.linspace(0.0, lt.duration, 33)
+        ts = np.linspace(0.0, lt.duration, 41)
         path = np.asarray(lt.position(ts), float)
-        obs_at = (p + cones.d)[None] + cones.v_obs[None] * ts[:, None, None]
+        obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
         gap = np.linalg.norm(path[:, None, :] - obs_at, axis=2) - cones.radius[None] - BUFFER
-        detail["local_min_gap"] = float(gap.min()) if gap.size else 0.0
-        if gap.size and gap.min() < 0.0:
-            return False
-        self._local = Tracker(lt, max(self.cruise, float(np.linalg.norm(v_star))),
-                              self.limits.max_accel, constant_speed=True)
-        self._rejoin_t = t_join
-        self.replans += 1
+        detail["local_min_gap"] = float(gap.min())
         detail.update({"insertion_x": float(q[0]), "insertion_y": float(q[1]),
                        "insertion_z": float(q[2]), "t_insertion": t_ca, "t_rejoin": t_join,
                        "local_duration": float(lt.duration)})
+        if gap.min() < 0.0:
+            return False
+        self._local = Tracker(lt, max(self.cruise, float(np.linalg.norm(v_star))),
+                              self.limits.max_accel)
+        self._rejoin_t = t_join
+        self.replans += 1
         return True
 
     def plan(self, t: float, position: np.ndarray, velocity: np.ndarray,
@@ -214,7 +264,7 @@ class VoscPlanner(_Base):
         p, v, early = self._pre(t, position, velocity)
         if early is not None:
             return early
-        v_ref, local = self._reference(p)
+        v_ref, local, skipped = self._reference(p, obstacles)
         lim, prm = self.limits, self.params
         cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
                                lim.sensing_range, prm.horizon)
@@ -223,6 +273,7 @@ class VoscPlanner(_Base):
         detail: dict[str, float] = {
             "progress": self._global.progress,
             "local": float(local),
+            "skip": float(skipped),
             "deflection_deg": math.degrees(av.deflection),
             "candidates": float(av.candidates),
             "obstacles": float(len(obstacles)),
@@ -230,10 +281,9 @@ class VoscPlanner(_Base):
         if math.isfinite(av.min_ttc):
             detail["min_ttc"] = av.min_ttc
         replanned = False
-        if av.mode != "free" and av.mode != "escape" and t - self._last_replan >= REPLAN_PERIOD:
+        if av.mode in ("avoid", "speed", "brake") and t - self._last_replan >= REPLAN_PERIOD:
+            self._last_replan = t  # attempts are throttled too (local_bspline costs ms)
             replanned = self._replan(p, v, cones, av, detail)
-            if replanned:
-                self._last_replan = t
         cmd = self._limit(t, av.velocity, v)
         mode = {"free": "track", "speed": "avoid"}.get(av.mode, av.mode)
         return PlanDecision(cmd, mode=mode, threats=av.threats, replanned=replanned,

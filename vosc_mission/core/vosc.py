@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vosc_mission.core.cones import TINY, Cones
+from vosc_mission.core.cones import TINY, Cones, time_to_collision
 
 _UP = np.array([0.0, 0.0, 1.0])
 _EAST = np.array([1.0, 0.0, 0.0])
@@ -42,7 +42,7 @@ def tangent_basis(u: np.ndarray, v_rel: np.ndarray) -> tuple[np.ndarray, np.ndar
     degenerate = n_cross <= 1e-9 * np.maximum(speed, TINY) + TINY
     w1 = np.where(degenerate[:, None], fallback, cross)
     w1 = w1 / np.maximum(_norm(w1), TINY)[:, None]
-    return w1, np.cross(u, w1)
+    return w1, _cross(u, w1)
 
 
 def speed_roots(v_obs: np.ndarray, e: np.ndarray, speed) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +151,7 @@ def cap_intersections(
     ok &= h2 >= 0.0
     h = np.sqrt(np.where(ok, h2, 0.0))
     base = c1[:, None] * m1 + c2[:, None] * m2
-    n = np.cross(m1, m2)
+    n = _cross(m1, m2)
     k = np.stack([base + h[:, None] * n, base - h[:, None] * n], axis=1)
     return speed * k, ok
 
@@ -182,121 +182,123 @@ class _ConeSet:
 
     With `v_now` (3,) m/s the test also follows the velocity change: the vehicle keeps
     v_now for `latency` s, then ramps to the candidate v at max_accel (tau = |v - v_now| /
-    a_max); the ramp is checked through its two control-polygon legs and the straight
-    flight after it through the exact ray/sphere test (horizon counted from now).
+    a_max). The ramp's control polygon is v_now for k = latency + tau/2, then v; its second
+    leg and the straight flight after it are one ray, so a candidate is checked by (1) the
+    exact cone from the current position (the paper's condition), (2) the ray of v_now
+    over its first k s and (3) the exact ray/sphere test of v from the point reached
+    after k s (horizon counted from now).
     """
 
     def __init__(self, cones: Cones, pad: float, horizon: float,
                  v_now: np.ndarray | None = None, max_accel: float = np.inf,
                  latency: float = 0.0):
         self.d = cones.d
+        self.dT = np.ascontiguousarray(cones.d.T)
         self.v_obs = cones.v_obs
+        self.oT = np.ascontiguousarray(cones.v_obs.T)
         self.u = cones.u
         self.dd = cones.dist * cones.dist
         self.r2 = cones.radius * cones.radius
         self.c = self.dd - self.r2
+        self.tol_dd = _INSIDE_TOL * self.dd
         self.ob_d = np.einsum("ij,ij->i", cones.v_obs, cones.d)
         self.ob_ob = np.einsum("ij,ij->i", cones.v_obs, cones.v_obs)
         self.alpha_pad = np.minimum(cones.alpha + pad, 0.5 * np.pi - 1e-9)
+        self.pad = self.alpha_pad - cones.alpha
         self.horizon = horizon
         self.ttc = cones.ttc
+        self.v_des = np.zeros(3)  # set by avoid: orients the generatrix angle phi
         self.ramp = v_now is not None and np.isfinite(max_accel) and max_accel > 0
         if self.ramp:
             self.v_now = np.asarray(v_now, float).reshape(3)
             self.max_accel = float(max_accel)
             self.latency = float(latency)
             self.w = self.v_now - cones.v_obs  # (T, 3) relative velocity before the change
+            self.wT = np.ascontiguousarray(self.w.T)
             self.dw = np.einsum("ij,ij->i", cones.d, self.w)
             self.ww = np.einsum("ij,ij->i", self.w, self.w)
             self.ob_w = np.einsum("ij,ij->i", cones.v_obs, self.w)
+            self.ttc_w = time_to_collision(cones.d, self.w, cones.radius)
 
     def __len__(self) -> int:
         return len(self.c)
 
     def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
-        vd = v @ self.d.T
-        vo = v @ self.v_obs.T
         vv = np.einsum("ij,ij->i", v, v)[:, None]
-        b = vd - self.ob_d
-        a = vv - 2.0 * vo + self.ob_ob
+        b = v @ self.dT - self.ob_d
+        a = vv - 2.0 * (v @ self.oT) + self.ob_ob
         disc = b * b - a * self.c
-        hit = (b > 0.0) & (disc > _INSIDE_TOL * a * self.dd) & (a > TINY * TINY)
-        ttc = np.where(hit, self.c / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)), 1.0),
-                       np.inf)
-        hit &= ttc <= self.horizon
+        den = b + np.sqrt(np.maximum(disc, 0.0))
+        hit = (b > 0.0) & (disc > self.tol_dd * a) & (self.c <= self.horizon * den)
+        ttc = np.where(hit, self.c / np.maximum(den, TINY), np.inf)
         if not self.ramp:
             return hit, ttc
-        tau = (_norm(v - self.v_now) / self.max_accel)[:, None]  # (C, 1) s
-        k = self.latency + 0.5 * tau  # leg A: d_A = w k
-        # leg A: from 0 to w k (relative frame, obstacle centre at d)
-        aa = k * k * self.ww
-        da = k * self.dw
-        f = np.clip(da / np.maximum(aa, TINY), 0.0, 1.0)
-        hit_a = self.dd - 2.0 * f * da + f * f * aa < self.r2
-        # leg B: from w k to w k + g, g = (v - v_obs) tau / 2
-        vw = v @ self.w.T - self.ob_w  # (v - v_obs) . w
-        dg = 0.5 * tau * b  # d . g
-        ag = k * 0.5 * tau * vw  # (w k) . g
-        gg = 0.25 * tau * tau * a
-        dag = dg - ag  # (d - w k) . g
-        dda = self.dd - 2.0 * da + aa  # |d - w k|^2
-        f = np.clip(dag / np.maximum(gg, TINY), 0.0, 1.0)
-        hit_b = dda - 2.0 * f * dag + f * f * gg < self.r2
-        # straight flight after the change: ray from w k + g with relative velocity v - v_obs
-        b_e = b - k * vw - 0.5 * tau * a  # (v - v_obs) . (d - w k - g)
-        c_e = dda - 2.0 * dag + gg - self.r2
+        dv = v - self.v_now
+        tau = (np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)[:, None]  # (C, 1) s
+        k = self.latency + 0.5 * tau
+        hit_a = self.ttc_w < k  # v_now's ray meets the sphere before the change is done
+        b_e = b - k * (v @ self.wT - self.ob_w)  # (v - v_obs) . (d - w k)
+        c_e = self.c - 2.0 * k * self.dw + (k * k) * self.ww  # |d - w k|^2 - R^2
         disc_e = b_e * b_e - a * c_e
-        hit_e = (b_e > 0.0) & (disc_e > _INSIDE_TOL * a * self.dd) & (a > TINY * TINY)
-        ttc_e = np.where(hit_e, np.maximum(c_e, 0.0)
-                         / np.where(hit_e, b_e + np.sqrt(np.maximum(disc_e, 0.0)), 1.0), np.inf)
-        t_lead = self.latency + tau
-        hit_e &= ttc_e + t_lead <= self.horizon
-        ttc_e = np.where(c_e <= 0.0, 0.0, ttc_e)
-        hit_e |= c_e <= 0.0
-        ramp_hit = hit_a | hit_b | hit_e
-        ttc = np.minimum(ttc, np.where(hit_a | hit_b, 0.5 * t_lead, ttc_e + t_lead))
-        return hit | ramp_hit, ttc
+        den_e = b_e + np.sqrt(np.maximum(disc_e, 0.0))
+        s_e = np.maximum(c_e, 0.0) / np.maximum(den_e, TINY)  # ray parameter (s) of contact
+        t_e = k + s_e + np.minimum(s_e, 0.5 * tau)  # leg B is flown at half speed
+        hit_e = ((b_e > 0.0) & (disc_e > self.tol_dd * a) & (t_e <= self.horizon)) | (c_e <= 0)
+        ramp = hit_a | hit_e
+        ttc = np.minimum(ttc, np.where(hit_a, self.ttc_w, np.where(hit_e, t_e, np.inf)))
+        return hit | ramp, ttc
 
-    def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed, w1, w2):
+    def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed):
         """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok.
 
-        phi is measured around the axis from w1 toward w2. With the velocity-change model
-        the cone is re-seen from where the vehicle will be once it flies the point (fixed
-        point, 3 rounds): the relative position shifts by the ramp displacement.
+        phi is measured around the axis from w1 toward w2 (tangent_basis for v_des, so
+        phi = 0 is the near generatrix of the plane of u and v_des - v_obs). With the velocity-change model
+        the cone is re-seen from the point reached after k = latency + tau/2 s at v_now
+        (fixed point, 3 rounds, the last with k overshot by 25 % + 20 ms because the
+        iteration converges from below), the start of the candidate's straight ray.
         """
-        d = self.d[idx]
-        r2 = self.r2[idx]
         vo = self.v_obs[idx]
-        a1, a2 = w1[idx], w2[idx]
+        a1, a2 = tangent_basis(self.u[idx], self.v_des - vo)
         cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
-        pad = self.alpha_pad[idx] - np.arcsin(np.sqrt(np.clip(r2 / np.maximum(
-            self.dd[idx], TINY), 0.0, 1.0)))
+        u, alpha = self.u[idx], self.alpha_pad[idx]
         ok = np.ones(len(idx), bool)
         v = vo
-        for it in range(3 if self.ramp else 1):
-            if it == 0:
-                u, b1, b2, alpha = self.u[idx], a1, a2, self.alpha_pad[idx]
-            else:
-                tau = (_norm(v - self.v_now) / self.max_accel)[:, None]
-                shift = self.w[idx] * (self.latency + 0.5 * tau) + (v - vo) * (0.5 * tau)
-                dp = d - shift
-                dist = _norm(dp)
-                ok &= dist * dist > r2
-                u = dp / np.maximum(dist, TINY)[:, None]
-                alpha = np.minimum(np.arcsin(np.sqrt(np.clip(r2 / np.maximum(dist * dist, TINY),
-                                                             0.0, 1.0))) + pad,
+        rounds = 4 if self.ramp else 1
+        for it in range(rounds):
+            if it:
+                dv = v - self.v_now
+                k = self.latency + 0.5 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel
+                if it == rounds - 1:  # the iteration converges from below: overshoot k
+                    k = 1.25 * k + 0.02
+                dp = self.d[idx] - self.w[idx] * k[:, None]
+                dist2 = np.einsum("ij,ij->i", dp, dp)
+                r2 = self.r2[idx]
+                ok &= dist2 > r2
+                dist = np.sqrt(np.maximum(dist2, TINY))
+                u = dp / dist[:, None]
+                alpha = np.minimum(np.arcsin(np.sqrt(np.clip(r2 / np.maximum(dist2, TINY), 0.0,
+                                                             1.0))) + self.pad[idx],
                                    0.5 * np.pi - 1e-9)
-                b1 = a1 - np.einsum("ij,ij->i", a1, u)[:, None] * u
-                b1 = b1 / np.maximum(_norm(b1), TINY)[:, None]
-                b2 = np.cross(u, b1)
+                a1 = a1 - np.einsum("ij,ij->i", a1, u)[:, None] * u
+                a1 = a1 / np.maximum(_norm(a1), TINY)[:, None]
+                a2 = _cross(u, a1)
             ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-            e = ca * u + sa * (cphi * b1 + sphi * b2)
+            e = ca * u + sa * (cphi * a1 + sphi * a2)
             lam, okl = speed_roots(vo, e, speed)
             lam_r = np.where(root == 0, lam[:, 0], lam[:, 1])
             ok_r = np.where(root == 0, okl[:, 0], okl[:, 1])
             v = vo + lam_r[:, None] * e
         return v, ok & ok_r
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (cheaper than np.cross for small N)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -363,7 +365,8 @@ def avoid(
         v_des = _push_out(v_des, cones, near, buffer, push_gain, max_speed)
         s_des = float(np.linalg.norm(v_des))
     reach = (cones.dist - cones.radius) <= horizon * (max_speed + _norm(cones.v_obs))
-    rel = cones.take(np.flatnonzero(cones.in_range & reach))
+    keep = cones.in_range & reach
+    rel = cones if keep.all() else cones.take(np.flatnonzero(keep))
     if len(rel) == 0:
         return Avoidance(v_des, "free", 0, 0.0, True, np.inf)
     cs = _ConeSet(rel, pad, horizon, v_now, max_accel, latency)
@@ -372,7 +375,7 @@ def avoid(
     if len(threats) == 0:
         return Avoidance(v_des, "free", 0, 0.0, True, float(ttc.min()))
     n_thr = len(threats)
-    w1, w2 = tangent_basis(cs.u, v_des - cs.v_obs)
+    cs.v_des = v_des
     pool_v = [np.zeros((1, 3))]  # every candidate seen, for the brake fallback
 
     def pick(v: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
@@ -385,12 +388,12 @@ def avoid(
     if s_des > 1e-6:
         if n_thr == 1:  # paper: MinDeflectionSingle -> point B (near generatrix)
             j = threats[:1]
-            vb, okb = cs.boundary(j, np.zeros(1), np.zeros(1, int), s_des, w1, w2)
-            if okb[0] and not cs.collide(vb)[0].any():
+            vb, okb = cs.boundary(j, np.zeros(1), np.zeros(1, int), s_des)
+            hb, tb = cs.collide(vb)
+            if okb[0] and not hb.any():
                 v = vb[0]
-                return Avoidance(v, "avoid", 1, _angle(v_des, v), True,
-                                 float(cs.collide(vb)[1].min()), 1)
-        v, n_c = _same_speed(cs, threats, s_des, v_des, w1, w2, samples, max_generators, pick,
+                return Avoidance(v, "avoid", 1, _angle(v_des, v), True, float(tb.min()), 1)
+        v, n_c = _same_speed(cs, threats, s_des, v_des, samples, max_generators, pick,
                              pool_v)
         if v is not None:
             return Avoidance(v, "avoid", n_thr, _angle(v_des, v), True,
@@ -410,7 +413,7 @@ def avoid(
         phi = np.tile(np.repeat(k, 2 * len(speeds)), len(gen))
         root = np.tile(np.repeat(np.array([0, 1]), len(speeds)), samples * len(gen))
         spd = np.tile(speeds, 2 * samples * len(gen))
-        vb, okb = cs.boundary(g_idx, phi, root, spd, w1, w2)
+        vb, okb = cs.boundary(g_idx, phi, root, spd)
         vb = vb[okb]
         if s_des > 1e-6:
             vb = np.vstack([vb, np.outer(speeds / s_des, v_des)])
@@ -433,12 +436,28 @@ def avoid(
 
 
 def _push_out(v_des, cones: Cones, near, buffer, gain, max_speed) -> np.ndarray:
-    """v_des without its approach toward near obstacles, plus an outward push (m/s)."""
+    """v_des slid onto the tangent planes of near obstacles, plus an outward push (m/s).
+
+    The approaching part of v_des is removed and the speed kept by scaling the tangential
+    rest (head-on: the tangent_basis tie-break, climb), so a vehicle heading straight at a
+    static sphere slides around it instead of parking in front of it.
+    """
     u = cones.u[near]
-    closing = np.einsum("ij,ij->i", v_des - cones.v_obs[near], u)
+    vo = cones.v_obs[near]
+    speed = float(np.linalg.norm(v_des))
+    closing = np.einsum("ij,ij->i", v_des - vo, u)
     v = v_des - (np.maximum(closing, 0.0)[:, None] * u).sum(axis=0)
+    if speed > 1e-6 and (closing > 0.0).any():
+        n = float(np.linalg.norm(v))
+        if n < 0.2 * speed:
+            w1, _ = tangent_basis(u[closing > 0.0][:1], (v_des - vo[closing > 0.0][:1]))
+            v = v + 0.2 * speed * w1[0]
+            n = float(np.linalg.norm(v))
+        v = v * (speed / max(n, 1e-9))
+        back = np.einsum("ij,ij->i", v - vo, u)  # rescaling must not re-add approach
+        v = v - (np.maximum(back, 0.0)[:, None] * u).sum(axis=0)
     push = gain * (cones.radius[near] + buffer - cones.dist[near])
-    v = v - (push[:, None] * u).sum(axis=0)
+    v = v - (np.maximum(push, 0.0)[:, None] * u).sum(axis=0)
     n = float(np.linalg.norm(v))
     return v * (max_speed / n) if n > max_speed else v
 
@@ -449,7 +468,7 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     return threats[order][:limit]
 
 
-def _same_speed(cs, threats, s, v_des, w1, w2, samples, max_generators, pick, pool_v):
+def _same_speed(cs, threats, s, v_des, samples, max_generators, pick, pool_v):
     """Least-deflection point at speed s on the boundary of the union of cones.
 
     Active set: start from the cones containing v_des; candidates are cap-circle
@@ -466,7 +485,7 @@ def _same_speed(cs, threats, s, v_des, w1, w2, samples, max_generators, pick, po
         g_idx = np.repeat(gen, 2 * samples)
         phi = np.tile(np.repeat(k, 2), len(gen))
         root = np.tile(np.array([0, 1]), samples * len(gen))
-        vb, okb = cs.boundary(g_idx, phi, root, s, w1, w2)
+        vb, okb = cs.boundary(g_idx, phi, root, s)
         keep = np.flatnonzero(okb)
         vb, g_idx, phi, root = vb[keep], g_idx[keep], phi[keep], root[keep]
         vk = _cap_candidates(cs, gen, s, v_des)
@@ -484,7 +503,7 @@ def _same_speed(cs, threats, s, v_des, w1, w2, samples, max_generators, pick, po
             width = step
             for _ref in range(2):
                 fine = ph + np.linspace(-width, width, 17)
-                vf, okf = cs.boundary(np.repeat(j, 17), fine, np.repeat(rt, 17), s, w1, w2)
+                vf, okf = cs.boundary(np.repeat(j, 17), fine, np.repeat(rt, 17), s)
                 vf = vf[okf]
                 n_eval += len(vf)
                 if len(vf) == 0:
