@@ -29,6 +29,7 @@ from vosc_mission.core.world import World
 # ---------------------------------------------------------------- limits (documented)
 MAX_FILE_BYTES = 1 << 20  # 1 MiB: a mission is a few kB; anything bigger is a mistake
 MAX_DEPTH = 16  # YAML nesting depth
+MAX_EVENTS = 200_000  # YAML parse events (nodes); 10000 waypoints + 1000 obstacles need ~75k
 MAX_COORD = 1e5  # m, |coordinate| bound (100 km from the local origin)
 MAX_SPEED = 100.0  # m/s, vehicle and obstacle speed bound
 MAX_ACCEL = 100.0  # m/s^2 (about 10 g)
@@ -264,26 +265,8 @@ class _Refused(Exception):
         self.mark = mark
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """SafeLoader refusing anchors, aliases, merge keys, duplicate keys and deep nesting."""
-
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._depth = 0
-
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        event = self.peek_event()
-        if isinstance(event, yaml.AliasEvent):
-            raise _Refused(f"YAML aliases are not allowed (*{event.anchor})", event.start_mark)
-        if getattr(event, "anchor", None) is not None:
-            raise _Refused(f"YAML anchors are not allowed (&{event.anchor})", event.start_mark)
-        self._depth += 1
-        if self._depth > MAX_DEPTH:
-            raise _Refused(f"nesting deeper than {MAX_DEPTH} levels", event.start_mark)
-        try:
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+class _NoDuplicateKeys:
+    """Constructor mix-in: refuse merge keys and duplicate keys in a mapping."""
 
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         seen: set[tuple[str, str]] = set()
@@ -295,7 +278,66 @@ class _StrictLoader(yaml.SafeLoader):
                 if k in seen:
                     raise _Refused(f"duplicate key {key_node.value!r}", key_node.start_mark)
                 seen.add(k)
-        return super().construct_mapping(node, deep=deep)
+        return super().construct_mapping(node, deep=deep)  # type: ignore[misc]
+
+
+class _StrictLoader(_NoDuplicateKeys, yaml.SafeLoader):
+    """Pure-Python SafeLoader refusing anchors, aliases, merge/duplicate keys, deep nesting."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        _check_event(event, self._depth + 1)
+        self._nodes += 1
+        if self._nodes > MAX_EVENTS:
+            raise _Refused(f"too many YAML nodes (> {MAX_EVENTS})", event.start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_CSafeLoader = getattr(yaml, "CSafeLoader", None)  # libyaml: ~20x faster on big hostile files
+
+if _CSafeLoader is not None:
+
+    class _CStrictLoader(_NoDuplicateKeys, _CSafeLoader):  # type: ignore[valid-type,misc]
+        """libyaml SafeLoader with the duplicate/merge key checks (events pre-scanned)."""
+
+
+def _check_event(event: Any, depth: int) -> None:
+    if isinstance(event, yaml.AliasEvent):
+        raise _Refused(f"YAML aliases are not allowed (*{event.anchor})", event.start_mark)
+    if getattr(event, "anchor", None) is not None:
+        raise _Refused(f"YAML anchors are not allowed (&{event.anchor})", event.start_mark)
+    if depth > MAX_DEPTH:
+        raise _Refused(f"nesting deeper than {MAX_DEPTH} levels", event.start_mark)
+
+
+def _scan_events(text: str) -> None:
+    """Refuse anchors, aliases and deep nesting from the libyaml event stream."""
+    parser = _CSafeLoader(text)  # type: ignore[misc]
+    depth = 0
+    count = 0
+    try:
+        while parser.check_event():
+            event = parser.get_event()
+            count += 1
+            if count > MAX_EVENTS:
+                raise _Refused(f"too many YAML nodes (> {MAX_EVENTS})", event.start_mark)
+            if isinstance(event, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+                depth -= 1
+                continue
+            _check_event(event, depth + 1)
+            if isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+                depth += 1
+    finally:
+        parser.dispose()
 
 
 def _where(mark: Any) -> str:
@@ -307,7 +349,11 @@ def _where(mark: Any) -> str:
 def _read_yaml(text: str, source: str) -> Any:
     loader = None
     try:
-        loader = _StrictLoader(text)
+        if _CSafeLoader is not None:
+            _scan_events(text)
+            loader = _CStrictLoader(text)
+        else:  # pragma: no cover - PyYAML without libyaml
+            loader = _StrictLoader(text)
         return loader.get_single_data()
     except _Refused as e:
         raise MissionError(source, _where(e.mark), e.message) from None
@@ -316,7 +362,8 @@ def _read_yaml(text: str, source: str) -> Any:
                            f"#x{e.character:04x} at position {e.position}: {e.reason}") from None
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
-        problem = " ".join(str(e.problem or e.context or "unparseable").split())
+        parts = [str(x) for x in (e.context, e.problem) if x] or ["unparseable"]
+        problem = " ".join(", ".join(parts).split())
         raise MissionError(source, _where(mark), f"YAML error: {problem}") from None
     except yaml.YAMLError as e:
         raise MissionError(source, "<yaml>", f"YAML error: {' '.join(str(e).split())}") from None
@@ -716,13 +763,16 @@ def _check_route_clear(
                      f"start {_show(route[0].tolist())} is inside obstacle {obstacles[i].id!r} "
                      f"(distance {dist0[i]:.3g} m <= radius + body + margin {inflated[i]:.3g} m)")
     if static.any():
-        d = np.linalg.norm(route[:, None, :] - pos[None, static, :], axis=2)  # (M, S)
-        hit = d <= (rad[static] + vehicle.body_radius)[None, :]
-        if hit.any():
-            k, j = np.unravel_index(int(np.argmax(hit)), hit.shape)
-            i = int(np.flatnonzero(static)[j])
-            raise v.fail(f"route[{k}]", f"waypoint {_show(route[k].tolist())} is inside static "
-                         f"obstacle {obstacles[i].id!r} (obstacles[{i}])")
+        spos, reach = pos[static], rad[static] + vehicle.body_radius
+        block = max(1, (1 << 18) // len(spos))  # waypoints per chunk: bounded memory
+        for k0 in range(0, len(route), block):
+            d = np.linalg.norm(route[k0:k0 + block, None, :] - spos[None, :, :], axis=2)
+            hit = d <= reach[None, :]  # (chunk, S)
+            if hit.any():
+                dk, j = np.unravel_index(int(np.argmax(hit)), hit.shape)
+                k, i = k0 + int(dk), int(np.flatnonzero(static)[j])
+                raise v.fail(f"route[{k}]", f"waypoint {_show(route[k].tolist())} is inside "
+                             f"static obstacle {obstacles[i].id!r} (obstacles[{i}])")
 
 
 # ---------------------------------------------------------------- writing

@@ -14,6 +14,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+import vosc_mission.mission as mission_module
 from vosc_mission.cli import app
 from vosc_mission.mission import (
     MAX_FILE_BYTES,
@@ -219,11 +220,20 @@ BAD_TEXT: list[tuple[str, str | bytes, str, str]] = [
     ("latin-1", b"name: caf\xe9\n", "<file>", "UTF-8"),
     ("control char", "name: a\x07b\n", "<yaml>", "unacceptable character"),
     ("huge", "a: 1\n" * (MAX_FILE_BYTES // 5 + 10), "<file>", "too large"),
+    ("many nodes", "a: [" + "0," * 250_000 + "]\n", "line 1", "too many YAML nodes"),
+    ("two documents", "a: 1\n---\nb: 2\n", "line", "single document"),
 ]
 
 
+@pytest.mark.parametrize("libyaml", [True, False], ids=["libyaml", "pure-python"])
 @pytest.mark.parametrize(("label", "text", "field", "word"), BAD_TEXT, ids=[b[0] for b in BAD_TEXT])
-def test_bad_text(label: str, text: str | bytes, field: str, word: str) -> None:
+def test_bad_text(label: str, text: str | bytes, field: str, word: str, libyaml: bool,
+                  monkeypatch: pytest.MonkeyPatch) -> None:
+    if not libyaml:  # the slow fallback: same refusals (node cap scaled down to keep it quick)
+        monkeypatch.setattr("vosc_mission.mission._CSafeLoader", None)
+        monkeypatch.setattr("vosc_mission.mission.MAX_EVENTS", 20_000)
+    elif mission_module._CSafeLoader is None:
+        pytest.fail("PyYAML was built without libyaml (pip install pyyaml from a wheel)")
     with pytest.raises(MissionError) as info:
         parse_mission(text, "t.yaml")
     msg = str(info.value)
