@@ -847,6 +847,7 @@ def describe_mission(mission: Mission) -> str:
     if r is not None:
         parts.append(f"{r.count} random, seed {r.seed}")
     return (
-        f"{mission.name}, {len(mission.route)} waypoints, {mission.obstacle_count} obstacles "
+        f"{mission.name}, {len(mission.route)} waypoints, {mission.obstacle_count} "
+        f"obstacle{'' if mission.obstacle_count == 1 else 's'} "
         f"({', '.join(parts)})"
     )
