@@ -1,6 +1,7 @@
 # Hard case: a cluster of static spheres around x = 40..60 m. Two of them sit ON the route
 # (centres (45, 0, 10) and (58, 0, 10)), the others close the obvious sideways and vertical
-# escapes; a gap remains (e.g. around y = +-7 m between the spheres).
+# escapes. It is passable: a straight line at y = +8 m or y = -8 m (z = 10 m) clears every
+# sphere by 0.8 m / 1.3 m, one over the top at z = 19.5 m by 0.7 m (body radius included).
 # Straight route at 5 m/s: it enters "on-route-1" at t ~ 8.3 s (x ~ 41.7 m) and
 # "on-route-2" at t ~ 10.9 s (x ~ 54.7 m).
 name: case-static-cluster
