@@ -131,3 +131,11 @@ def test_case_geometry_is_what_the_name_says() -> None:
         assert all(c < 0 for c in straight_clearance(m, from_rest).values())
     m = load_mission(CASES["static_cluster"])
     assert all(o.static for o in m.obstacles) and len(m.obstacles) >= 5
+    # hard but passable: a parallel straight corridor clears every sphere
+    centres = np.array([o.position for o in m.obstacles])
+    reach = np.array([o.radius for o in m.obstacles]) + m.vehicle.body_radius + m.planner.margin
+    x = np.linspace(0.0, 100.0, 5001)
+    for y, z in ((8.0, 10.0), (-8.0, 10.0), (0.0, 19.5)):
+        line = np.stack([x, np.full_like(x, y), np.full_like(x, z)], axis=1)
+        gap = np.linalg.norm(line[:, None, :] - centres[None], axis=2) - reach
+        assert gap.min() > 0.3, (y, z, gap.min())
