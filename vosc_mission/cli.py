@@ -121,12 +121,14 @@ def fly_mission(
     on_exit: str = typer.Option("land", "--on-exit", help="At the goal and on SIGINT/SIGTERM: land | hold"),
     planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Seconds to wait for the autopilot"),
+    ready_timeout: float = typer.Option(30.0, "--ready-timeout", help="Seconds to wait for position + armable"),
     timeout: Optional[float] = typer.Option(None, "--timeout", help="Mission time limit, s (default from the route)"),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
-    raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout))
+    raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
+                             timeout, ready_timeout))
 
 
 @app.command()

@@ -136,7 +136,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 
 def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Path | None,
             rate: float, on_exit: str, planner: str, connect_timeout: float,
-            timeout: float | None) -> int:
+            timeout: float | None, ready_timeout: float = 30.0) -> int:
     """The CLI's fly-mission: prints one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
 
@@ -144,7 +144,7 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
-                             connect_timeout, timeout)
+                             connect_timeout, timeout, ready_timeout=ready_timeout)
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2

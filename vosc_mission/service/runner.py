@@ -148,7 +148,7 @@ class FlightService:
     def _mission_t(self) -> float | None:
         if self._t0 is None:
             return None
-        return asyncio.get_running_loop().time() - self._t0
+        return time.monotonic() - self._t0  # the event loop's clock, readable from any thread
 
     def _on_track(self, tr: Any, arrival: float) -> None:
         t = self._mission_t()
@@ -301,6 +301,8 @@ class FlightService:
         else:
             self.log.event("climb_in_offboard", None, climb_m=round(climb, 3))
         self._phase = "offboard_start"
+        gc.collect()
+        gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in flight
         route = self.mission.route
         self._last_yaw = self._yaw_for(route[1] - route[0], self._last_yaw)
         try:
@@ -356,8 +358,6 @@ class FlightService:
         timeout = self.cfg.mission_timeout or default_mission_timeout(self.mission)
         budget = self.cfg.intake_budget_ms * 1e-3
         intake = self.intake
-        gc.collect()
-        gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in flight
         deadline = loop.time() + T
         while True:
             if self._stop.is_set():

@@ -87,6 +87,7 @@ class MavsdkLink:
     """A PX4 vehicle through MAVSDK. Implements vosc_mission.vehicle.link.VehicleLink."""
 
     def __init__(self, component: str = "companion") -> None:
+        route_mavsdk_log()
         kind = ComponentType.COMPANION_COMPUTER if component == "companion" else ComponentType.GROUND_STATION
         self._sdk = SyncMavsdk(SyncConfiguration.create_with_component_type(kind))
         self._raw: Any = None
