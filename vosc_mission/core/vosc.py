@@ -230,7 +230,9 @@ class _ConeSet:
         a = vv - 2.0 * (v @ self.oT) + self.ob_ob
         disc = b * b - a * self.c
         den = b + np.sqrt(np.maximum(disc, 0.0))
-        hit = (b > 0.0) & (disc > self.tol_dd * a) & (self.c <= self.horizon * den)
+        hit = (b > 0.0) & (disc > self.tol_dd * a)
+        if self.horizon < np.inf:
+            hit &= self.c <= self.horizon * den
         ttc = np.where(hit, self.c / np.maximum(den, TINY), np.inf)
         if not self.ramp:
             return hit, ttc
