@@ -100,11 +100,14 @@ def bench_latency(
     counts: Optional[str] = typer.Option(None, "--counts", help="Default 1,2,4,...,256"),
     seed: int = typer.Option(0, "--seed", help="Seed of the random threatening geometry"),
     budget: float = typer.Option(4.0, "--budget", help="Max timed seconds per planner and count"),
+    profile: bool = typer.Option(
+        False, "--profile", help="cProfile each planner and count instead; Markdown on stdout"
+    ),
 ) -> None:
     """Decision time of one plan() step against M obstacles in range, side by side."""
     from vosc_mission.sim.bench_cli import latency_cmd
 
-    raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget))
+    raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget, profile))
 
 
 @app.command("fly-mission")

@@ -93,7 +93,7 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
 
 
 def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | None,
-                seed: int, budget: float) -> int:
+                seed: int, budget: float, profile: bool = False) -> int:
     """Measure plan() decision time; --json prints only the JSON list on stdout."""
     from vosc_mission.sim.bench_latency import (
         LATENCY_PLANNERS,
@@ -117,9 +117,28 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
     names = _available(_split(planners, LATENCY_PLANNERS), {ORCA_STEP: "orca"})
     if not names:
         return EXIT_BAD_INPUT
+    if profile:
+        return _profile(names, ms, reps, seed)
     rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err)
     if as_json:
         print(json.dumps([r.to_dict() for r in rows]))
     else:
         print(latency_table(rows))
+    return EXIT_OK
+
+
+def _profile(names: tuple[str, ...], counts: tuple[int, ...], reps: int, seed: int) -> int:
+    """cProfile each planner at each count; the report goes to stdout as Markdown."""
+    from vosc_mission.sim.bench_latency import ORCA_STEP, profile_planner
+
+    for name in names:
+        if name == ORCA_STEP:
+            continue
+        for m in counts:
+            ms_call, rows = profile_planner(name, m, reps=min(reps, 500), seed=seed)
+            print(f"\n### {name}, {m} obstacles: {ms_call:.3f} ms per plan() under cProfile\n")
+            print("| function | calls | own time | cumulative |")
+            print("|---|---:|---:|---:|")
+            for func, calls, own, cum in rows:
+                print(f"| `{func}` | {calls} | {100 * own:.1f} % | {100 * cum:.1f} % |")
     return EXIT_OK

@@ -173,3 +173,34 @@ def _fmt(x: float) -> str:
     if not math.isfinite(x):
         return "-"
     return f"{x:.3f}" if x < 10 else f"{x:.1f}"
+
+
+def profile_planner(name: str, m: int, reps: int = 300, seed: int = 0, top: int = 15
+                    ) -> tuple[float, list[tuple[str, int, float, float]]]:
+    """cProfile of `reps` plan() calls of planner `name` against m threatening obstacles.
+
+    Returns (mean ms per call under the profiler, rows of (function, calls, own-time share,
+    cumulative share)), shares of the total profiled time, sorted by cumulative share.
+    """
+    import cProfile
+    import pstats
+
+    params = PlannerParams()
+    rng = np.random.default_rng([seed, m])
+    scenes = [threatening_scene(rng, m, LIMITS, params) for _ in range(reps + 20)]
+    pl = _make(name, LIMITS, params)
+    for k in range(20):
+        pl.plan((k + 1) * STEP_S, POSITION, *scenes[k])
+    prof = cProfile.Profile()
+    prof.enable()
+    for k in range(20, reps + 20):
+        pl.plan((k + 1) * STEP_S, POSITION, *scenes[k])
+    prof.disable()
+    stats = pstats.Stats(prof)
+    total = max(stats.total_tt, 1e-12)
+    rows = []
+    for (file, line, func), (_cc, nc, tt, ct, _callers) in stats.stats.items():
+        short = file.split("site-packages/")[-1].split("vosc_mission/")[-1]
+        rows.append((f"{short}:{line}({func})", int(nc), tt / total, ct / total))
+    rows.sort(key=lambda r: r[3], reverse=True)
+    return total / reps * 1e3, rows[:top]
