@@ -134,6 +134,18 @@ def fly_mission(
                              timeout, ready_timeout))
 
 
+@app.command(
+    "mock-vehicle",
+    add_help_option=False,
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+)
+def mock_vehicle(ctx: typer.Context) -> None:
+    """Mock PX4 vehicle over MAVLink/UDP for MAVSDK (options: vosc mock-vehicle --help; docs/mock-vehicle.md)."""
+    from vosc_mission.vehicle.mock.__main__ import main as mock_main
+
+    raise typer.Exit(mock_main(list(ctx.args), prog="vosc mock-vehicle"))
+
+
 @app.command()
 def check(
     connect: Optional[str] = typer.Option(
