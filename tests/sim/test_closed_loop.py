@@ -1,0 +1,102 @@
+"""Closed loop: the VOSC planner in the lock-step simulator on the shipped missions.
+
+- both scripted paper missions and every hard case in missions/cases/ reach the goal with
+  no contact (clearance judged between samples);
+- the randomized indoor setting (experiment 3), 2..8 obstacles x 10 seeds, all succeed;
+- the B-spline follower (no avoidance) collides on both paper missions: the scenarios do
+  threaten the route, so the first point is not vacuous.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vosc_mission.core.types import Obstacles
+from vosc_mission.mission import Mission, load_mission
+from vosc_mission.planners import PLANNER_NAMES, is_available, make_planner
+from vosc_mission.sim.simulator import SimSummary, run_simulation
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+PAPER_SCRIPTED = ("paper_single_dynamic.yaml", "paper_multi_dynamic.yaml")
+CASES = tuple(sorted(p.name for p in (MISSIONS / "cases").glob("*.yaml")))
+INDOOR_COUNTS = tuple(range(2, 9))
+INDOOR_SEEDS = tuple(range(10))
+
+
+def _explain(s: SimSummary) -> str:
+    return (
+        f"{s.mission} [{s.planner}] seed {s.seed}: success={s.success} end={s.end_reason} "
+        f"contact={s.contact} (t={s.contact_t_s}) min clearance {s.min_clearance_m} m "
+        f"with {s.min_clearance_id} at t={s.min_clearance_t_s}, final distance "
+        f"{s.final_distance_m:.2f} m, flight {s.flight_time_s:.1f} s"
+    )
+
+
+def _indoor(count: int) -> Mission:
+    m = load_mission(MISSIONS / "paper_random_indoor.yaml")
+    return dataclasses.replace(
+        m, random_obstacles=dataclasses.replace(m.random_obstacles, count=count)
+    )
+
+
+def test_cases_exist() -> None:
+    assert len(CASES) >= 5, CASES
+
+
+@pytest.mark.parametrize("name", PAPER_SCRIPTED)
+def test_vosc_paper_missions_reach_goal_without_contact(name: str) -> None:
+    s = run_simulation(load_mission(MISSIONS / name), "vosc")
+    assert s.success, _explain(s)
+    assert s.min_clearance_m is not None and s.min_clearance_m > 0.0, _explain(s)
+    assert s.max_speed_mps <= load_mission(MISSIONS / name).vehicle.max_speed + 1e-6
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_vosc_hard_cases_reach_goal_without_contact(name: str) -> None:
+    s = run_simulation(load_mission(MISSIONS / "cases" / name), "vosc")
+    assert s.success, _explain(s)
+
+
+@pytest.mark.parametrize("name", PAPER_SCRIPTED)
+def test_bspline_follower_collides_on_paper_missions(name: str) -> None:
+    s = run_simulation(load_mission(MISSIONS / name), "bspline")
+    assert s.contact, _explain(s)
+    assert not s.success
+
+
+@pytest.mark.parametrize("count", INDOOR_COUNTS)
+def test_vosc_random_indoor_all_seeds(count: int) -> None:
+    mission = _indoor(count)
+    failures = []
+    for seed in INDOOR_SEEDS:
+        s = run_simulation(mission, "vosc", seed=seed)
+        if not s.success:
+            failures.append(_explain(s))
+    assert not failures, "\n".join(failures)
+
+
+def test_vosc_random_indoor_shipped_seed_threatens_and_is_avoided() -> None:
+    mission = load_mission(MISSIONS / "paper_random_indoor.yaml")
+    follower = run_simulation(mission, "bspline")
+    assert follower.contact, _explain(follower)
+    s = run_simulation(mission, "vosc")
+    assert s.success, _explain(s)
+
+
+@pytest.mark.parametrize("planner", [p for p in PLANNER_NAMES if is_available(p)])
+@pytest.mark.parametrize("name", ("paper_single_dynamic.yaml", "paper_random_indoor.yaml"))
+def test_every_planner_honours_the_contract(planner: str, name: str) -> None:
+    """Each registered planner: finite velocity within max_speed, with and without threats."""
+    mission = load_mission(MISSIONS / name)
+    world = mission.world()
+    p = make_planner(planner, mission)
+    start = np.asarray(mission.route[0], float)
+    for t, obstacles in ((0.0, Obstacles.empty()), (0.5, world.at(0.5))):
+        d = p.plan(t, start.copy(), np.zeros(3), obstacles)
+        v = np.asarray(d.velocity, float)
+        assert v.shape == (3,) and np.isfinite(v).all(), (planner, d)
+        assert np.linalg.norm(v) <= mission.vehicle.max_speed * (1 + 1e-6), (planner, d)
