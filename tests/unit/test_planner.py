@@ -1,0 +1,148 @@
+"""VoscPlanner / BsplineFollower: contract, limits, progress-based tracking and short
+closed-loop runs (point-mass plant + World) on the paper's experiment 1 and hard cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vosc_mission.core.follower import BsplineFollower
+from vosc_mission.core.planner import VoscPlanner
+from vosc_mission.core.plant import point_mass_step
+from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
+from vosc_mission.core.world import World
+
+DT = 0.02  # s, 50 Hz like the simulator
+
+EXP1_ROUTE = np.array([[0.0, 0, 0], [100.0, 100, 100]])
+EXP1_WORLD = World.free(
+    ["dyn-1", "static-40", "static-70", "static-80"],
+    [[10, 10, 20], [40, 40, 40], [70, 70, 70], [80, 80, 80]],
+    [[1, 1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]],
+    [5.0, 7.0, 5.0, 7.0],
+)
+
+
+def fly(planner, world: World, limits: VehicleLimits, t_max: float):
+    """Closed loop; returns (goal reached, min true clearance (m), time, decisions, path)."""
+    p = np.array(planner.route[0], float)
+    v = np.zeros(3)
+    t = 0.0
+    clearance = math.inf
+    decisions: list[PlanDecision] = []
+    path = [p.copy()]
+    while t < t_max:
+        truth = world.at(t)
+        if len(truth):
+            gap = np.linalg.norm(truth.position - p, axis=1) - truth.radius - limits.body_radius
+            clearance = min(clearance, float(gap.min()))
+        dec = planner.plan(t, p, v, truth.within(p, limits.sensing_range))
+        decisions.append(dec)
+        if dec.goal_reached:
+            return True, clearance, t, decisions, np.array(path)
+        p, v, _ = point_mass_step(p, v, dec.velocity, DT, limits.max_accel)
+        path.append(p.copy())
+        t += DT
+    return False, clearance, t, decisions, np.array(path)
+
+
+def check_limits(decisions, limits: VehicleLimits) -> None:
+    prev = None
+    for d in decisions:
+        assert np.all(np.isfinite(d.velocity))
+        assert np.linalg.norm(d.velocity) <= limits.max_speed + 1e-9
+        if prev is not None:
+            assert np.linalg.norm(d.velocity - prev) <= limits.max_accel * DT + 1e-9
+        prev = d.velocity
+
+
+def test_protocol_and_goal():
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [20.0, 0, 0]])
+    for planner, name in ((VoscPlanner(route, lim, PlannerParams()), "vosc"),
+                          (BsplineFollower(route, lim, PlannerParams()), "bspline")):
+        assert planner.name == name
+        d = planner.plan(0.0, np.zeros(3), np.zeros(3), Obstacles.empty())
+        assert isinstance(d, PlanDecision) and d.mode == "track" and not d.goal_reached
+        done = planner.plan(0.02, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty())
+        assert done.goal_reached and done.mode == "done"
+        assert np.allclose(done.velocity, 0.0, atol=lim.max_accel * 0.02 + 1e-12)
+
+
+def test_bad_route_and_bad_state():
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    with pytest.raises(ValueError, match="route"):
+        VoscPlanner(np.array([[0.0, 0.0]]), lim, PlannerParams())
+    with pytest.raises(ValueError, match="route"):
+        VoscPlanner(np.array([[0.0, 0, 0], [np.nan, 0, 0]]), lim, PlannerParams())
+    pl = VoscPlanner(np.array([[0.0, 0, 0], [20.0, 0, 0]]), lim, PlannerParams())
+    d = pl.plan(0.0, np.array([np.nan, 0, 0]), np.zeros(3), Obstacles.empty())
+    assert d.mode == "brake" and np.all(np.isfinite(d.velocity))
+
+
+def test_progress_based_reference_does_not_chase_the_clock():
+    """Held at the start for 30 s, the vehicle is still asked to follow the route from the
+    start at cruise speed, not to rush to where a clock-driven reference would be."""
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [60.0, 0, 0]])
+    pl = VoscPlanner(route, lim, PlannerParams(cruise_speed=3.0))
+    for k in range(1500):  # 30 s, never moves
+        d = pl.plan(k * DT, np.zeros(3), np.zeros(3), Obstacles.empty())
+    assert d.detail["progress"] < 1.0  # s along the trajectory
+    assert np.linalg.norm(d.velocity) <= 3.0 + 1e-9
+    assert d.velocity[0] > 0 and abs(d.velocity[1]) < 1e-6
+    # a late first call (service started mid-mission) behaves the same
+    pl2 = VoscPlanner(route, lim, PlannerParams(cruise_speed=3.0))
+    d2 = pl2.plan(1000.0, np.zeros(3), np.zeros(3), Obstacles.empty())
+    assert np.linalg.norm(d2.velocity) <= lim.max_accel * 0.02 + 1e-9  # ramps from rest
+
+
+def test_follower_reaches_goal_and_ignores_obstacles():
+    lim = VehicleLimits(5.0, 5.0, 0.0, 15.0)
+    ok, clearance, _, decisions, _ = fly(BsplineFollower(EXP1_ROUTE, lim, PlannerParams()),
+                                         EXP1_WORLD, lim, 60.0)
+    assert ok
+    assert clearance < 0.0  # the baseline flies through the static obstacles
+    check_limits(decisions, lim)
+
+
+def test_exp1_closed_loop_reaches_goal_without_contact():
+    """Experiment 1 with the mission's margin (R_eff = r + 1.3 m); cruise 5 m/s (see
+    docs/planner.md: at the full 8.66 m/s a 15 m sensing range is shorter than the
+    braking distance in front of the static spheres on the route)."""
+    lim = VehicleLimits(8.66, 5.0, 0.0, 15.0)
+    pl = VoscPlanner(EXP1_ROUTE, lim, PlannerParams(margin=1.3, cruise_speed=5.0))
+    ok, clearance, t, decisions, _ = fly(pl, EXP1_WORLD, lim, 80.0)
+    assert ok and clearance > 0.0
+    assert t < 60.0
+    check_limits(decisions, lim)
+    modes = {d.mode for d in decisions}
+    assert "avoid" in modes
+    details = [d.detail for d in decisions if "t_guidance" in d.detail]
+    assert details and all(x["t_guidance"] >= 0.0 for x in details)
+    assert all(math.isfinite(v) for d in decisions for v in d.detail.values())
+
+
+@pytest.mark.parametrize("case", ["head-on", "crossing", "overtaking", "from-above",
+                                  "static-on-route", "converging"])
+def test_hard_cases_without_contact(case):
+    lim = VehicleLimits(4.0, 5.0, 0.2, 12.0)
+    route = np.array([[0.0, 0, 5], [50.0, 0, 5]])
+    worlds = {
+        "head-on": ([[40, 0, 5]], [[-2, 0, 0]], [1.0]),
+        "crossing": ([[20, -15, 5]], [[0, 2.5, 0]], [1.0]),
+        "overtaking": ([[8, 0, 5]], [[1.0, 0, 0]], [1.0]),
+        "from-above": ([[22, 0, 20]], [[0, 0, -2.5]], [1.5]),
+        "static-on-route": ([[25, 0, 5]], [[0, 0, 0]], [3.0]),
+        "converging": ([[30, 8, 5], [30, -8, 5], [35, 0, 13]],
+                       [[-1, -1.2, 0], [-1, 1.2, 0], [-1, 0, -1.2]], [1.0, 1.0, 1.0]),
+    }
+    pos, vel, rad = worlds[case]
+    world = World.free([f"o{i}" for i in range(len(pos))], pos, vel, rad)
+    ok, clearance, t, decisions, _ = fly(VoscPlanner(route, lim, PlannerParams()), world,
+                                         lim, 60.0)
+    assert ok, f"{case}: goal not reached in {t:.1f} s"
+    assert clearance > 0.0, f"{case}: contact (clearance {clearance:.2f} m)"
+    check_limits(decisions, lim)
