@@ -161,3 +161,15 @@ def test_header_only_trajectory_is_refused(tmp_path: Path) -> None:
     bad.write_text("t,x,y,z,vx,vy,vz,mode\n")
     with pytest.raises(RunLogError, match="no samples"):
         metrics.read_trajectory(bad)
+
+
+def test_first_contact_obstacle_differs_from_deepest() -> None:
+    t = np.arange(0.0, 4.0 + 1e-9, 0.5)
+    pos = np.outer(t, [1.0, 0, 0])  # x = t
+    obs = np.zeros((len(t), 2, 3))
+    obs[:, 0] = [1.0, 0.4, 0]  # grazed first (clearance -0.1 around t = 1)
+    obs[:, 1] = [3.0, 0.0, 0]  # hit dead centre later (clearance -0.5 at t = 3)
+    c = metrics.clearance(t, pos, obs, np.array([0.5, 0.5]), 0.0)
+    assert c.contact and c.contact_index == 0 and c.min_clearance_index == 1
+    assert c.contact_t_s == pytest.approx(1.0 - 0.3, abs=1e-9)  # |(1-t, 0.4)| = 0.5
+    assert c.min_clearance_m == pytest.approx(-0.5)

@@ -169,7 +169,7 @@ def test_judge_of_written_files_agrees_with_summary(tmp_path: Path) -> None:
     assert j.contact_t_s == pytest.approx(s.contact_t_s, abs=1e-4)
     assert j.path_length_m == pytest.approx(s.path_length_m, abs=1e-4)
     assert j.flight_time_s == pytest.approx(s.flight_time_s, abs=1e-6)
-    assert j.min_clearance_id == s.min_clearance_id == "a"
+    assert j.min_clearance_id == s.min_clearance_id == j.contact_id == s.contact_id == "a"
 
 
 # A hovering vehicle at the origin; an obstacle crossing along y at 100 m/s. At 10 Hz it
@@ -193,7 +193,7 @@ def test_contact_between_samples_is_detected() -> None:
     assert s.min_clearance_m == pytest.approx(-0.5, abs=1e-9)  # centre passes through
     assert s.min_clearance_t_s == pytest.approx(0.05, abs=1e-9)
     assert s.contact_t_s == pytest.approx(0.045, abs=1e-9)  # |y| = 0.5 m at -5 + 100 t
-    assert s.min_clearance_id == "fast"
+    assert s.min_clearance_id == s.contact_id == "fast"
 
 
 @pytest.mark.parametrize(("offset", "body", "clearance"), [(0.6, 0.0, 0.1), (0.6, 0.2, -0.1)])

@@ -57,7 +57,7 @@ def describe(summary: SimSummary, out_dir: Path | None) -> str:
     if summary.success:
         verdict = "OK: goal reached, no contact"
     elif summary.contact:
-        verdict = f"FAILED: contact at t = {summary.contact_t_s:.2f} s with {summary.min_clearance_id}"
+        verdict = f"FAILED: contact at t = {summary.contact_t_s:.2f} s with {summary.contact_id}"
     elif summary.end_reason == "planner_done":
         verdict = f"FAILED: planner stopped {summary.final_distance_m:.2f} m from the goal"
     else:

@@ -119,6 +119,7 @@ class Clearance:
     per_obstacle_m: np.ndarray  # (N,) min clearance per obstacle, inf if never valid
     contact: bool  # clearance < 0 at some instant, between samples included
     contact_t_s: float | None  # first instant the clearance reaches 0 (s)
+    contact_index: int | None = None  # obstacle index of that first contact
 
 
 def clearance(
@@ -140,7 +141,7 @@ def clearance(
     o = np.asarray(obs_position, float).reshape(len(t), -1, 3)
     n = o.shape[1]
     radius = np.asarray(obs_radius, float).reshape(n)
-    none = Clearance(None, None, None, np.full(n, np.inf), False, None)
+    none = Clearance(None, None, None, np.full(n, np.inf), False, None, None)
     if n == 0 or len(t) == 0:
         return none
     ok = np.ones((len(t), n), bool) if valid is None else np.asarray(valid, bool)
@@ -159,31 +160,34 @@ def clearance(
     k, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
     touching = gap < 0.0
     contact = bool(touching.any())
-    contact_t = _first_contact(t, rel, reach, ok) if contact else None
+    contact_t, contact_j = _first_contact(t, rel, reach, ok) if contact else (None, None)
     return Clearance(
-        float(gap[k, j]), float(t_at[k, j]), int(j), gap.min(axis=0), contact, contact_t
+        float(gap[k, j]), float(t_at[k, j]), int(j), gap.min(axis=0), contact, contact_t,
+        contact_j,
     )
 
 
-def _first_contact(t: np.ndarray, rel: np.ndarray, reach: np.ndarray, ok: np.ndarray) -> float:
-    """Earliest time (s) at which |rel| = reach, from the linear motion in each step."""
-    inside = ok & (np.linalg.norm(rel, axis=-1) < reach)
-    best = float(t[np.nonzero(inside.any(axis=1))[0][0]]) if inside.any() else np.inf
-    if len(t) < 2:
-        return best
-    r0, d = rel[:-1], rel[1:] - rel[:-1]
-    a = np.sum(d * d, axis=-1)
-    b = np.sum(r0 * d, axis=-1)
-    c = np.sum(r0 * r0, axis=-1) - reach**2
-    disc = b * b - a * c
-    seg = ok[:-1] & ok[1:] & (a > 0) & (disc >= 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = (-b - np.sqrt(np.where(seg, disc, 0.0))) / np.where(seg, a, 1.0)
-    hit = seg & (s >= 0.0) & (s <= 1.0)
-    if hit.any():
-        times = t[:-1, None] + s * np.diff(t)[:, None]
-        best = min(best, float(times[hit].min()))
-    return best
+def _first_contact(
+    t: np.ndarray, rel: np.ndarray, reach: np.ndarray, ok: np.ndarray
+) -> tuple[float, int]:
+    """Earliest time (s) at which |rel| = reach, from the linear motion in each step, and
+    the obstacle's index."""
+    n = rel.shape[1]
+    times = np.where(ok & (np.linalg.norm(rel, axis=-1) < reach), t[:, None], np.inf)
+    if len(t) >= 2:
+        r0, d = rel[:-1], rel[1:] - rel[:-1]
+        a = np.sum(d * d, axis=-1)
+        b = np.sum(r0 * d, axis=-1)
+        c = np.sum(r0 * r0, axis=-1) - reach**2
+        disc = b * b - a * c
+        seg = ok[:-1] & ok[1:] & (a > 0) & (disc >= 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (-b - np.sqrt(np.where(seg, disc, 0.0))) / np.where(seg, a, 1.0)
+        hit = seg & (s >= 0.0) & (s <= 1.0)
+        seg_t = np.where(hit, t[:-1, None] + s * np.diff(t)[:, None], np.inf)
+        times = np.vstack([times, seg_t])
+    k = int(np.argmin(times))
+    return float(times.flat[k]), k % n
 
 
 def box_violation(position: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -310,6 +314,7 @@ class RunJudgement:
     reached_goal: bool
     contact: bool
     contact_t_s: float | None
+    contact_id: str | None  # obstacle of the first contact
     min_clearance_m: float | None
     min_clearance_t_s: float | None
     min_clearance_id: str | None
@@ -352,6 +357,7 @@ def judge_arrays(
         reached_goal=hit is not None,
         contact=c.contact,
         contact_t_s=c.contact_t_s,
+        contact_id=None if c.contact_index is None else str(obstacles.ids[c.contact_index]),
         min_clearance_m=c.min_clearance_m,
         min_clearance_t_s=c.min_clearance_t_s,
         min_clearance_id=cid,

@@ -68,6 +68,7 @@ class SimSummary:
     steps: int  # rows of trajectory.csv
     end_reason: str  # goal | timeout | planner_done (planner stopped off the goal)
     contact_t_s: float | None
+    contact_id: str | None  # obstacle of the first contact
     min_clearance_t_s: float | None
     min_clearance_id: str | None
     final_distance_m: float  # to the goal, at the end
@@ -225,6 +226,7 @@ def run_simulation(
         steps=k,
         end_reason=end_reason,
         contact_t_s=clear.contact_t_s,
+        contact_id=None if clear.contact_index is None else world.ids[clear.contact_index],
         min_clearance_t_s=clear.min_clearance_t_s,
         min_clearance_id=(
             None if clear.min_clearance_index is None else world.ids[clear.min_clearance_index]
