@@ -35,26 +35,49 @@ def find_run_files(run_dir: str | Path) -> tuple[Path, Path | None]:
     """(trajectory.csv, obstacles.csv or None) of a run directory.
 
     Accepts the simulator's layout (DIR/trajectory.csv, DIR/obstacles.csv) and the flight
-    log's (DIR/vehicle/trajectory.csv with obstacles.csv in DIR/vehicle or DIR).
+    log's, where DIR/vehicle/ holds the mock vehicle's ground truth: that one is preferred
+    (DIR/trajectory.csv is then what the service saw). obstacles.csv is taken from the
+    trajectory's directory, else from the other one.
     """
     run_dir = Path(run_dir)
-    places = [run_dir, run_dir / "vehicle"]
+    places = [run_dir / "vehicle", run_dir]
     traj = next((d / "trajectory.csv" for d in places if (d / "trajectory.csv").is_file()), None)
     if traj is None:
         raise RunLogError(f"{run_dir}: no trajectory.csv here nor in {run_dir / 'vehicle'}")
+    places.sort(key=lambda d: d != traj.parent)
     obs = next((d / "obstacles.csv" for d in places if (d / "obstacles.csv").is_file()), None)
     return traj, obs
 
 
 def read_modes(trajectory_csv: str | Path) -> np.ndarray | None:
     """The `mode` column of trajectory.csv as strings, or None if there is none."""
+    log = read_mode_log(trajectory_csv)
+    return None if log is None else log[1]
+
+
+def read_mode_log(trajectory_csv: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, mode) columns of a trajectory.csv with a `mode` column, or None without one."""
     path = Path(trajectory_csv)
     with path.open() as fh:
-        header = fh.readline().strip().split(",")
-    if "mode" not in header:
+        header = [c.strip() for c in fh.readline().strip().split(",")]
+    if "mode" not in header or header[0] != "t":
         return None
     col = header.index("mode")
-    return np.loadtxt(path, delimiter=",", skiprows=1, usecols=[col], dtype=str, ndmin=1)
+    raw = np.loadtxt(path, delimiter=",", skiprows=1, usecols=[0, col], dtype=str, ndmin=2,
+                     quotechar='"')
+    try:
+        return raw[:, 0].astype(float), raw[:, 1]
+    except ValueError as exc:
+        raise RunLogError(f"{path}: unreadable time stamps ({exc})") from None
+
+
+def modes_at(t: np.ndarray, modes: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """The planner mode in force at each time t (latest logged mode at or before t)."""
+    if modes is None or len(modes[0]) == 0:
+        return None
+    mt, mode = modes
+    idx = np.clip(np.searchsorted(mt, t, side="right") - 1, 0, len(mt) - 1)
+    return mode[idx]
 
 
 def _sphere(ax, centre: np.ndarray, radius: float, color: str) -> None:
@@ -128,7 +151,8 @@ def plot_velocity(
     title: str = "",
     modes: np.ndarray | None = None,
 ) -> Path:
-    """Velocity components and speed (m/s) over time; steps not in mode "track" shaded."""
+    """Velocity components and speed (m/s) over time; avoidance steps (planner mode other
+    than "track" or "done") shaded."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for i, name in enumerate(("vx east", "vy north", "vz up")):
@@ -136,7 +160,7 @@ def plot_velocity(
     ax.plot(traj.t, np.linalg.norm(traj.velocity, axis=1), label="|v|", color="black",
             linewidth=1.0, linestyle="--")
     if modes is not None and len(modes) == len(traj.t):
-        active = np.asarray(modes) != "track"
+        active = (np.asarray(modes) != "track") & (np.asarray(modes) != "done")
         if active.any():
             ax.fill_between(traj.t, 0, 1, where=active, transform=ax.get_xaxis_transform(),
                             color="tab:orange", alpha=0.15, label="avoiding")
@@ -158,8 +182,12 @@ def plot_run(run_dir: str | Path, route: np.ndarray | None = None) -> list[Path]
     traj = read_trajectory(traj_csv)
     obstacles = read_obstacles(obs_csv) if obs_csv is not None else None
     name = run_dir.resolve().name
+    modes = read_mode_log(traj_csv)
+    if modes is None and traj_csv.parent != run_dir and (run_dir / "trajectory.csv").is_file():
+        modes = read_mode_log(run_dir / "trajectory.csv")  # the service's decisions
     return [
         plot_trajectories_3d([("vehicle", traj)], obstacles, run_dir / "trajectory_3d.png",
                              title=name, route=route),
-        plot_velocity(traj, run_dir / "velocity.png", title=name, modes=read_modes(traj_csv)),
+        plot_velocity(traj, run_dir / "velocity.png", title=name,
+                      modes=modes_at(traj.t, modes)),
     ]

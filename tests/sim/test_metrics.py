@@ -173,3 +173,16 @@ def test_first_contact_obstacle_differs_from_deepest() -> None:
     assert c.contact and c.contact_index == 0 and c.min_clearance_index == 1
     assert c.contact_t_s == pytest.approx(1.0 - 0.3, abs=1e-9)  # |(1-t, 0.4)| = 0.5
     assert c.min_clearance_m == pytest.approx(-0.5)
+
+
+def test_quoted_ids_and_extra_columns(tmp_path: Path) -> None:
+    obs = tmp_path / "obstacles.csv"
+    obs.write_text('t,id,x,y,z,radius,vx,vy,vz,sigma\n0,"a,b",1,2,3,0.5,0,0,0,0\n'
+                   '0,plain,4,5,6,0.25,1,1,1,0.1\n')
+    log = metrics.read_obstacles(obs)
+    assert log.ids == ("a,b", "plain")
+    np.testing.assert_allclose(log.position, [[1, 2, 3], [4, 5, 6]])
+    traj = tmp_path / "trajectory.csv"
+    traj.write_text('t,x,y,z,vx,vy,vz,mode,note\n0,1,2,3,4,5,6,track,"x, y"\n')
+    tr = metrics.read_trajectory(traj)
+    np.testing.assert_allclose(tr.position, [[1, 2, 3]])

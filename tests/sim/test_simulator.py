@@ -17,6 +17,7 @@ from vosc_mission.cli import app
 from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import Obstacles, PlanDecision
 from vosc_mission.mission import parse_mission
+from vosc_mission.plots import find_run_files, modes_at
 from vosc_mission.sim import metrics
 from vosc_mission.sim.simulator import (
     OBSTACLES_HEADER,
@@ -401,13 +402,32 @@ def test_cli_plot_writes_pngs(tmp_path: Path, fake_planners: None) -> None:
     for name in ("trajectory_3d.png", "velocity.png"):
         png = out / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
-    # flight-log layout: DIR/vehicle/trajectory.csv, obstacles.csv beside it
+    # flight-log layout: DIR/vehicle/ holds the mock's ground truth (no mode column), DIR the
+    # service's own log; the ground truth is plotted, the service's modes shade it
     log = tmp_path / "flight"
     (log / "vehicle").mkdir(parents=True)
-    (log / "vehicle" / "trajectory.csv").write_text((out / "trajectory.csv").read_text())
-    (log / "obstacles.csv").write_text((out / "obstacles.csv").read_text())
+    sim_traj = (out / "trajectory.csv").read_text().splitlines()
+    (log / "vehicle" / "trajectory.csv").write_text(
+        "\n".join(",".join(r.split(",")[:7]) for r in sim_traj) + "\n")
+    (log / "vehicle" / "obstacles.csv").write_text((out / "obstacles.csv").read_text())
+    (log / "trajectory.csv").write_text("\n".join(sim_traj) + "\n")
+    (log / "obstacles.csv").write_text("t,id,x,y,z,radius\n")
+    assert find_run_files(log) == (log / "vehicle" / "trajectory.csv",
+                                   log / "vehicle" / "obstacles.csv")
     assert runner.invoke(app, ["plot", str(log)]).exit_code == 0
     assert (log / "trajectory_3d.png").is_file() and (log / "velocity.png").is_file()
+    # obstacles beside the trajectory first, else in the other directory
+    (log / "vehicle" / "obstacles.csv").unlink()
+    assert find_run_files(log) == (log / "vehicle" / "trajectory.csv", log / "obstacles.csv")
+    (log / "vehicle" / "trajectory.csv").unlink()
+    assert find_run_files(log) == (log / "trajectory.csv", log / "obstacles.csv")
+
+
+def test_modes_at_maps_the_latest_mode() -> None:
+    log = (np.array([0.0, 1.0, 2.0]), np.array(["track", "avoid", "track"]))
+    got = modes_at(np.array([-1.0, 0.5, 1.0, 1.99, 5.0]), log)
+    assert got.tolist() == ["track", "track", "avoid", "avoid", "track"]
+    assert modes_at(np.array([1.0]), None) is None
 
 
 def test_cli_plot_bad_dir_exit_2(tmp_path: Path) -> None:

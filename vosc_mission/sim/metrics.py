@@ -271,7 +271,8 @@ def read_trajectory(path: str | Path) -> TrajectoryLog:
     try:
         with warnings.catch_warnings():  # no rows: reported below as "no samples"
             warnings.simplefilter("ignore", UserWarning)
-            data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(7), ndmin=2,
+                              quotechar='"')
     except ValueError as exc:
         raise RunLogError(f"{path}: unreadable numbers ({exc})") from None
     if len(data) == 0:
@@ -291,7 +292,7 @@ def read_obstacles(path: str | Path) -> ObstacleLog:
         with warnings.catch_warnings():  # a header-only file is a valid empty log
             warnings.simplefilter("ignore", UserWarning)
             raw = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(6), dtype=str,
-                             ndmin=2)
+                             ndmin=2, quotechar='"')
         nums = raw[:, [0, 2, 3, 4, 5]].astype(float)
     except ValueError as exc:
         raise RunLogError(f"{path}: unreadable numbers ({exc})") from None
