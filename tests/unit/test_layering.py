@@ -8,8 +8,14 @@ import sys
 
 import vosc_mission.core as core
 
-# filterpy (pure numpy Kalman filtering, no I/O) is the one allowed addition to numpy/scipy.
-FORBIDDEN = ("mavsdk", "pymavlink", "yaml", "typer", "matplotlib", "asyncio", "socket", "logging.handlers")
+FORBIDDEN = ("mavsdk", "pymavlink", "yaml", "typer", "matplotlib", "asyncio")
+# What core modules may import themselves: pure computation only (no clocks, sockets, files).
+# filterpy (pure numpy Kalman filtering, no I/O) is the one addition to numpy/scipy.
+CORE_ALLOWED = {
+    "__future__", "dataclasses", "typing", "math", "statistics", "collections", "functools",
+    "itertools", "enum", "abc", "bisect", "heapq", "operator", "warnings",
+    "numpy", "scipy", "filterpy", "vosc_mission",
+}
 
 
 def test_core_imports_no_io_or_higher_layer() -> None:
@@ -25,6 +31,24 @@ def test_core_imports_no_io_or_higher_layer() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_core_sources_import_only_pure_modules() -> None:
+    import ast
+    import pathlib
+
+    for path in pathlib.Path(core.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for name in names:
+                top = name.split(".")[0]
+                assert top in CORE_ALLOWED, f"{path.name} imports {name}"
+                if top == "vosc_mission":
+                    assert name.startswith("vosc_mission.core"), f"{path.name} imports {name}"
 
 
 def test_mavsdk_only_in_adapter_and_pymavlink_only_in_mock() -> None:
