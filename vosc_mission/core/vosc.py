@@ -255,43 +255,44 @@ class _ConeSet:
         """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok.
 
         phi is measured around the axis from w1 toward w2 (tangent_basis for v_des, so
-        phi = 0 is the near generatrix of the plane of u and v_des - v_obs). With the velocity-change model
-        the cone is re-seen from the point reached after k = latency + tau/2 s at v_now
-        (fixed point, 3 rounds, the last with k overshot by 25 % + 20 ms because the
-        iteration converges from below), the start of the candidate's straight ray.
+        phi = 0 is the near generatrix of the plane of u and v_des - v_obs); root 0 is the
+        paper's lambda, 1 the smaller one. With the velocity-change model the cone is then
+        re-seen once from the point reached after k = latency + tau/2 s at v_now (the start
+        of the candidate's straight ray, see collide), with k overshot by 30 % + 20 ms:
+        the fixed-point iteration approaches from below, so this keeps the point outside.
         """
         vo = self.v_obs[idx]
+        vo2 = self.ob_ob[idx]
         a1, a2 = tangent_basis(self.u[idx], self.v_des - vo)
-        cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
+        m = np.cos(phi)[:, None] * a1 + np.sin(phi)[:, None] * a2  # unit, across the axis
+        sgn = np.where(root == 0, 1.0, -1.0)
+        s2 = np.asarray(speed, float) ** 2
         u, alpha = self.u[idx], self.alpha_pad[idx]
         ok = np.ones(len(idx), bool)
         v = vo
-        rounds = 4 if self.ramp else 1
-        for it in range(rounds):
+        for it in range(2 if self.ramp else 1):
             if it:
                 dv = v - self.v_now
-                k = self.latency + 0.5 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel
-                if it == rounds - 1:  # the iteration converges from below: overshoot k
-                    k = 1.25 * k + 0.02
+                k = (1.3 * self.latency + 0.02
+                     + 0.65 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)
                 dp = self.d[idx] - self.w[idx] * k[:, None]
                 dist2 = np.einsum("ij,ij->i", dp, dp)
                 r2 = self.r2[idx]
-                ok &= dist2 > r2
-                dist = np.sqrt(np.maximum(dist2, TINY))
-                u = dp / dist[:, None]
-                alpha = np.minimum(np.arcsin(np.sqrt(np.clip(r2 / np.maximum(dist2, TINY), 0.0,
-                                                             1.0))) + self.pad[idx],
+                ok = dist2 > r2
+                u = dp / np.sqrt(np.maximum(dist2, TINY))[:, None]
+                alpha = np.minimum(np.arcsin(np.sqrt(np.minimum(r2 / np.maximum(dist2, TINY),
+                                                                1.0))) + self.pad[idx],
                                    0.5 * np.pi - 1e-9)
-                a1 = a1 - np.einsum("ij,ij->i", a1, u)[:, None] * u
-                a1 = a1 / np.maximum(_norm(a1), TINY)[:, None]
-                a2 = _cross(u, a1)
-            ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-            e = ca * u + sa * (cphi * a1 + sphi * a2)
-            lam, okl = speed_roots(vo, e, speed)
-            lam_r = np.where(root == 0, lam[:, 0], lam[:, 1])
-            ok_r = np.where(root == 0, okl[:, 0], okl[:, 1])
-            v = vo + lam_r[:, None] * e
-        return v, ok & ok_r
+                n = m - np.einsum("ij,ij->i", m, u)[:, None] * u
+                m_ = n / np.maximum(_norm(n), TINY)[:, None]
+            else:
+                m_ = m
+            e = np.cos(alpha)[:, None] * u + np.sin(alpha)[:, None] * m_
+            ae = np.einsum("ij,ij->i", vo, e)
+            disc = ae * ae - vo2 + s2
+            lam = sgn * np.sqrt(np.maximum(disc, 0.0)) - ae
+            v = vo + lam[:, None] * e
+        return v, ok & (disc >= 0.0) & (lam > 0.0)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -325,9 +326,9 @@ def avoid(
     cones: Cones,
     max_speed: float,
     horizon: float = np.inf,
-    samples: int = 32,
+    samples: int = 16,
     pad: float = 1e-4,
-    max_generators: int = 12,
+    max_generators: int = 8,
     v_now: np.ndarray | None = None,
     max_accel: float = np.inf,
     latency: float = 0.0,
@@ -378,63 +379,75 @@ def avoid(
         return Avoidance(v_des, "free", 0, 0.0, True, float(ttc.min()))
     n_thr = len(threats)
     cs.v_des = v_des
-    pool_v = [np.zeros((1, 3))]  # every candidate seen, for the brake fallback
+    gen = _generators(cs, threats, max_generators)
+    bad = {"ttc": -1.0, "v": np.zeros(3), "n": 0}  # least-bad candidate seen so far
 
-    def pick(v: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    def pick(v: np.ndarray) -> tuple[int, np.ndarray]:
         h, t = cs.collide(v)
         free = ~h.any(axis=1)
+        bad["n"] += len(v)
+        worst = t.min(axis=1)
+        bad["last"] = worst
+        i = int(np.argmax(worst))
+        if worst[i] > bad["ttc"]:
+            bad["ttc"], bad["v"] = float(worst[i]), v[i]
         cost = np.where(free, _norm(v - v_des), np.inf)
-        return int(np.argmin(cost)), free, t
+        return int(np.argmin(cost)), free
 
-    # 1. Same speed.
+    def done(v: np.ndarray, mode: str, ttc_v: float) -> Avoidance:
+        return Avoidance(v, mode, n_thr, _angle(v_des, v), True, ttc_v, bad["n"])
+
+    # 1. Same speed (paper: one threat -> point B, several -> the union's boundary).
     if s_des > 1e-6:
-        if n_thr == 1:  # paper: MinDeflectionSingle -> point B (near generatrix)
-            j = threats[:1]
-            vb, okb = cs.boundary(j, np.zeros(1), np.zeros(1, int), s_des)
-            hb, tb = cs.collide(vb)
-            if okb[0] and not hb.any():
-                v = vb[0]
-                return Avoidance(v, "avoid", 1, _angle(v_des, v), True, float(tb.min()), 1)
-        v, n_c = _same_speed(cs, threats, s_des, v_des, samples, max_generators, pick,
-                             pool_v)
-        if v is not None:
-            return Avoidance(v, "avoid", n_thr, _angle(v_des, v), True,
-                             float(cs.collide(v[None])[1].min()), n_c)
-    # 2. Other speeds, all at once: closest to v_des wins.
+        if n_thr == 1:
+            vb, okb = cs.boundary(threats[:1], np.zeros(1), np.zeros(1, int), s_des)
+            if okb[0]:
+                best, free = pick(vb)
+                if free[0]:
+                    return done(vb[0], "avoid", float(bad["last"][0]))
+        res = _same_speed(cs, gen, s_des, v_des, samples, max_generators, pick,
+                          lambda i: bad["last"][i])
+        if res is not None:
+            return done(res[0], "avoid", res[1])
+    # 2. Other speeds, all at once (closest to v_des wins), and standing still.
     if s_des > 1e-6:
-        fr = np.array([0.75, 0.5, 0.25])
-        speeds = np.concatenate([fr * s_des, s_des + (max_speed - s_des) * np.array([0.5, 1.0])])
+        speeds = np.concatenate([np.array([0.75, 0.5, 0.25]) * s_des,
+                                 s_des + (max_speed - s_des) * np.array([0.5, 1.0])])
     else:
         speeds = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
     speeds = np.unique(speeds[(speeds > 1e-3) & (speeds <= max_speed + 1e-12)
                               & (np.abs(speeds - s_des) > 1e-6)])
-    if len(speeds):
-        gen = _generators(cs, threats, max_generators)
-        k = np.arange(samples) * (2.0 * np.pi / samples)
-        g_idx = np.repeat(gen, samples * 2 * len(speeds))
-        phi = np.tile(np.repeat(k, 2 * len(speeds)), len(gen))
-        root = np.tile(np.repeat(np.array([0, 1]), len(speeds)), samples * len(gen))
-        spd = np.tile(speeds, 2 * samples * len(gen))
-        vb, okb = cs.boundary(g_idx, phi, root, spd)
-        vb = vb[okb]
-        if s_des > 1e-6:
-            vb = np.vstack([vb, np.outer(speeds / s_des, v_des)])
-        pool_v.append(vb)
-        best, free, _ = pick(vb)
-        if free.any():
-            v = vb[best]
-            return Avoidance(v, "speed", n_thr, _angle(v_des, v), True,
-                             float(cs.collide(v[None])[1].min()), len(vb))
-    # 3. Brake: zero if safe, else the least bad candidate (largest min ttc, then slowest).
-    pool = np.vstack(pool_v)
-    h, t = cs.collide(pool)
-    worst = t.min(axis=1)
-    if not h[0].any():
-        return Avoidance(np.zeros(3), "brake", n_thr, _angle(v_des, np.zeros(3)), True,
-                         float(worst[0]), len(pool))
-    best = int(np.lexsort((_norm(pool), -worst))[0])
-    v = pool[best]
-    return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, float(worst[best]), len(pool))
+    n_s = max(8, samples // 2)
+    g_idx, phi, root = _sample_grid(cs, gen, n_s, float(speeds.max(initial=s_des)))
+    m = len(g_idx)
+    vb, okb = cs.boundary(np.repeat(g_idx, len(speeds)), np.repeat(phi, len(speeds)),
+                          np.repeat(root, len(speeds)), np.tile(speeds, m))
+    extra = [np.zeros((1, 3))]
+    if s_des > 1e-6:
+        extra.append(np.outer(speeds / s_des, v_des))
+    cand = np.vstack([vb[okb]] + extra)
+    best, free = pick(cand)
+    if free.any():
+        v = cand[best]
+        mode = "brake" if float(np.linalg.norm(v)) == 0.0 else "speed"
+        return done(v, mode, float(bad["last"][best]))
+    # 3. Nothing safe: the least bad candidate seen (largest time to collision).
+    v = bad["v"]
+    return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, bad["ttc"], bad["n"])
+
+
+def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
+    """(cone index, phi, root) rows: `samples` generatrices per generator; the second root
+    only for cones whose apex lies outside the speed sphere (|v_obs| > speed)."""
+    k = np.arange(samples) * (2.0 * np.pi / samples)
+    g_idx = np.repeat(gen, samples)
+    phi = np.tile(k, len(gen))
+    fast = gen[cs.ob_ob[gen] > speed * speed]
+    if len(fast) == 0:
+        return g_idx, phi, np.zeros(len(g_idx), int)
+    g2 = np.repeat(fast, samples)
+    return (np.concatenate([g_idx, g2]), np.concatenate([phi, np.tile(k, len(fast))]),
+            np.concatenate([np.zeros(len(g_idx), int), np.ones(len(g2), int)]))
 
 
 def _push_out(v_des, cones: Cones, near, buffer, gain, max_speed) -> np.ndarray:
@@ -470,61 +483,47 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     return threats[order][:limit]
 
 
-def _same_speed(cs, threats, s, v_des, samples, max_generators, pick, pool_v):
-    """Least-deflection point at speed s on the boundary of the union of cones.
+def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc):
+    """(least-deflection point at speed s on the union's boundary, its ttc) or None.
 
-    Active set: start from the cones containing v_des; candidates are cap-circle
-    intersections (Eq. 27) of overlapping caps and samples of every generator's exact
-    boundary curve; cones that block the best candidates join the generators (at most 3
-    rounds). The best sample is refined twice on a finer grid around it (corner or
-    smooth minimum). Returns (velocity or None, candidates evaluated).
+    Candidates: cap-circle intersections (Eq. 27) of overlapping generator caps and
+    `samples` generatrices of every generator's exact boundary, one batch. If none is
+    free, the cones blocking the candidates nearest v_des join the generators once. The
+    best sample is refined on a 9-point grid (corner or smooth minimum) around it.
     """
-    gen = _generators(cs, threats, max_generators)
-    k = np.arange(samples) * (2.0 * np.pi / samples)
     step = 2.0 * np.pi / samples
-    n_eval = 0
-    for _ in range(3):
-        g_idx = np.repeat(gen, 2 * samples)
-        phi = np.tile(np.repeat(k, 2), len(gen))
-        root = np.tile(np.array([0, 1]), samples * len(gen))
+    for _round in range(2):
+        g_idx, phi, root = _sample_grid(cs, gen, samples, s)
         vb, okb = cs.boundary(g_idx, phi, root, s)
         keep = np.flatnonzero(okb)
         vb, g_idx, phi, root = vb[keep], g_idx[keep], phi[keep], root[keep]
         vk = _cap_candidates(cs, gen, s, v_des)
         cand = np.vstack([vb, vk]) if len(vk) else vb
         if len(cand) == 0:
-            return None, n_eval
-        n_eval += len(cand)
-        pool_v.append(cand)
-        best, free, _ = pick(cand)
+            return None
+        best, free = pick(cand)
         if free.any():
+            ttc_best = float(pick_ttc(best))
             if best >= len(vb):  # a cap intersection K is best
-                return cand[best], n_eval
-            j, ph, rt = g_idx[best : best + 1], phi[best], root[best : best + 1]
+                return cand[best], ttc_best
             v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
-            width = step
-            for _ref in range(2):
-                fine = ph + np.linspace(-width, width, 17)
-                vf, okf = cs.boundary(np.repeat(j, 17), fine, np.repeat(rt, 17), s)
-                vf = vf[okf]
-                n_eval += len(vf)
-                if len(vf) == 0:
-                    break
-                bf, ff, _ = pick(vf)
-                if ff.any() and np.linalg.norm(vf[bf] - v_des) < cost:
-                    v_best, cost = vf[bf], float(np.linalg.norm(vf[bf] - v_des))
-                    ph = fine[okf][bf]
-                width /= 8.0
-            return v_best, n_eval
-        # Blocked everywhere: add the cones that block the candidates nearest v_des.
-        h, _ = cs.collide(cand[np.argsort(_norm(cand - v_des))[:16]])
-        blockers = np.flatnonzero(h.any(axis=0))
-        new = np.setdiff1d(blockers, gen)
-        if len(new) == 0 or len(gen) >= max_generators:
-            return None, n_eval
+            fine = phi[best] + np.linspace(-step, step, 9)
+            vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s)
+            vf = vf[okf]
+            if len(vf):
+                bf, ff = pick(vf)
+                if ff[bf] and np.linalg.norm(vf[bf] - v_des) < cost:
+                    v_best, ttc_best = vf[bf], float(pick_ttc(bf))
+            return v_best, ttc_best
+        if len(gen) >= max_generators:
+            return None
+        h, _ = cs.collide(cand[np.argsort(_norm(cand - v_des))[:8]])
+        new = np.setdiff1d(np.flatnonzero(h.any(axis=0)), gen)
+        if len(new) == 0:
+            return None
         urgent = new[np.argsort(cs.ttc[new], kind="stable")]
         gen = np.concatenate([gen, urgent[: max_generators - len(gen)]])
-    return None, n_eval
+    return None
 
 
 def _cap_candidates(cs: _ConeSet, gen: np.ndarray, s: float, v_des: np.ndarray) -> np.ndarray:
