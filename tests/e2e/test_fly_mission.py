@@ -134,16 +134,16 @@ def test_arm_refused_exits_6_and_leaves_the_vehicle_disarmed(tmp_path: Path) -> 
     assert json.loads((log / "summary.json").read_text())["outcome"] == "arm_denied"
 
 
-def test_offboard_refused_exits_8_and_lands(tmp_path: Path) -> None:
+def test_offboard_refused_exits_8_and_holds(tmp_path: Path) -> None:
     log = tmp_path / "log"
     tp = free_udp_port()
     with mock_vehicle(log / "vehicle", tp, "--refuse-offboard") as ready:
-        proc = run(fly_args(ready, tp, log, "--on-exit", "land"), timeout=90)
+        proc = run(fly_args(ready, tp, log, "--on-exit", "hold"), timeout=90)
     assert proc.returncode == 8, proc.stdout + proc.stderr
     assert "offboard" in proc.stderr.lower() and "Traceback" not in proc.stderr
     states = mock_states(log / "vehicle")
     assert "mode=OFFBOARD" not in " ".join(states)
-    assert states[-1].startswith("armed=False") and "landed=ON_GROUND" in states[-1], states[-3:]
+    assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
 
 
 def test_connect_timeout_exits_4(tmp_path: Path) -> None:

@@ -486,7 +486,7 @@ class FlightService:
             out = safety.outside_by(pos, lower, upper)
             if out > 1.0:
                 raise Abort(ExitCode.FAILED, f"geofence breached by {out:.1f} m")
-            cmd = safety.clamp_geofence(cmd, pos, lower, upper, lim.max_accel)
+            cmd = safety.clamp_geofence(cmd, pos, lower, upper, lim.max_accel, vel)
         self._update_lead(time.perf_counter() - c0)
         self._plan_all.append(plan_s)
         return _Cmd(

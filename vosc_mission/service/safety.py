@@ -28,17 +28,25 @@ def clamp_accel(v: np.ndarray, v_prev: np.ndarray, dt: float, max_accel: float) 
     return v_prev + dv * (step / n) if n > step else np.asarray(v, float)
 
 
-def clamp_geofence(
-    v: np.ndarray, position: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_accel: float
-) -> np.ndarray:
-    """Per axis, limit the speed towards a wall at distance d to sqrt(2 a d) (stops inside).
+GEOFENCE_REACTION_S = 0.2  # s, command-to-response delay assumed before braking starts
 
+
+def clamp_geofence(
+    v: np.ndarray, position: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_accel: float,
+    velocity: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per axis, limit the speed towards a wall so the vehicle can still stop inside it.
+
+    The room to a wall, less the distance flown at the current `velocity` (m/s) during
+    GEOFENCE_REACTION_S, must hold a stop at half of max_accel (m/s^2): v <= sqrt(a d).
     Outside the box the speed outwards is zero (only moving back in is allowed).
     """
     a = max(max_accel, 1e-3)
-    room_hi = np.maximum(np.asarray(upper, float) - position, 0.0)
-    room_lo = np.maximum(position - np.asarray(lower, float), 0.0)
-    return np.clip(v, -np.sqrt(2.0 * a * room_lo), np.sqrt(2.0 * a * room_hi))
+    cur = np.zeros(3) if velocity is None else np.asarray(velocity, float)
+    react = GEOFENCE_REACTION_S
+    room_hi = np.maximum(np.asarray(upper, float) - position - np.maximum(cur, 0.0) * react, 0.0)
+    room_lo = np.maximum(position - np.asarray(lower, float) + np.minimum(cur, 0.0) * react, 0.0)
+    return np.clip(v, -np.sqrt(a * room_lo), np.sqrt(a * room_hi))
 
 
 def outside_by(position: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:

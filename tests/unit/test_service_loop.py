@@ -1,0 +1,410 @@
+"""The fly-mission loop against an in-process fake vehicle: failsafes, clamps, exit codes.
+
+The fake implements the VehicleLink protocol with a point mass (core.plant) stepped by an
+asyncio task, so these runs take a few seconds and need no MAVLink.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vosc_mission.core.frames import ned_to_enu
+from vosc_mission.core.plant import point_mass_step
+from vosc_mission.core.types import PlanDecision
+from vosc_mission.mission import load_mission
+from vosc_mission.service.config import ExitCode, ServiceConfig
+from vosc_mission.service.flightlog import FlightLog
+from vosc_mission.service.receiver import TrackReceiver
+from vosc_mission.service.runner import FlightService
+from vosc_mission.vehicle.link import ArmDenied, ConnectTimeout, OffboardDenied, VehicleState
+
+MISSION_YAML = """\
+name: loop-unit
+frame: local_enu
+vehicle: {max_speed: 3.0, max_accel: 3.0, body_radius: 0.3, sensing_range: 10.0}
+route:
+  - [0, 0, 1]
+  - [4, 0, 1]
+"""
+
+
+class FakeLink:
+    """A VehicleLink with a point-mass vehicle, fault switches and a record of commands."""
+
+    def __init__(self, *, refuse_arm=False, refuse_offboard=False, start_armed=False,
+                 connect_ok=True) -> None:
+        self.pos = np.zeros(3)  # NED
+        self.vel = np.zeros(3)
+        self.cmd = np.zeros(3)
+        self.armed = start_armed
+        self.in_air = start_armed
+        self.mode = "HOLD"
+        self.refuse_arm, self.refuse_offboard, self.connect_ok = refuse_arm, refuse_offboard, connect_ok
+        self.frozen_until = -math.inf
+        self.pos_time = -math.inf
+        self.takeoff_target = 0.0
+        self.commands: list[str] = []
+        self.setpoints: list[tuple[float, np.ndarray]] = []
+        self.thread_brakes = 0
+        self.thread_holds = 0
+        self._task: asyncio.Task | None = None
+
+    async def connect(self, url: str, timeout_s: float) -> None:
+        if not self.connect_ok:
+            raise ConnectTimeout(f"no autopilot heard on {url} within {timeout_s:g} s")
+        self.in_offboard = asyncio.Event()
+        self._task = asyncio.get_running_loop().create_task(self._physics())
+
+    async def _physics(self) -> None:
+        dt = 0.01
+        while True:
+            await asyncio.sleep(dt)
+            target = self.cmd if self.mode == "OFFBOARD" else np.zeros(3)
+            if self.mode == "TAKEOFF":
+                target = np.array([0.0, 0.0, -1.5])
+                if self.pos[2] <= self.takeoff_target:
+                    self.mode = "HOLD"
+            if self.mode == "LAND":
+                target = np.array([0.0, 0.0, 1.0])
+            self.pos, self.vel, _ = point_mass_step(self.pos, self.vel, target, dt, 3.0, lag=0.05)
+            if self.pos[2] < 0.0:
+                self.in_air = True
+            if self.mode == "LAND" and self.pos[2] >= -0.01:
+                self.pos[2], self.vel[:] = 0.0, 0.0
+                self.in_air, self.armed = False, False
+            now = time.monotonic()
+            if now >= self.frozen_until:
+                self.pos_time = now
+
+    async def wait_ready(self, timeout_s: float) -> VehicleState:
+        await asyncio.sleep(0.05)
+        return self.state()
+
+    def state(self) -> VehicleState:
+        return VehicleState(self.pos.copy(), self.vel.copy(), self.pos_time, self.armed,
+                            self.in_air, self.mode, True, True, True)
+
+    async def arm(self) -> None:
+        self.commands.append("arm")
+        if self.refuse_arm:
+            raise ArmDenied("arm", "COMMAND_DENIED")
+        self.armed = True
+
+    async def disarm(self) -> None:
+        self.commands.append("disarm")
+        self.armed = False
+
+    async def takeoff(self, altitude_m: float) -> None:
+        self.commands.append("takeoff")
+        self.takeoff_target = -altitude_m
+        self.mode = "TAKEOFF"
+
+    async def land(self) -> None:
+        self.commands.append("land")
+        self.mode = "LAND"
+
+    async def hold(self) -> None:
+        self.commands.append("hold")
+        self.mode = "HOLD"
+
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        self.cmd = np.array([north, east, down])
+        self.setpoints.append((time.monotonic(), self.cmd.copy()))
+
+    async def start_offboard(self) -> None:
+        self.commands.append("offboard_start")
+        if self.refuse_offboard:
+            raise OffboardDenied("offboard start", "COMMAND_DENIED")
+        self.mode = "OFFBOARD"
+        self.in_offboard.set()
+
+    async def stop_offboard(self) -> None:
+        self.commands.append("offboard_stop")
+        self.mode = "HOLD"
+
+    def emergency_brake(self) -> None:
+        self.thread_brakes += 1
+        self.cmd = np.zeros(3)
+
+    def emergency_hold(self) -> None:
+        self.thread_holds += 1
+        self.mode = "HOLD"
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+
+
+class GoalPlanner:
+    """Flies straight to the goal at `speed`; optional faults by mission time."""
+
+    name = "goal"
+
+    def __init__(self, goal, speed=3.0, hang_at=None, raise_always=False, velocity=None):
+        self.goal = np.asarray(goal, float)
+        self.speed = speed
+        self.hang_at = hang_at
+        self.raise_always = raise_always
+        self.velocity = velocity
+        self.calls = 0
+
+    def plan(self, t, position, velocity, obstacles):
+        self.calls += 1
+        if self.raise_always:
+            raise RuntimeError("planner bug")
+        if self.hang_at is not None and t > self.hang_at:
+            self.hang_at = None
+            time.sleep(1.5)  # a synchronous hang: the event loop is stuck
+        if self.velocity is not None:
+            return PlanDecision(np.asarray(self.velocity, float))
+        d = self.goal - position
+        n = float(np.linalg.norm(d))
+        if n < 0.4:
+            return PlanDecision(np.zeros(3), mode="done", goal_reached=True)
+        return PlanDecision(d / n * min(self.speed, 2.0 * n))
+
+
+def fly(tmp_path: Path, link: FakeLink, planner, mission_text: str = MISSION_YAML, **cfg) -> tuple:
+    mpath = tmp_path / "m.yaml"
+    mpath.write_text(mission_text)
+    mission = load_mission(mpath)
+    receiver = TrackReceiver("127.0.0.1", 0)
+    receiver.bind()
+    log_dir = tmp_path / "log"
+    config = ServiceConfig(connect_url="udpout://127.0.0.1:1", log_dir=log_dir,
+                           on_exit=cfg.pop("on_exit", "hold"), **cfg)
+
+    async def main():
+        service = FlightService(mission, config, link, receiver, planner, FlightLog(log_dir))
+        try:
+            return await service.run()
+        finally:
+            await link.close()
+
+    result = asyncio.run(main())
+    events = [line for line in (log_dir / "events.jsonl").read_text().splitlines()]
+    return result, events
+
+
+@pytest.mark.slow
+def test_flies_to_the_goal_and_holds(tmp_path: Path) -> None:
+    link = FakeLink()
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1]))
+    assert result.code == ExitCode.OK, result.reason
+    assert np.linalg.norm(ned_to_enu(link.pos) - [4, 0, 1]) < 0.6
+    assert link.commands == ["arm", "takeoff", "offboard_start", "offboard_stop"]
+    assert result.summary["setpoints"] > 50
+
+
+def test_setpoints_are_clamped_to_speed_and_acceleration(tmp_path: Path) -> None:
+    link = FakeLink()
+    result, _ = fly(tmp_path, link, GoalPlanner([4, 0, 1], velocity=[100.0, 0, 0]),
+                    mission_timeout=1.0)
+    assert result.code == ExitCode.FAILED  # never reaches the goal "done" in 1 s
+    sent = np.array([v for _, v in link.setpoints[3:]])  # after the priming zeros
+    times = np.array([t for t, _ in link.setpoints[3:]])
+    assert np.all(np.linalg.norm(sent, axis=1) <= 3.0 + 1e-9)
+    dv = np.linalg.norm(np.diff(sent, axis=0), axis=1)
+    dt = np.diff(times)
+    assert np.all(dv <= 3.0 * np.maximum(dt, 0.04) + 1e-6)
+
+
+def test_geofence_limits_the_velocity_at_the_wall(tmp_path: Path) -> None:
+    text = MISSION_YAML.replace("  - [4, 0, 1]\n", "  - [3, 0, 1]\n") + (
+        "geofence: {min: [-1, -5, -1], max: [3.2, 5, 10]}\n")
+    link = FakeLink()
+    result, _ = fly(tmp_path, link, GoalPlanner([20, 0, 1], velocity=[3.0, 0, 0]),
+                    text, mission_timeout=2.5)
+    assert result.code == ExitCode.FAILED
+    x = ned_to_enu(link.pos)[0]
+    assert 2.5 < x < 3.2
+
+
+def test_planner_hang_trips_the_watchdog_brake_then_hold(tmp_path: Path) -> None:
+    link = FakeLink()
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5, hang_at=0.3))
+    assert result.code == ExitCode.FAILED and "watchdog" in result.reason
+    assert link.thread_brakes >= 1 and link.thread_holds == 1
+    text = "\n".join(events)
+    assert "watchdog_brake" in text and "watchdog_hold" in text
+
+
+def test_planner_errors_brake_then_abort(tmp_path: Path) -> None:
+    link = FakeLink()
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], raise_always=True))
+    assert result.code == ExitCode.FAILED and "planner keeps failing" in result.reason
+    assert all(np.allclose(v, 0.0) for _, v in link.setpoints)
+    assert "planner_error" in "\n".join(events)
+
+
+@pytest.mark.slow
+def test_brief_telemetry_freeze_brakes_and_resumes(tmp_path: Path) -> None:
+    link = FakeLink()
+    planner = GoalPlanner([4, 0, 1], speed=2.0)
+
+    original_connect = link.connect
+
+    async def connect(url, timeout_s):
+        await original_connect(url, timeout_s)
+
+        async def freezer():
+            await link.in_offboard.wait()
+            await asyncio.sleep(0.3)
+            link.frozen_until = time.monotonic() + 0.6
+
+        link._freezer = asyncio.get_running_loop().create_task(freezer())
+
+    link.connect = connect
+    result, events = fly(tmp_path, link, planner)
+    assert result.code == ExitCode.OK, result.reason
+    assert "telemetry_stale" in "\n".join(events)
+
+
+def test_lost_telemetry_holds_and_aborts(tmp_path: Path) -> None:
+    link = FakeLink()
+    original_connect = link.connect
+
+    async def connect(url, timeout_s):
+        await original_connect(url, timeout_s)
+
+        async def freezer():
+            await link.in_offboard.wait()
+            await asyncio.sleep(0.5)
+            link.frozen_until = math.inf
+
+        link._freezer = asyncio.get_running_loop().create_task(freezer())
+
+    link.connect = connect
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5))
+    assert result.code == ExitCode.FAILED and "no position" in result.reason
+    assert "offboard_stop" in link.commands  # back to Hold
+    zeros = [v for _, v in link.setpoints[-10:]]
+    assert all(np.allclose(v, 0.0) for v in zeros)  # braked before the hold
+
+
+def test_vehicle_leaving_offboard_is_not_fought(tmp_path: Path) -> None:
+    link = FakeLink()
+    original_connect = link.connect
+
+    async def connect(url, timeout_s):
+        await original_connect(url, timeout_s)
+
+        async def pilot():
+            await link.in_offboard.wait()
+            await asyncio.sleep(1.5)
+            link.mode = "POSCTL"  # the pilot took over
+
+        link._pilot = asyncio.get_running_loop().create_task(pilot())
+
+    link.connect = connect
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), on_exit="land")
+    assert result.code == ExitCode.FAILED and "left offboard" in result.reason
+    assert link.commands == ["arm", "takeoff", "offboard_start"]  # no stop, land or hold
+    assert "vehicle_left_as_is" in "\n".join(events)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "code", "commands"),
+    [
+        ({"connect_ok": False}, ExitCode.CONNECT_TIMEOUT, []),
+        ({"refuse_arm": True}, ExitCode.ARM_DENIED, ["arm"]),
+        ({"refuse_offboard": True}, ExitCode.OFFBOARD_DENIED, ["arm", "takeoff", "offboard_start"]),
+        ({"start_armed": True}, ExitCode.ALREADY_ARMED, []),
+    ],
+)
+def test_refusals_have_distinct_exit_codes_and_leave_the_vehicle_safe(tmp_path, kwargs, code, commands):
+    link = FakeLink(**kwargs)
+    result, _ = fly(tmp_path, link, GoalPlanner([4, 0, 1]))
+    assert result.code == code, result.reason
+    assert link.commands == commands
+    assert result.summary["exit_code"] == int(code)
+
+
+@pytest.mark.slow  # covered end to end by tests/e2e/test_fly_mission.py
+def test_sigterm_stops_offboard_and_lands(tmp_path: Path) -> None:
+    link = FakeLink()
+    original_connect = link.connect
+
+    async def connect(url, timeout_s):
+        await original_connect(url, timeout_s)
+
+        async def killer():
+            await link.in_offboard.wait()
+            await asyncio.sleep(0.5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        link._killer = asyncio.get_running_loop().create_task(killer())
+
+    link.connect = connect
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), on_exit="land")
+    assert result.code == ExitCode.INTERRUPTED
+    assert link.commands[-2:] == ["offboard_stop", "land"]
+    assert not link.in_air and not link.armed
+    text = "\n".join(events)
+    assert '"signal"' in text and "landed" in text
+
+
+@pytest.mark.slow  # covered end to end by tests/e2e/test_fly_mission.py
+def test_track_datagrams_reach_the_planner_as_obstacles(tmp_path: Path) -> None:
+    from vosc_mission.tracks import Track, encode_message
+
+    seen: list[int] = []
+
+    class Recording(GoalPlanner):
+        def plan(self, t, position, velocity, obstacles):
+            seen.append(len(obstacles))
+            return super().plan(t, position, velocity, obstacles)
+
+    link = FakeLink()
+    original_connect = link.connect
+    port_holder: dict = {}
+
+    async def connect(url, timeout_s):
+        await original_connect(url, timeout_s)
+
+        async def sender():
+            import socket
+
+            await link.in_offboard.wait()
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for _ in range(20):
+                    tr = Track("o", time.time(), np.array([3.0, 2.0, 1.0]), 0.5)
+                    s.sendto(encode_message([tr], time.time()), ("127.0.0.1", port_holder["port"]))
+                    s.sendto(b"garbage", ("127.0.0.1", port_holder["port"]))
+                    await asyncio.sleep(0.02)
+
+        link._sender = asyncio.get_running_loop().create_task(sender())
+
+    link.connect = connect
+    mpath = tmp_path / "m.yaml"
+    mpath.write_text(MISSION_YAML)
+    receiver = TrackReceiver("127.0.0.1", 0)
+    _, port_holder["port"] = receiver.bind()
+    mission = load_mission(mpath)
+    config = ServiceConfig(connect_url="udpout://x:1", log_dir=tmp_path / "log", on_exit="hold")
+
+    async def main():
+        service = FlightService(mission, config, link, receiver, Recording([6, 0, 0], speed=1.0),
+                                FlightLog(tmp_path / "log"))
+        try:
+            return await service.run()
+        finally:
+            await link.close()
+
+    result = asyncio.run(main())
+    assert result.code == ExitCode.OK, result.reason
+    assert max(seen) == 1
+    tracks = result.summary["tracks"]
+    assert tracks["drop_json"] > 0 and tracks["tracks_ok"] > 0
+    assert result.summary["track_to_setpoint"]["n"] > 0
+    rows = (tmp_path / "log" / "obstacles.csv").read_text().splitlines()
+    assert len(rows) > 1 and rows[1].split(",")[1] == "o"
+
