@@ -94,11 +94,11 @@ def setpoint_figures(vehicle_dir: Path, rate_hz: float) -> dict:
 
 
 def test_flies_the_mission_avoids_the_obstacle_and_lands(tmp_path: Path) -> None:
+    """The README's first command: no --connect, so the service starts the built-in mock."""
     log = tmp_path / "log"
-    tp = free_udp_port()
-    with mock_vehicle(log / "vehicle", tp) as ready:
-        proc = run(fly_args(ready, tp, log, "--on-exit", "land"))
+    proc = run([*VOSC, "fly-mission", str(MISSION), "--log", str(log), "--on-exit", "land"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "goal reached" in proc.stdout
     mission = load_mission(MISSION)
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
     assert verdict.reached_goal and not verdict.contact, verdict

@@ -41,13 +41,15 @@ def _vehicle(mission_path: Path, connect: str | None, tracks_port: int, log_dir:
         return
     from vosc_mission.vehicle.mock.process import start_mock
 
-    with start_mock(
-        mission=mission_path,
-        tracks_to=[f"127.0.0.1:{tracks_port}"],
-        log_dir=log_dir / "vehicle",
+    log_dir.mkdir(parents=True, exist_ok=True)
+    with (log_dir / "mock.log").open("w") as mock_log, start_mock(
+        mission=str(mission_path),
+        tracks_to=f"127.0.0.1:{tracks_port}",
+        log=str(log_dir / "vehicle"),
+        stderr=mock_log,
         extra_args=list(mock_args),
     ) as mock:
-        yield f"udpout://127.0.0.1:{mock.mavlink_port}", mock
+        yield mock.mavsdk_url, mock
 
 
 def fly_mission(
@@ -148,9 +150,12 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # e.g. the mock could not start
+    except OSError as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # the built-in mock did not start (MockError)
+        print(f"vosc fly-mission: built-in mock vehicle: {exc}", file=sys.stderr)
+        return 3
     s = result.summary
     jitter = s.get("interval_jitter", {})
     latency = s.get("track_to_setpoint", {})
