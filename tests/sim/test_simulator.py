@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from vosc_mission import planners
@@ -446,3 +448,49 @@ def test_geofence_violation_reported(tmp_path: Path) -> None:
     inside = run_simulation(mission(extra=fence), HoverPlanner(), rate_hz=10.0)
     assert inside.geofence_violation_m == 0.0
     assert run_simulation(mission(), HoverPlanner(), rate_hz=10.0).geofence_violation_m is None
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(2, 18), st.floats(-6, 6), st.floats(-3, 3),
+                       st.floats(-8, 8), st.floats(-8, 8), st.floats(-2, 2),
+                       st.floats(0.2, 2.0)), min_size=1, max_size=4),
+)
+def test_clearance_matches_the_continuous_motion(obs) -> None:
+    """Sim clearance = minimum over the true continuous motion (dense check). Inside a step
+    the vehicle moves with constant acceleration a; the sim interpolates linearly, which
+    is off by at most a dt^2 / 8 (1.6 mm at 20 Hz and 5 m/s^2)."""
+    from vosc_mission.core.world import World
+
+    m = mission()
+    world = World.free([f"o{i}" for i in range(len(obs))], [o[:3] for o in obs],
+                       [o[3:6] for o in obs], [o[6] for o in obs])
+    rate = 20.0
+    s = run_simulation(m, ToGoalPlanner(m.route, m.vehicle, m.planner), rate_hz=rate,
+                       world=world, out_dir=None)
+    # replay the plant, sampled densely inside each step (free-flying obstacles: linear)
+    planner = ToGoalPlanner(m.route, m.vehicle, m.planner)
+    p, v = np.asarray(m.route[0], float), np.zeros(3)
+    dt, n_sub = 1 / rate, 101
+    taus = np.linspace(0.0, dt, n_sub)
+    times, points = [], []
+    for k in range(s.steps):
+        cmd = planner.plan(k * dt, p, v, None).velocity
+        speed = np.linalg.norm(cmd)
+        if speed > m.vehicle.max_speed:
+            cmd = cmd * m.vehicle.max_speed / speed
+        p1, v1, a = point_mass_step(p, v, cmd, dt, m.vehicle.max_accel, PLANT_LAG_S)
+        sub = taus if k < s.steps - 1 else taus[:1]
+        times.append(k * dt + sub)
+        points.append(p + np.outer(sub, v) + 0.5 * np.outer(sub**2, a))
+        p, v = p1, v1
+    t_all, q_all = np.concatenate(times), np.vstack(points)
+    o_all = world.position[None] + t_all[:, None, None] * world.velocity[None]
+    gaps = np.linalg.norm(o_all - q_all[:, None, :], axis=-1) - world.radius[None]
+    best = float(gaps.min())
+    # dense sampling overestimates the minimum by at most relative speed x spacing / 2
+    rel_speed = m.vehicle.max_speed + float(np.linalg.norm(world.velocity, axis=1).max())
+    slack = rel_speed * dt / (n_sub - 1) / 2
+    chord = m.vehicle.max_accel * dt**2 / 8 + 1e-9
+    assert best - slack - chord <= s.min_clearance_m <= best + chord
+    assert s.contact == (s.min_clearance_m < 0)

@@ -4,7 +4,9 @@ Pure functions on numpy arrays (the simulator, the bench and the flight-log judg
 them), plus readers for the two CSV files. Units: m, s, m/s, m/s^2, m/s^3, ENU.
 
 Between samples, vehicle and obstacles are taken to move linearly, so the closest approach
-inside each step is found in closed form (clearance and contact "between samples").
+inside each step is found in closed form (clearance and contact "between samples"). For
+the simulator's constant-acceleration steps this chord is off the true path by at most
+a dt^2 / 8 (0.3 mm at 50 Hz and 5 m/s^2).
 """
 
 from __future__ import annotations
