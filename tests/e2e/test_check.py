@@ -135,3 +135,10 @@ def test_check_bad_input_is_exit_2_with_one_line(args: list[str]) -> None:
     code, _, text = vosc_check(*args)
     assert code == 2, text
     assert len(text.strip().splitlines()) == 1 and "Traceback" not in text
+
+
+def test_check_without_connect_uses_the_built_in_mock(tmp_path: Path) -> None:
+    code, doc, text = vosc_check("--json")
+    assert code == 0, text
+    assert doc is not None and doc["connect"].startswith("udpout://127.0.0.1:")
+    assert doc["vehicle"]["params"]["MPC_ACC_HOR"] == pytest.approx(3.0)

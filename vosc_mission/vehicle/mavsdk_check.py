@@ -12,6 +12,7 @@ import asyncio
 import json
 import logging
 import math
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -188,6 +189,7 @@ def run_check(url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0) ->
 
 # Exit codes of `vosc check`.
 EXIT_READY = 0
+EXIT_BUG = 1
 EXIT_BAD_INPUT = 2
 EXIT_NOT_READY = 3
 EXIT_NO_VEHICLE = 4  # no autopilot heartbeat within --timeout
@@ -215,11 +217,15 @@ def check_cmd(
         return EXIT_BAD_INPUT
     try:
         if connect is None:
-            from vosc_mission.vehicle.mock.process import start_mock
+            from vosc_mission.vehicle.mock.process import MockError, start_mock
 
-            with start_mock(mission=mission_path) as mock:
-                url = f"udpout://127.0.0.1:{mock.mavlink_port}"
-                report = run_check(url, timeout_s)
+            try:
+                with start_mock(mission=mission_path, stderr=subprocess.DEVNULL) as mock:
+                    url = mock.mavsdk_url
+                    report = run_check(url, timeout_s)
+            except MockError as err:
+                print(f"error: the built-in mock vehicle did not start: {err}", file=sys.stderr)
+                return EXIT_BUG
         else:
             url = connect
             report = run_check(url, timeout_s)
