@@ -283,8 +283,9 @@ def test_lost_telemetry_holds_and_aborts(tmp_path: Path) -> None:
         link._freezer = asyncio.get_running_loop().create_task(freezer())
 
     link.connect = connect
-    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5))
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), link_wait=0.5)
     assert result.code == ExitCode.FAILED and "no position" in result.reason
+    assert "link_not_back" in "\n".join(events)
     assert "offboard_stop" in link.commands  # back to Hold
     zeros = [v for _, v in link.setpoints[-10:]]
     assert all(np.allclose(v, 0.0) for v in zeros)  # braked before the hold

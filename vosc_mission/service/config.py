@@ -44,6 +44,7 @@ class ServiceConfig:
     pull_ms: float = 2.0  # ms, how much earlier than its slot a setpoint may go out
     stale_brake: float = 0.25  # s without position -> zero velocity
     stale_hold: float = 1.5  # s without position -> Hold, mission aborted
+    link_wait: float = 10.0  # s the safe ending waits for a lost link/telemetry to return
     stall_brake: float = 0.1  # s without a setpoint from the loop -> watchdog brakes
     stall_hold: float = 1.0  # s without a setpoint from the loop -> watchdog Hold
     track_max_age: float = 1.0  # s, tracks older than this are dropped (and aged out)

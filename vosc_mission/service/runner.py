@@ -125,7 +125,9 @@ class FlightService:
         self._waiter: asyncio.Future | None = None
         self._t0: float | None = None  # loop time of offboard start
         self._offboard = False
+        self._offboard_attempted = False
         self._armed_by_us = False
+        self._arm_attempted = False
         self._last_cmd = np.zeros(3)
         self._last_send = -math.inf
         self._last_yaw = 0.0
@@ -290,6 +292,7 @@ class FlightService:
         climb = float(start[2] - pos[2])
         self.receiver.counters["before_flight"] += self.intake.discard_waiting()
         self._phase = "arm"
+        self._arm_attempted = True
         try:
             await self._guard(self.link.arm())
         except ArmDenied as exc:
@@ -310,6 +313,7 @@ class FlightService:
                 self.link.set_velocity_ned(0.0, 0.0, 0.0, self._last_yaw)
                 await self._guard(asyncio.sleep(0.05))
             t_start = asyncio.get_running_loop().time()
+            self._offboard_attempted = True
             await self._guard(self.link.start_offboard())
         except OffboardDenied as exc:
             raise Abort(ExitCode.OFFBOARD_DENIED, str(exc)) from None
@@ -548,7 +552,11 @@ class FlightService:
         if not touch:
             self.log.event("vehicle_left_as_is", self._mission_t(), mode=st.flight_mode)
             return
-        if self._offboard:
+        if not self._arm_attempted:
+            return  # nothing was commanded
+        await self._wait_link(self.cfg.link_wait)
+        st = self.link.state()
+        if self._offboard or (self._offboard_attempted and st.flight_mode == "OFFBOARD"):
             try:
                 await self._finish_call(self.link.stop_offboard(), 5.0)
                 self.log.event("offboard_stopped", self._mission_t())
@@ -557,9 +565,9 @@ class FlightService:
                 with contextlib.suppress(LinkError, asyncio.TimeoutError):
                     await self._finish_call(self.link.hold(), 5.0)
             self._offboard = False
-        if not self._armed_by_us:
-            return
         st = self.link.state()
+        if not (self._armed_by_us or st.armed):  # an unacknowledged arm may still have armed it
+            return
         if not st.in_air:
             if st.armed:
                 with contextlib.suppress(LinkError, asyncio.TimeoutError):
@@ -596,6 +604,22 @@ class FlightService:
             with contextlib.suppress(LinkError, asyncio.TimeoutError):
                 await self._finish_call(self.link.disarm(), 5.0)
         self.log.event("disarmed", self._mission_t(), armed=self.link.state().armed)
+
+    async def _wait_link(self, timeout: float) -> None:
+        """Wait (bounded) for fresh telemetry, so the ending commands can reach the vehicle."""
+        loop = asyncio.get_running_loop()
+        st = self.link.state()
+        if st.connected and st.position_age(loop.time()) < 0.5:
+            return
+        self.log.event("waiting_for_link", self._mission_t(), timeout_s=timeout)
+        deadline = loop.time() + timeout
+        while loop.time() < deadline and not self._force:
+            st = self.link.state()
+            if st.connected and st.position_age(loop.time()) < 0.5:
+                self.log.event("link_back", self._mission_t())
+                return
+            await asyncio.sleep(0.1)
+        self.log.event("link_not_back", self._mission_t())
 
     async def _finish_call(self, coro: Any, timeout: float) -> Any:
         return await asyncio.wait_for(coro, timeout)
