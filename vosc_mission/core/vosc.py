@@ -9,6 +9,7 @@ horizon), so the cap-circle approximations below only generate candidates.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,7 +192,7 @@ class _ConeSet:
 
     def __init__(self, cones: Cones, pad: float, horizon: float,
                  v_now: np.ndarray | None = None, max_accel: float = np.inf,
-                 latency: float = 0.0):
+                 latency: float = 0.0, spare: float = 0.0):
         self.d = cones.d
         self.dT = np.ascontiguousarray(cones.d.T)
         self.v_obs = cones.v_obs
@@ -203,8 +204,14 @@ class _ConeSet:
         self.tol_dd = _INSIDE_TOL * self.dd
         self.ob_d = np.einsum("ij,ij->i", cones.v_obs, cones.d)
         self.ob_ob = np.einsum("ij,ij->i", cones.v_obs, cones.v_obs)
-        self.alpha_pad = np.minimum(cones.alpha + pad, 0.5 * np.pi - 1e-9)
-        self.pad = self.alpha_pad - cones.alpha
+        # candidates are generated on cones widened by `spare` metres (while that keeps
+        # the vehicle outside) and by `pad` rad; feasibility is always checked on R~
+        r_gen = np.where(cones.dist > cones.radius + 2.0 * spare, cones.radius + spare,
+                         cones.radius)
+        self.rg2 = r_gen * r_gen
+        alpha_gen = np.arcsin(np.clip(r_gen / np.maximum(cones.dist, TINY), 0.0, 1.0))
+        self.alpha_pad = np.minimum(alpha_gen + pad, 0.5 * np.pi - 1e-9)
+        self.pad = np.full(len(cones.dist), pad)
         self.horizon = horizon
         self.ttc = cones.ttc
         self.v_des = np.zeros(3)  # set by avoid: orients the generatrix angle phi
@@ -277,8 +284,8 @@ class _ConeSet:
                      + 0.65 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)
                 dp = self.d[idx] - self.w[idx] * k[:, None]
                 dist2 = np.einsum("ij,ij->i", dp, dp)
-                r2 = self.r2[idx]
-                ok = dist2 > r2
+                r2 = self.rg2[idx]
+                ok = dist2 > self.r2[idx]
                 u = dp / np.sqrt(np.maximum(dist2, TINY))[:, None]
                 alpha = np.minimum(np.arcsin(np.sqrt(np.minimum(r2 / np.maximum(dist2, TINY),
                                                                 1.0))) + self.pad[idx],
@@ -334,6 +341,7 @@ def avoid(
     latency: float = 0.0,
     buffer: float = 0.3,
     push_gain: float = 2.0,
+    spare: float = 0.0,
 ) -> Avoidance:
     """The velocity closest to `v_des` (3,) m/s that leaves every relevant cone.
 
@@ -350,7 +358,9 @@ def avoid(
     clear while the vehicle changes to it (after `latency` s), see _ConeSet. Obstacles
     closer than R~ + `buffer` (m) first remove the approaching part of v_des and add an
     outward push of push_gain (1/s) times the intrusion, so the vehicle never parks on
-    an inflated surface where every tangent is numerically a graze.
+    an inflated surface where every tangent is numerically a graze. Candidates are
+    generated on cones widened by `spare` (m) so that the chosen velocity keeps that much
+    room when it can; the safety test itself always uses R~.
     """
     v_des = np.asarray(v_des, float).reshape(3)
     if not np.all(np.isfinite(v_des)):
@@ -372,7 +382,7 @@ def avoid(
     rel = cones if keep.all() else cones.take(np.flatnonzero(keep))
     if len(rel) == 0:
         return Avoidance(v_des, "free", 0, 0.0, True, np.inf)
-    cs = _ConeSet(rel, pad, horizon, v_now, max_accel, latency)
+    cs = _ConeSet(rel, pad, horizon, v_now, max_accel, latency, spare)
     hit, ttc = cs.collide(v_des[None, :])
     threats = np.flatnonzero(hit[0])
     if len(threats) == 0:
@@ -380,7 +390,10 @@ def avoid(
     n_thr = len(threats)
     cs.v_des = v_des
     gen = _generators(cs, threats, max_generators)
-    bad = {"ttc": -1.0, "v": np.zeros(3), "n": 0}  # least-bad candidate seen so far
+    # Least-bad candidate seen so far: largest time to collision, and among nearly equal
+    # ones (an unavoidable contact) the smallest closing speed on the most urgent threat.
+    bad = {"score": -np.inf, "ttc": 0.0, "v": np.zeros(3), "n": 0}
+    u0, vo0 = cs.u[gen[0]], cs.v_obs[gen[0]]
 
     def pick(v: np.ndarray) -> tuple[int, np.ndarray]:
         h, t = cs.collide(v)
@@ -388,9 +401,10 @@ def avoid(
         bad["n"] += len(v)
         worst = t.min(axis=1)
         bad["last"] = worst
-        i = int(np.argmax(worst))
-        if worst[i] > bad["ttc"]:
-            bad["ttc"], bad["v"] = float(worst[i]), v[i]
+        score = np.minimum(worst, 1e3) - 0.1 * ((v - vo0) @ u0)
+        i = int(np.argmax(score))
+        if score[i] > bad["score"]:
+            bad["score"], bad["ttc"], bad["v"] = float(score[i]), float(worst[i]), v[i]
         cost = np.where(free, _norm(v - v_des), np.inf)
         return int(np.argmin(cost)), free
 
@@ -422,7 +436,7 @@ def avoid(
     m = len(g_idx)
     vb, okb = cs.boundary(np.repeat(g_idx, len(speeds)), np.repeat(phi, len(speeds)),
                           np.repeat(root, len(speeds)), np.tile(speeds, m))
-    extra = [np.zeros((1, 3))]
+    extra = [np.zeros((1, 3)), _evasive(cs, gen[0], max_speed)]
     if s_des > 1e-6:
         extra.append(np.outer(speeds / s_des, v_des))
     cand = np.vstack([vb[okb]] + extra)
@@ -434,6 +448,16 @@ def avoid(
     # 3. Nothing safe: the least bad candidate seen (largest time to collision).
     v = bad["v"]
     return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, bad["ttc"], bad["n"])
+
+
+def _evasive(cs: _ConeSet, i: int, speed: float) -> np.ndarray:
+    """Dodges from cone i at `speed` (8, 3): straight back, sideways (4) and back-sideways."""
+    u = cs.u[i : i + 1]
+    w1, w2 = tangent_basis(u, (cs.v_des - cs.v_obs[i])[None])
+    u, w1, w2 = u[0], w1[0], w2[0]
+    r = math.sqrt(0.5)
+    dirs = np.stack([-u, w1, -w1, w2, -w2, r * (w1 - u), r * (-w1 - u), r * (w2 - u)])
+    return cs.v_obs[i] * 0.0 + speed * dirs
 
 
 def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
