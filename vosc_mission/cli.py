@@ -126,12 +126,15 @@ def fly_mission(
     connect_timeout: float = typer.Option(10.0, "--connect-timeout", help="Seconds to wait for the autopilot"),
     ready_timeout: float = typer.Option(30.0, "--ready-timeout", help="Seconds to wait for position + armable"),
     timeout: Optional[float] = typer.Option(None, "--timeout", help="Mission time limit, s (default from the route)"),
+    tracks_timeout: float = typer.Option(
+        1.0, "--tracks-timeout", help="End the mission if a heard track feed is silent this long, s (0 = never)"
+    ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout))
+                             timeout, ready_timeout, tracks_timeout))
 
 
 @app.command(

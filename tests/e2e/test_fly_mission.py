@@ -234,6 +234,7 @@ def _flood(port: int, stop: threading.Event, counter: list[int]) -> None:
         counter.append(k)
 
 
+@pytest.mark.slow  # ~20 s: run with -m slow
 def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None:
     log = tmp_path / "log"
     tp = free_udp_port()

@@ -390,7 +390,8 @@ def test_track_datagrams_reach_the_planner_as_obstacles(tmp_path: Path) -> None:
     receiver = TrackReceiver("127.0.0.1", 0)
     _, port_holder["port"] = receiver.bind()
     mission = load_mission(mpath)
-    config = ServiceConfig(connect_url="udpout://x:1", log_dir=tmp_path / "log", on_exit="hold")
+    config = ServiceConfig(connect_url="udpout://x:1", log_dir=tmp_path / "log", on_exit="hold",
+                           tracks_timeout=0.0)
 
     async def main():
         service = FlightService(mission, config, link, receiver, Recording([6, 0, 0], speed=1.0),

@@ -70,6 +70,8 @@ def fly_mission(
     mission: Mission = load_mission(mission_path)
     if not 1.0 <= rate_hz <= 500.0:
         raise ServiceInputError(f"--rate: {rate_hz:g} Hz outside [1, 500]")
+    if not 0.0 <= float(overrides.get("tracks_timeout", 1.0)) <= 3600.0:
+        raise ServiceInputError(f"--tracks-timeout: {overrides['tracks_timeout']:g} s outside [0, 3600]")
     if on_exit not in ("land", "hold"):
         raise ServiceInputError(f"--on-exit: expected land or hold, got {on_exit!r}")
     if connect is not None:
@@ -138,7 +140,8 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 
 def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Path | None,
             rate: float, on_exit: str, planner: str, connect_timeout: float,
-            timeout: float | None, ready_timeout: float = 30.0) -> int:
+            timeout: float | None, ready_timeout: float = 30.0,
+            tracks_timeout: float = 1.0) -> int:
     """The CLI's fly-mission: prints one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
 
@@ -146,7 +149,8 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
-                             connect_timeout, timeout, ready_timeout=ready_timeout)
+                             connect_timeout, timeout, ready_timeout=ready_timeout,
+                             tracks_timeout=tracks_timeout)
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2

@@ -152,6 +152,7 @@ class TrackIntake:
         self.on_track = on_track
         self.counters = receiver.counters  # one Counter for the whole intake
         self._pending: deque[float] = deque(maxlen=max_pending)
+        self.last_ok: float | None = None  # UNIX arrival of the last valid message (heartbeats too)
 
     def waiting(self) -> int:
         return len(self.receiver.queue)
@@ -200,6 +201,7 @@ class TrackIntake:
                     self.on_track(tr, arrival)
             c["messages_ok"] += 1
             c["tracks_ok"] += n_ok
+            self.last_ok = arrival if self.last_ok is None else max(self.last_ok, arrival)
             accepted += n_ok
             if n_ok:
                 self._pending.append(arrival)

@@ -132,6 +132,7 @@ class FlightService:
         self._last_send = -math.inf
         self._last_yaw = 0.0
         self._planner_failures = 0
+        self._feed_warned = False
         self._send_times: list[float] = []
         self._latencies: list[float] = []
         self._plan_times: deque[float] = deque(maxlen=200)
@@ -442,7 +443,9 @@ class FlightService:
         if age > self.cfg.stale_hold:
             raise Abort(ExitCode.FAILED, f"no position for {age:.1f} s (link or telemetry lost)")
         answered = self.intake.answered()
-        obstacles = self.table.obstacles(time.time())
+        now_unix = time.time()
+        self._check_feed(t, now_unix)
+        obstacles = self.table.obstacles(now_unix)
         lim = self.mission.vehicle
         brake = False
         decision = None
@@ -501,6 +504,22 @@ class FlightService:
             goal=bool(decision.goal_reached or decision.mode == "done") if decision is not None else False,
             brake=brake, flight_mode=st.flight_mode,
         )
+
+    def _check_feed(self, t: float, now_unix: float) -> None:
+        """The track feed went silent after it was heard: perception lost, end the mission."""
+        limit = self.cfg.tracks_timeout
+        if limit <= 0:
+            return
+        last = self.intake.last_ok
+        if last is None:
+            if t > limit and not self._feed_warned:
+                self._feed_warned = True
+                log.warning("no track feed on udp://%s:%d: flying without obstacle tracks",
+                            self.receiver.host, self.receiver.port)
+                self.log.event("no_track_feed", t)
+            return
+        if now_unix - last > limit:
+            raise Abort(ExitCode.FAILED, f"track feed silent for {now_unix - last:.1f} s: perception lost")
 
     def _send(self, c: _Cmd, late: float) -> None:
         loop = asyncio.get_running_loop()
