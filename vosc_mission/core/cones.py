@@ -116,22 +116,32 @@ def relative_cones(
     p = np.asarray(position, float).reshape(3)
     v = np.asarray(velocity, float).reshape(3)
     d = obstacles.position - p
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    dd = np.einsum("ij,ij->i", d, d)
+    dist = np.sqrt(dd)
     on_top = dist <= TINY
-    u = np.where(on_top[:, None], -_UP, d / np.where(on_top, 1.0, dist)[:, None])
+    u = d / np.where(on_top, 1.0, dist)[:, None]
+    if on_top.any():
+        u[on_top] = -_UP
     radius = np.maximum(np.asarray(obstacles.radius, float), 0.0) + body_radius + margin
     radius = inflated_radius(radius, u, obstacles.covariance, z)
     v_obs = obstacles.velocity
     v_rel = v - v_obs
-    speed_rel = np.sqrt(np.einsum("ij,ij->i", v_rel, v_rel))
+    a = np.einsum("ij,ij->i", v_rel, v_rel)
+    speed_rel = np.sqrt(a)
     moving = speed_rel > TINY
     cos_b = np.einsum("ij,ij->i", v_rel, u) / np.where(moving, speed_rel, 1.0)
-    beta = np.where(moving, np.arccos(np.clip(cos_b, -1.0, 1.0)), np.pi)
+    beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
     inside = dist <= radius
-    alpha = np.where(
-        inside, 0.5 * np.pi, np.arcsin(np.clip(radius / np.where(inside, 1.0, dist), 0.0, 1.0))
-    )
-    ttc = time_to_collision(d, v_rel, radius)
+    alpha = np.where(inside, 0.5 * np.pi,
+                     np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
+    # exact time to collision (same as time_to_collision, sharing the dot products)
+    b = np.einsum("ij,ij->i", d, v_rel)
+    c = dd - radius * radius
+    disc = b * b - a * c
+    hit = (b > 0.0) & (disc >= 0.0) & moving
+    ttc = np.where(hit, np.maximum(c, 0.0) / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)),
+                                                     1.0), np.inf)
+    ttc = np.where(c <= 0.0, 0.0, ttc)
     in_range = dist <= sensing_range
     approaching = moving & (cos_b > 0.0)
     threat = in_range & ~inside & approaching & (beta < alpha) & (ttc <= horizon)

@@ -239,9 +239,16 @@ class VoscPlanner(_Base):
         ok = np.flatnonzero((gap > 0.0).all(axis=1) & far)
         t_join = float(ts[ok[0]] if len(ok) else ts[-1])
         p_j, v_j = gt.state(t_join)
-        try:
-            lt = local_bspline(p, clip_norm(v_star, self.limits.max_speed), vias, p_j, v_j,
-                               self.cruise, self.limits.max_accel)
+        v0 = clip_norm(v_star, self.limits.max_speed)
+        poly = float(np.sum(np.linalg.norm(np.diff(np.vstack([p[None], vias, p_j[None]]),
+                                                   axis=0), axis=1)))
+        t_est = 1.15 * max(poly / max(self.cruise, 1e-3),
+                           float(np.linalg.norm(v_j - v0)) / self.limits.max_accel, 0.1)
+        try:  # a duration guess first (one limit check), the full search only if it fails
+            lt = local_bspline(p, v0, vias, p_j, v_j, self.cruise, self.limits.max_accel,
+                               duration=t_est)
+            if not lt.feasible:
+                lt = local_bspline(p, v0, vias, p_j, v_j, self.cruise, self.limits.max_accel)
         except ValueError:
             return False
         ts = np.linspace(0.0, lt.duration, 41)
@@ -255,7 +262,7 @@ class VoscPlanner(_Base):
         if gap.min() < 0.0:
             return False
         self._local = Tracker(lt, max(self.cruise, float(np.linalg.norm(v_star))),
-                              self.limits.max_accel)
+                              self.limits.max_accel, sample_dt=0.05)
         self._rejoin_t = t_join
         self.replans += 1
         return True

@@ -377,6 +377,8 @@ def avoid(
     if near.any():
         v_des = _push_out(v_des, cones, near, buffer, push_gain, max_speed)
         s_des = float(np.linalg.norm(v_des))
+    if _clearly_free(v_des, cones, v_now, max_accel, latency):
+        return Avoidance(v_des, "free", 0, 0.0, True, np.inf)
     reach = (cones.dist - cones.radius) <= horizon * (max_speed + _norm(cones.v_obs))
     keep = cones.in_range & reach
     rel = cones if keep.all() else cones.take(np.flatnonzero(keep))
@@ -400,7 +402,7 @@ def avoid(
         free = ~h.any(axis=1)
         bad["n"] += len(v)
         worst = t.min(axis=1)
-        bad["last"] = worst
+        bad["last"], bad["hits"] = worst, h
         score = np.minimum(worst, 1e3) - 0.1 * ((v - vo0) @ u0)
         i = int(np.argmax(score))
         if score[i] > bad["score"]:
@@ -420,7 +422,7 @@ def avoid(
                 if free[0]:
                     return done(vb[0], "avoid", float(bad["last"][0]))
         res = _same_speed(cs, gen, s_des, v_des, samples, max_generators, pick,
-                          lambda i: bad["last"][i])
+                          lambda i: bad["last"][i], lambda: bad["hits"])
         if res is not None:
             return done(res[0], "avoid", res[1])
     # 2. Other speeds, all at once (closest to v_des wins), and standing still.
@@ -432,7 +434,7 @@ def avoid(
     speeds = np.unique(speeds[(speeds > 1e-3) & (speeds <= max_speed + 1e-12)
                               & (np.abs(speeds - s_des) > 1e-6)])
     n_s = max(8, samples // 2)
-    g_idx, phi, root = _sample_grid(cs, gen, n_s, float(speeds.max(initial=s_des)))
+    g_idx, phi, root = _sample_grid(cs, gen[:4], n_s, float(speeds.max(initial=s_des)))
     m = len(g_idx)
     vb, okb = cs.boundary(np.repeat(g_idx, len(speeds)), np.repeat(phi, len(speeds)),
                           np.repeat(root, len(speeds)), np.tile(speeds, m))
@@ -474,6 +476,29 @@ def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
             np.concatenate([np.zeros(len(g_idx), int), np.ones(len(g2), int)]))
 
 
+def _clearly_free(v_des, cones: Cones, v_now, max_accel, latency) -> bool:
+    """Cheap sufficient test that v_des passes every check of _ConeSet.collide.
+
+    The straight ray of v_des (relative to each obstacle) passes at distance d_ca from the
+    centre; the velocity change shifts its start by at most |v_now - v_obs| * k, k =
+    latency + tau/2. If d_ca minus that shift exceeds R~ everywhere, no test can fail.
+    """
+    if len(cones.dist) == 0:
+        return True
+    vr = v_des - cones.v_obs
+    b = np.einsum("ij,ij->i", vr, cones.d)
+    a = np.einsum("ij,ij->i", vr, vr)
+    dd = cones.dist * cones.dist
+    d_ca2 = np.where(b > 0.0, dd - b * b / np.maximum(a, TINY), dd)
+    if v_now is None or not np.isfinite(max_accel):
+        return bool(np.all(d_ca2 > cones.radius * cones.radius))
+    dv = v_des - np.asarray(v_now, float)
+    k = latency + 0.5 * math.sqrt(float(dv @ dv)) / max_accel
+    w = v_now - cones.v_obs
+    reach = cones.radius + k * np.sqrt(np.einsum("ij,ij->i", w, w))
+    return bool(np.all(d_ca2 > reach * reach))
+
+
 def _push_out(v_des, cones: Cones, near, buffer, gain, max_speed) -> np.ndarray:
     """v_des slid onto the tangent planes of near obstacles, plus an outward push (m/s).
 
@@ -507,7 +532,7 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     return threats[order][:limit]
 
 
-def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc):
+def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_hits):
     """(least-deflection point at speed s on the union's boundary, its ttc) or None.
 
     Candidates: cap-circle intersections (Eq. 27) of overlapping generator caps and
@@ -541,7 +566,7 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc):
             return v_best, ttc_best
         if len(gen) >= max_generators:
             return None
-        h, _ = cs.collide(cand[np.argsort(_norm(cand - v_des))[:8]])
+        h = bad_hits()[np.argsort(_norm(cand - v_des))[:8]]  # blockers of the nearest 8
         new = np.setdiff1d(np.flatnonzero(h.any(axis=0)), gen)
         if len(new) == 0:
             return None
