@@ -32,7 +32,7 @@ TICKS = os.sysconf("SC_CLK_TCK")  # clock ticks per second in /proc/PID/stat
 
 @dataclass
 class Sample:
-    t: float  # s, monotonic
+    t: float  # s, wall clock (time.time(), to match the flight log's "unix" stamps)
     cpu: float  # s, utime + stime of all threads
     rss: float  # MiB
     hwm: float  # MiB, peak RSS so far
@@ -43,6 +43,20 @@ class Sample:
 class Series:
     name: str
     samples: list[Sample] = field(default_factory=list)
+
+    def phase(self, t0: float, t1: float) -> dict[str, float | None]:
+        """Mean CPU % and the RSS range between wall-clock times t0 and t1 (s)."""
+        s = [x for x in self.samples if t0 <= x.t <= t1]
+        if len(s) < 2 or s[-1].t <= s[0].t:
+            return {"samples": len(s)}
+        return {
+            "samples": len(s),
+            "wall_s": round(s[-1].t - s[0].t, 2),
+            "cpu_s": round(s[-1].cpu - s[0].cpu, 3),
+            "cpu_pct": round(100.0 * (s[-1].cpu - s[0].cpu) / (s[-1].t - s[0].t), 1),
+            "rss_mib_min": round(min(x.rss for x in s), 1),
+            "rss_mib_max": round(max(x.rss for x in s), 1),
+        }
 
     def summary(self, skip_s: float) -> dict[str, float | int | None]:
         s = self.samples
@@ -91,7 +105,7 @@ def read_proc(pid: int) -> Sample | None:
     def kib(key: str) -> float:
         return float(kv.get(key, "0 kB").split()[0]) / 1024.0
 
-    return Sample(time.monotonic(), (utime + stime) / TICKS, kib("VmRSS"), kib("VmHWM"),
+    return Sample(time.time(), (utime + stime) / TICKS, kib("VmRSS"), kib("VmHWM"),
                   int(kv.get("Threads", "0")))  # fmt: skip
 
 
@@ -112,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="command that runs vosc (e.g. /opt/vosc/venv/bin/vosc)")  # fmt: skip
     ns = p.parse_args(argv)
     out = ns.out or Path(tempfile.mkdtemp(prefix="vosc-cpu-"))
+    out.mkdir(parents=True, exist_ok=True)
     tracks = free_udp_port()
     mock = subprocess.Popen(
         [sys.executable, "-m", "vosc_mission.vehicle.mock", "--mission", str(ns.mission),
@@ -153,6 +168,19 @@ def main(argv: list[str] | None = None) -> int:
             "load_avg_1min": os.getloadavg()[0],
         }
         result |= {name: s.summary(ns.skip) for name, s in series.items()}
+        # The offboard phase (planning loop flying the route), from the service's log.
+        marks = {}
+        events = out / "service" / "events.jsonl"
+        for line in events.read_text().splitlines() if events.exists() else []:
+            ev = json.loads(line)
+            if ev.get("event") in ("offboard_started", "end_of_mission"):
+                marks.setdefault(ev["event"], ev["unix"])
+        if len(marks) == 2:
+            t0, t1 = marks["offboard_started"], marks["end_of_mission"]
+            result["offboard_phase"] = {
+                "mission_time_s": round(t1 - t0, 2),
+                **{name: s.phase(t0, t1) for name, s in series.items()},
+            }
         print(json.dumps(result, indent=2))
         return 0 if service.returncode == 0 else 3
     finally:

@@ -37,7 +37,8 @@ COPY --chown=root:root missions /opt/vosc/missions
 
 ENV PATH=/opt/vosc/venv/bin:$PATH
 USER vosc
-WORKDIR /var/lib/vosc
+# fly-mission writes each flight to ./flight-logs/fly-<UTC> unless --log says otherwise.
+WORKDIR /var/log/vosc
 VOLUME ["/var/log/vosc"]
 
 ENTRYPOINT ["vosc"]

@@ -143,6 +143,36 @@ def test_unit_restarts_on_failure_through_the_guard() -> None:
     assert sections == ["[Unit]", "[Service]"]  # no [Install]: never takes off at power-up
 
 
+def test_restart_policy_matches_fly_mission_exit_codes() -> None:
+    """Only runs that cannot have armed clear the guard; only waiting ones auto-restart."""
+    from vosc_mission.service.config import ExitCode
+
+    not_flown = {ExitCode(int(c)) for c in env_file_values()["VOSC_NOT_FLOWN_EXIT_CODES"].split()}
+    assert not_flown == {
+        ExitCode.BAD_INPUT,
+        ExitCode.CONNECT_TIMEOUT,
+        ExitCode.NO_POSITION,
+        ExitCode.ARM_DENIED,
+    }
+    prevent = next(
+        line.partition("=")[2].split()
+        for line in UNIT.read_text().splitlines()
+        if line.startswith("RestartPreventExitStatus=")
+    )
+    prevented = {ExitCode(int(c)) for c in prevent}
+    assert prevented == {
+        ExitCode.BAD_INPUT,
+        ExitCode.ARM_DENIED,
+        ExitCode.ALREADY_ARMED,
+        ExitCode.INTERRUPTED,
+    }
+    # What systemd restarts by itself and the guard lets through: waiting for link/position.
+    assert (set(ExitCode) - {ExitCode.OK} - prevented) & not_flown == {
+        ExitCode.CONNECT_TIMEOUT,
+        ExitCode.NO_POSITION,
+    }
+
+
 def test_env_file_defines_every_variable_the_launcher_reads() -> None:
     used = set(re.findall(r"\bVOSC_[A-Z_]+", LAUNCHER.read_text()))
     assert used, "launcher reads no VOSC_ variables?"
