@@ -164,8 +164,9 @@ def test_solution_is_finite_within_limits_and_outside_every_cone(seed, n, static
     res = avoid(v_des, cones, max_speed=6.0, **kw)
     assert np.all(np.isfinite(res.velocity))
     assert np.linalg.norm(res.velocity) <= 6.0 + 1e-9
-    if static:
+    if static and not ramp:
         assert res.feasible  # zero velocity is always safe among static spheres
+    # (with the velocity-change model even stopping can be too late: then brake, unsafe)
     if res.feasible:
         assert outside_all(res.velocity, cones)
     if res.mode == "free" and np.linalg.norm(v_des) <= 6.0:

@@ -407,7 +407,7 @@ def avoid(
         i = int(np.argmax(score))
         if score[i] > bad["score"]:
             bad["score"], bad["ttc"], bad["v"] = float(score[i]), float(worst[i]), v[i]
-        cost = np.where(free, _norm(v - v_des), np.inf)
+        cost = np.where(free, _cost(v, v_des, s_des), np.inf)
         return int(np.argmin(cost)), free
 
     def done(v: np.ndarray, mode: str, ttc_v: float) -> Avoidance:
@@ -474,6 +474,22 @@ def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
     g2 = np.repeat(fast, samples)
     return (np.concatenate([g_idx, g2]), np.concatenate([phi, np.tile(k, len(fast))]),
             np.concatenate([np.zeros(len(g_idx), int), np.ones(len(g2), int)]))
+
+
+def _cost(v: np.ndarray, v_des: np.ndarray, s_des: float) -> np.ndarray:
+    """Deflection (rad) from v_des plus half the relative speed change, per row of v (C, 3).
+
+    At equal speed this orders like |v - v_des| (the paper's least deflection); across
+    speeds it does not let "slower" win just because a slow vector is short (for a
+    needed deflection beyond 90 deg |v - v_des| always prefers crawling).
+    """
+    if s_des <= 1e-6:
+        return _norm(v)
+    n = _norm(v)
+    cosang = (v @ v_des) / np.maximum(n * s_des, TINY)
+    ang = np.arccos(np.minimum(np.maximum(cosang, -1.0), 1.0))
+    ang = np.where(n > 1e-9, ang, 0.5 * np.pi)  # standing still: as bad as turning 90 deg
+    return ang + 0.5 * np.abs(n - s_des) / s_des
 
 
 def _clearly_free(v_des, cones: Cones, v_now, max_accel, latency) -> bool:
