@@ -103,11 +103,16 @@ def bench_latency(
     profile: bool = typer.Option(
         False, "--profile", help="cProfile each planner and count instead; Markdown on stdout"
     ),
+    clock: str = typer.Option(
+        "wall", "--clock", help="wall (perf_counter) or cpu (thread CPU time, robust to load)"
+    ),
 ) -> None:
     """Decision time of one plan() step against M obstacles in range, side by side."""
     from vosc_mission.sim.bench_cli import latency_cmd
 
-    raise typer.Exit(latency_cmd(as_json, reps, planners, counts, seed, budget, profile))
+    raise typer.Exit(
+        latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock)
+    )
 
 
 @app.command("fly-mission")

@@ -72,9 +72,11 @@ def test_bench_paper_bad_input(tmp_path: Path):
     assert res.exit_code == 2
 
 
-def test_bench_latency_json_only_on_stdout():
+@pytest.mark.parametrize("clock", ["wall", "cpu"])
+def test_bench_latency_json_only_on_stdout(clock):
     proc = subprocess.run(
         [sys.executable, "-m", "vosc_mission.cli", "bench", "latency", "--json", "--reps", "5",
+         "--clock", clock,
          "--counts", "1,8", "--planners", "dwa" + (",orca,orca-doStep" if is_available("orca")
                                                   else "")],
         capture_output=True, text=True, timeout=120,

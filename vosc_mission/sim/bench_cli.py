@@ -93,7 +93,7 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
 
 
 def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | None,
-                seed: int, budget: float, profile: bool = False) -> int:
+                seed: int, budget: float, profile: bool = False, clock: str = "wall") -> int:
     """Measure plan() decision time; --json prints only the JSON list on stdout."""
     from vosc_mission.sim.bench_latency import (
         LATENCY_PLANNERS,
@@ -105,6 +105,9 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
 
     if reps < 1:
         _err(f"--reps: must be >= 1 (got {reps})")
+        return EXIT_BAD_INPUT
+    if clock not in ("wall", "cpu"):
+        _err(f"--clock: wall or cpu (got {clock!r})")
         return EXIT_BAD_INPUT
     try:
         ms = tuple(int(c) for c in _split(counts, tuple(map(str, OBSTACLE_COUNTS))))
@@ -119,7 +122,8 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
         return EXIT_BAD_INPUT
     if profile:
         return _profile(names, ms, reps, seed)
-    rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err)
+    rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err,
+                           clock=clock)
     if as_json:
         print(json.dumps([r.to_dict() for r in rows]))
     else:

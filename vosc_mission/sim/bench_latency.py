@@ -89,18 +89,25 @@ def _make(name: str, limits: VehicleLimits, params: PlannerParams):
     return planner_class("orca" if name == ORCA_STEP else name)(ROUTE, limits, params)
 
 
-def _timed_call(name: str, pl, t: float, v: np.ndarray, obs: Obstacles):
+CLOCKS: dict[str, Callable[[], int]] = {
+    "wall": time.perf_counter_ns,  # elapsed time, includes preemption by other processes
+    "cpu": time.thread_time_ns,  # CPU time of this thread: robust on a loaded machine
+}
+
+
+def _timed_call(name: str, pl, t: float, v: np.ndarray, obs: Obstacles,
+                clock: Callable[[], int] = time.perf_counter_ns):
     """(decision, ns): the whole plan() call, or only doStep for ORCA_STEP."""
     if name != ORCA_STEP:
-        t0 = time.perf_counter_ns()
+        t0 = clock()
         dec = pl.plan(t, POSITION, v, obs)
-        return dec, time.perf_counter_ns() - t0
+        return dec, clock() - t0
     early, ctx = pl.load(t, POSITION, v, obs)
     if early is not None:
         return early, 0
-    t0 = time.perf_counter_ns()
+    t0 = clock()
     pl._sim.doStep()
-    ns = time.perf_counter_ns() - t0
+    ns = clock() - t0
     return pl.finish(ctx), ns
 
 
@@ -112,13 +119,16 @@ def measure_latency(
     budget_s: float = 4.0,
     warmup: int = 20,
     progress: Callable[[str], None] | None = None,
+    clock: str = "wall",
 ) -> list[LatencyRow]:
     """p50/p99 decision time (ms) per planner and obstacle count.
 
     A planner stops early at one count once its timed calls exceed `budget_s` seconds
     (n then says how many calls were timed). Planners whose module cannot be loaded
-    raise (the caller filters unavailable ones first).
+    raise (the caller filters unavailable ones first). clock: "wall" (perf_counter) or
+    "cpu" (this thread's CPU time, which excludes time the OS gave to other processes).
     """
+    tick = CLOCKS[clock]
     params = PlannerParams()
     rows: list[LatencyRow] = []
     for m in counts:
@@ -134,7 +144,7 @@ def measure_latency(
             for name in planners:
                 if spent[name] > budget_ns:
                     continue
-                dec, dt_ns = _timed_call(name, inst[name], t, v, obs)
+                dec, dt_ns = _timed_call(name, inst[name], t, v, obs, tick)
                 if not np.all(np.isfinite(dec.velocity)):
                     raise RuntimeError(f"{name}: non-finite command at M={m}")
                 if k >= warmup:
