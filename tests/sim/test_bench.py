@@ -56,6 +56,12 @@ def test_bench_paper_quick(tmp_path: Path):
             assert flown.random_obstacles.count == int(r["obstacles"])
         if r["experiment"] == "random-noisy":
             assert flown.perception.position_noise > 0
+    # mission.yaml is the exact mission: flying it again gives the same run
+    from vosc_mission.sim.simulator import run_simulation
+
+    r = next(r for r in rows if r["experiment"] == "random-noisy")
+    again = run_simulation(load_mission(out / r["run_dir"] / "mission.yaml"), r["planner"])
+    assert f"{again.path_length_m:.4f}" == r["path_length_m"]
     table = (out / "table.md").read_text()
     for heading in ("Experiment 1", "Experiment 2", "Experiment 3", "success rate",
                     "decision time", "Failed runs"):
