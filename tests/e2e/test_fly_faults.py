@@ -93,7 +93,7 @@ def test_corrupt_and_dropped_tracks_still_fly(tmp_path: Path) -> None:
     assert tracks["dropped"] > 0 and tracks["tracks_ok"] > 0
 
 
-def test_sigkill_mid_flight_the_vehicle_holds_and_the_log_survives(tmp_path: Path) -> None:
+def test_sigkill_mid_flight_holds_the_log_survives_and_a_restart_keeps_off(tmp_path: Path) -> None:
     log = tmp_path / "log"
     tp = free_udp_port()
     with mock_vehicle(log / "vehicle", tp) as ready:
@@ -107,7 +107,13 @@ def test_sigkill_mid_flight_the_vehicle_holds_and_the_log_survives(tmp_path: Pat
         finally:
             if proc.poll() is None:
                 proc.kill()
-    states = mock_states(log / "vehicle")
-    assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
+        states = mock_states(log / "vehicle")
+        assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
+        # A restarted service (systemd Restart=) must not take the vehicle back by itself.
+        again = run(fly_args(ready, tp, tmp_path / "log2"), timeout=60)
+        time.sleep(0.3)
+    assert again.returncode == 9, again.stdout + again.stderr
+    assert "already armed" in again.stderr
+    assert mock_states(log / "vehicle")[len(states):] == []  # no arm, no offboard, no mode change
     _assert_log_intact(log)
     assert not (log / "summary.json").exists()
