@@ -34,6 +34,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     except MissionError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
+    except ValueError as exc:  # e.g. a seed the mission's generator refuses
+        print(f"{parser.prog}: error: --seed: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"{parser.prog}: error: {cfg.mission}: {exc.strerror or exc}", file=sys.stderr)
         return 2
