@@ -159,7 +159,8 @@ def test_random_routes_pass_waypoints_within_limits(route, vmax, amax, spacing):
     route = np.array(route)
     traj = GlobalTrajectory.through_waypoints(route, vmax, amax, spacing)
     np.testing.assert_allclose(traj.position(traj.waypoint_times), traj.route, atol=1e-6)
-    np.testing.assert_allclose(traj.position(0.0), route[0], atol=1e-9)
+    # waypoints closer than 1e-6 m (or 4e-5 of the route length) are merged
+    np.testing.assert_allclose(traj.position(0.0), route[0], atol=1e-6)
     np.testing.assert_allclose(traj.position(traj.duration), route[-1], atol=1e-9)
     np.testing.assert_array_equal(traj.goal, route[-1])
     check_limits(traj, vmax, amax)

@@ -30,6 +30,13 @@ from vosc_mission.core import timing
 DEGREE = 3
 _DUP_TOL = 1e-6  # m, consecutive waypoints closer than this are one waypoint
 _ACCEL_SAFETY = 0.97  # the speed profile plans for this fraction of max_accel
+_SPEED_RATIO = 1.25  # max |C'| ratio inside one sample interval (else bisect)
+_REFINE_DEPTH = 8  # bisection rounds for that
+_CUSP_RATIO = 1e-6  # |C'| minimum below this fraction of its median is a cusp (stop there)
+_DEEP_DIP = 1e-2  # |C'| minima below this fraction of the median get geometric sampling
+_MAX_INTERVALS = 50_000  # spline intervals at most (crowded waypoints refine the knots)
+_MERGE_FRACTION = 4e-5  # waypoints closer than this fraction of the route length merge
+_SITE_SHIFT = 0.75  # a waypoint may sit this many knot intervals from its own knot
 _VERIFY_ROUNDS = 8  # max re-profiling rounds when the between-sample check finds |a| too big
 
 
@@ -186,21 +193,26 @@ def curvature(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
 
 
 def interpolating_spline(
-    points: np.ndarray, start_tangent: np.ndarray, end_tangent: np.ndarray
+    points: np.ndarray,
+    start_tangent: np.ndarray,
+    end_tangent: np.ndarray,
+    sites: np.ndarray | None = None,
 ) -> BSpline:
-    """Clamped uniform cubic B-spline with C(j) = points[j] (j = 0..m) and given end tangents.
+    """Clamped uniform cubic B-spline with C(sites[j]) = points[j] and given end tangents.
 
-    Knots open-uniform on [0, m]; m + 3 control points from one sparse linear solve. The
-    tangents are dC/du at u = 0 and u = m (m per unit parameter).
+    m = len(points) - 1 intervals, knots open-uniform on [0, m], m + 3 control points from
+    one sparse linear solve. sites: increasing parameters with sites[0] = 0, sites[-1] = m
+    and |sites[j] - j| < 2 (Schoenberg-Whitney holds, the system is regular); default the
+    knots j = 0..m. Tangents are dC/du at u = 0 and u = m (units of points per unit u).
     """
     q = np.asarray(points, float)
     m = q.shape[0] - 1
     if m < 1:
         raise ValueError("need at least two points to interpolate")
+    u = np.arange(m + 1, dtype=float) if sites is None else np.asarray(sites, float)
     knots = open_uniform_knots(m)
     n = m + 3
-    u = np.arange(m + 1, dtype=float)
-    colloc = cox_de_boor(knots, DEGREE, u)  # (m+1, n), 3 non-zeros a row
+    colloc = cox_de_boor(knots, DEGREE, u)  # (m+1, n), at most 4 non-zeros a row
     d_ends = BSpline(knots, np.eye(n)).derivative()(np.array([0.0, float(m)]))  # (2, n)
     rows = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
     rhs = np.vstack((q[:1], start_tangent[None], q[1:-1], end_tangent[None], q[-1:]))
@@ -209,8 +221,29 @@ def interpolating_spline(
     return BSpline(knots, np.asarray(ctrl), DEGREE)
 
 
+def _assign_sites(uw: np.ndarray, m: int) -> np.ndarray | None:
+    """Knot index for every waypoint parameter uw (increasing, uw[0] = 0, uw[-1] = m).
 
-def _golden(f, a: np.ndarray, b: np.ndarray, iters: int = 40) -> np.ndarray:
+    Greedy: the nearest free knot after the previous one; None when a waypoint would sit
+    more than _SITE_SHIFT knot intervals from its knot (then the caller refines the knots).
+    Schoenberg-Whitney needs < 2; the tighter bound keeps crowded waypoints from bending
+    the curve into loops.
+    """
+    k = np.empty(uw.size, dtype=int)
+    k[0], prev = 0, 0
+    for i in range(1, uw.size - 1):
+        ki = max(prev + 1, int(round(uw[i])))
+        if ki > m - (uw.size - 1 - i) or abs(ki - uw[i]) > _SITE_SHIFT:
+            return None
+        k[i], prev = ki, ki
+    if prev >= m:
+        return None
+    k[-1] = m
+    return k
+
+
+
+def _golden(f, a: np.ndarray, b: np.ndarray, iters: int = 64) -> np.ndarray:
     """Vectorised golden-section search: argmin of f on each bracket [a_i, b_i]."""
     r = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = a.copy(), b.copy()
@@ -229,10 +262,20 @@ def _golden(f, a: np.ndarray, b: np.ndarray, iters: int = 40) -> np.ndarray:
 
 
 def _sample_grid(
-    spline: BSpline, d1s: BSpline, d2s: BSpline, g: int, max_speed: float, max_accel: float
-) -> np.ndarray:
-    """Parameter samples for the time parametrisation: g per knot interval plus refined
-    curvature peaks and |C'| minima (near-cusps), so the sharpest points are samples."""
+    spline: BSpline,
+    d1s: BSpline,
+    d2s: BSpline,
+    g: int,
+    max_speed: float,
+    max_accel: float,
+    must: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter samples for the time parametrisation and the indices of cusp samples.
+
+    Samples: g per knot interval, the parameters `must` (waypoints), refined curvature peaks
+    and |C'| minima (near-cusps, with geometric refinement around deep ones), and bisection
+    where |C'| varies fast. Cusps: |C'| minima below _CUSP_RATIO of the median |C'|.
+    """
     lo, hi = spline.domain
     n_s = int(round(hi - lo)) * g
     base = np.linspace(lo, hi, n_s + 1)
@@ -245,25 +288,69 @@ def _sample_grid(
     scale = float(np.median(sp_h)) if sp_h.size else 0.0
     dip = np.nonzero((sp_h[1:-1] <= sp_h[:-2]) & (sp_h[1:-1] <= sp_h[2:])
                      & (sp_h[1:-1] < 0.5 * scale))[0] + 1  # fmt: skip
-    extra = []
+    snap_pts, plain_pts, cusp_u = [], [], np.zeros(0)
     if peak.size:
         def neg_k(x: np.ndarray) -> np.ndarray:
             return -curvature(d1s(x), d2s(x))
 
-        extra.append(_golden(neg_k, half[peak] - dh, half[peak] + dh))
+        snap_pts.append(_golden(neg_k, half[peak] - dh, half[peak] + dh))
     if dip.size:
         def speed(x: np.ndarray) -> np.ndarray:
             return np.linalg.norm(d1s(x), axis=1)
 
-        extra.append(_golden(speed, half[dip] - dh, half[dip] + dh))
-    if not extra:
-        return base
-    add = np.clip(np.concatenate(extra), lo, hi)
-    grid = np.unique(np.concatenate((base, add)))
-    keep = np.concatenate(([True], np.diff(grid) > 1e-9 * max(1.0, hi - lo)))
-    grid = grid[keep]
-    grid[-1] = hi
-    return grid
+        ud = _golden(speed, half[dip] - dh, half[dip] + dh)
+        snap_pts.append(ud)
+        eps = speed(ud)
+        c2 = np.linalg.norm(d2s(ud), axis=1)
+        # near a deep dip the curvature varies on the scale |C'|min/|C''|: add samples at
+        # geometric offsets down to that scale, so kappa v^2 is resolved by samples
+        floor = 4e-12 * max(1.0, hi - lo)
+        for u0, e, c in zip(ud, eps, c2, strict=True):
+            if e >= _DEEP_DIP * scale:
+                continue
+            width = max(e / max(c, 1e-300), floor)
+            kmax = int(min(48, math.ceil(math.log2(max(dh / width, 2.0))) + 2))
+            r = dh * 2.0 ** -np.arange(1, kmax + 1)
+            plain_pts.append(np.concatenate((u0 - r, u0 + r)))
+        cusp_u = ud[eps <= _CUSP_RATIO * max(scale, 1e-300)]
+    grid = base
+    if snap_pts:
+        # a refined point very close to a sample replaces that sample (the sharpest point
+        # must itself be a sample); the ends stay put
+        add = np.clip(np.concatenate(snap_pts), lo, hi)
+        near = np.clip(np.rint((add - lo) / (hi - lo) * n_s).astype(int), 0, n_s)
+        snap = np.abs(base[near] - add) <= 1e-6 * (hi - lo) / n_s
+        snap &= (near > 0) & (near < n_s)
+        grid = base.copy()
+        grid[near[snap]] = add[snap]
+        grid = np.concatenate((grid, add[~snap]))
+    if plain_pts:
+        grid = np.concatenate((grid, np.clip(np.concatenate(plain_pts), lo, hi)))
+    if snap_pts or plain_pts:
+        grid = np.unique(grid)
+        keep = np.concatenate(([True], np.diff(grid) > 1e-12 * max(1.0, hi - lo)))
+        grid = grid[keep]
+        grid[0], grid[-1] = lo, hi
+    # waypoint parameters are samples too (exact waypoint times); drop samples crowding them
+    must = np.clip(np.asarray(must, float), lo, hi)
+    j = np.clip(np.searchsorted(must, grid), 1, must.size - 1)
+    gap = np.minimum(np.abs(grid - must[j - 1]), np.abs(grid - must[j]))
+    grid = np.union1d(grid[gap > 1e-9 * max(1.0, hi - lo)], must)
+    # bisect intervals where |C'| changes by more than _SPEED_RATIO (near-cusps), so the
+    # Hermite map u(s) stays accurate there
+    for _ in range(_REFINE_DEPTH):
+        mid = 0.5 * (grid[:-1] + grid[1:])
+        sp_g = np.linalg.norm(d1s(grid), axis=1)
+        sp_m = np.linalg.norm(d1s(mid), axis=1)
+        trio = np.stack((sp_g[:-1], sp_m, sp_g[1:]))
+        split = trio.max(axis=0) > _SPEED_RATIO * np.maximum(trio.min(axis=0), 1e-300)
+        split &= np.diff(grid) > 1e-7 * max(1.0, hi - lo)
+        if not np.any(split):
+            break
+        grid = np.sort(np.concatenate((grid, mid[split])))
+    cusp_idx = np.unique(np.abs(grid[None, :] - cusp_u[:, None]).argmin(axis=1)) if cusp_u.size \
+        else np.zeros(0, dtype=int)
+    return grid, cusp_idx
 
 
 # ----------------------------------------------------------------------------------------
@@ -296,16 +383,29 @@ def _out(x: np.ndarray, scalar: bool) -> np.ndarray:
     return x[0] if scalar else x
 
 
+def _merge_close(r: np.ndarray, tol: float) -> np.ndarray:
+    """Drop waypoints within tol (m) of the previously kept one; the goal stays exact."""
+    kept = [r[0]]
+    for q in r[1:]:
+        if float(np.linalg.norm(q - kept[-1])) > tol:
+            kept.append(q)
+    out = np.array(kept)
+    out[-1] = r[-1]
+    return out
+
+
 def _clean_route(route: np.ndarray) -> np.ndarray:
+    """Validated (M', 3) route: near-duplicates merged (see _DUP_TOL, _MERGE_FRACTION)."""
     r = np.asarray(route, float)
     if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] < 1:
         raise ValueError(f"route must have shape (M, 3) with M >= 1, got {r.shape}")
     if not np.all(np.isfinite(r)):
         raise ValueError("route contains non-finite coordinates")
-    step = np.linalg.norm(np.diff(r, axis=0), axis=1)
-    keep = np.concatenate(([True], step > _DUP_TOL))
-    out = r[keep]
-    out[-1] = r[-1]  # the goal stays exactly the given last waypoint
+    out = _merge_close(r, _DUP_TOL)
+    total = float(np.sum(np.linalg.norm(np.diff(out, axis=0), axis=1)))
+    tol = max(_DUP_TOL, _MERGE_FRACTION * total)
+    if tol > _DUP_TOL:
+        out = _merge_close(out, tol)
     return out
 
 
@@ -372,19 +472,31 @@ class GlobalTrajectory:
 
         legs = np.diff(pts, axis=0)
         leg_len = np.linalg.norm(legs, axis=1)
-        n_int = np.maximum(1, np.ceil(leg_len / spacing - 1e-9)).astype(int)
-        data = [pts[:1]]
-        for a, d, k in zip(pts[:-1], legs, n_int, strict=True):
-            frac = np.arange(1, k + 1, dtype=float)[:, None] / k
-            data.append(a + frac * d)
-        q = np.vstack(data)
-        waypoint_u = np.concatenate(([0.0], np.cumsum(n_int))).astype(float)
-        m = q.shape[0] - 1
-        spline = interpolating_spline(q, q[1] - q[0], q[-1] - q[-2])
+        cum = np.concatenate(([0.0], np.cumsum(leg_len)))
+        total = float(cum[-1])
+        m = max(1, math.ceil(total / spacing - 1e-9))
+        while True:  # refine only when waypoints crowd closer than the knot spacing
+            h = total / m
+            uw = cum / h
+            uw[-1] = float(m)
+            k = _assign_sites(uw, m)
+            if k is not None:
+                break
+            if m >= _MAX_INTERVALS:  # unreachable after _clean_route's merge; kept as a guard
+                raise ValueError(f"route: waypoints too close together for spacing {spacing} m")
+            m = min(2 * m, _MAX_INTERVALS)
+        # sites: polyline points at the knots (arc length j h), waypoints at their arc length
+        sites = np.arange(m + 1, dtype=float)
+        sites[k] = uw
+        q = np.stack([np.interp(sites * h, cum, pts[:, c]) for c in range(3)], axis=1)
+        q[k] = pts
+        dir0 = legs[0] / leg_len[0]
+        dir1 = legs[-1] / leg_len[-1]
+        spline = interpolating_spline(q, dir0 * h, dir1 * h, sites)
+        waypoint_u = uw
 
-        h_max = float(np.max(leg_len / n_int))
         if samples_per_interval is None:
-            samples_per_interval = int(np.clip(math.ceil(h_max / 0.2), 16, 64))
+            samples_per_interval = int(np.clip(math.ceil(h / 0.2), 16, 64))
         g = max(4, min(samples_per_interval, max(4, 200_000 // m)))
         return cls._from_spline(spline, pts, waypoint_u, max_speed, max_accel, spacing, g)
 
@@ -412,7 +524,7 @@ class GlobalTrajectory:
         g: int,
     ) -> GlobalTrajectory:
         d1s, d2s = spline.derivative(), spline.derivative(2)
-        u = _sample_grid(spline, d1s, d2s, g, max_speed, max_accel)
+        u, cusp_idx = _sample_grid(spline, d1s, d2s, g, max_speed, max_accel, waypoint_u)
         p = spline(u)
         d1, d2 = d1s(u), d2s(u)
         speed_u = np.linalg.norm(d1, axis=1)
@@ -430,15 +542,21 @@ class GlobalTrajectory:
         tan_int = np.where(
             chord_len[:, None] > 0, chord / np.maximum(chord_len, 1e-300)[:, None], 0.0
         )
-        # curvature bound per sample: analytic curvature at samples and interval midpoints,
-        # and the discrete turning rate (angle between successive chords / arc length) that
-        # also catches cusps where C' = 0; then the max over each sample's neighbourhood.
-        k_samp = curvature(d1, d2)
+        # A cusp (C' vanishes, relative to the typical |C'|: the route reverses there) must be
+        # passed at rest; leaving a cusp from rest keeps kappa v^2 bounded, so its own
+        # (infinite) curvature is not spread to the neighbouring samples.
+        cusp = np.zeros(u.size, dtype=bool)
+        cusp[cusp_idx] = True
+        # Curvature bound per sample: analytic curvature at samples and interval midpoints,
+        # and the discrete turning rate (angle between successive chords / arc length);
+        # then the max over each sample's neighbourhood.
+        k_samp = np.where(cusp, 0.0, curvature(d1, d2))
         k_mid = curvature(d1s(mid), d2s(mid))
         k_int = np.maximum(k_mid, np.maximum(k_samp[:-1], k_samp[1:]))
         if tan_int.shape[0] > 1:
             cosang = np.clip(np.sum(tan_int[:-1] * tan_int[1:], axis=1), -1.0, 1.0)
             turn = np.arccos(cosang) / np.maximum(0.5 * (ds[:-1] + ds[1:]), 1e-300)
+            turn = np.where(cusp[1:-1], 0.0, turn)
             turn_int = np.zeros_like(k_int)
             turn_int[:-1] = np.maximum(turn_int[:-1], turn)
             turn_int[1:] = np.maximum(turn_int[1:], turn)
@@ -449,10 +567,8 @@ class GlobalTrajectory:
 
         a_plan = _ACCEL_SAFETY * max_accel
         cap = timing.curvature_speed_cap(kappa, max_speed, a_plan)
-        # a cusp (C' vanishes: the route reverses) must be passed at rest
-        cusp = speed_u <= 1e-9 * max(1.0, float(np.max(speed_u)))
         cap[cusp] = 0.0
-        fractions = np.array([0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875])
+        fractions = np.linspace(0.0, 1.0, 9)
         for _ in range(_VERIFY_ROUNDS):
             v = timing.speed_profile(ds, kappa, cap, a_plan)
             t, at = timing.times_from_profile(ds, v)
@@ -588,6 +704,14 @@ class GlobalTrajectory:
                     self._s[i], self._s[i + 1])  # fmt: skip
         return s[0] if scalar else s
 
+    def _time_in_interval(self, i: int, ds: float) -> float:
+        """Time (s) at arc length ds (m) past sample i (constant acceleration inside)."""
+        v0, a = float(self._v[i]), float(self._at[i])
+        disc = max(v0 * v0 + 2.0 * a * ds, 0.0)
+        den = v0 + math.sqrt(disc)
+        tau = 2.0 * ds / den if den > 0 else 0.0
+        return float(min(self._t[i] + tau, self._t[i + 1]))
+
     def nearest_time(
         self, point: np.ndarray, t_lo: float = 0.0, t_hi: float | None = None
     ) -> float:
@@ -622,7 +746,7 @@ class GlobalTrajectory:
             d = float(np.dot(foot - q, foot - q))
             if d < best_d:
                 best_d = d
-                best_t = float(tg[a_i] + f * (tg[a_i + 1] - tg[a_i]))
+                best_t = self._time_in_interval(a_i, f * float(self._s[a_i + 1] - self._s[a_i]))
         best_t = min(max(best_t, lo_t), hi_t)
         pos = self.position(best_t)
         vel = self.velocity(best_t)
