@@ -1,0 +1,173 @@
+"""Track intake (UDP listener + budgeted decoder), setpoint shaping and the flight log."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vosc_mission.core.tracking import TrackingParams, TrackTable
+from vosc_mission.service import safety
+from vosc_mission.service.flightlog import FlightLog, stats_ms
+from vosc_mission.service.receiver import TrackIntake, TrackReceiver, parse_udp_url
+from vosc_mission.tracks import Track, encode_message
+
+
+def _good(tid: str = "a", stamp: float | None = None, pos=(1.0, 2.0, 3.0)) -> bytes:
+    now = time.time() if stamp is None else stamp
+    return encode_message([Track(tid, now, np.array(pos, float), 0.5)], now)
+
+
+async def _receive(datagrams: list[bytes], queue_max: int = 4096, settle: float = 0.2):
+    receiver = TrackReceiver("127.0.0.1", 0, queue_max=queue_max)
+    host, port = receiver.bind()
+    loop = asyncio.get_running_loop()
+    wakes = []
+    receiver.on_arrival = lambda: wakes.append(time.time())
+    receiver.attach(loop)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for d in datagrams:
+            s.sendto(d, (host, port))
+    await asyncio.sleep(settle)
+    return receiver, wakes
+
+
+def test_datagrams_wake_the_loop_and_carry_kernel_arrival_times() -> None:
+    async def main():
+        t0 = time.time()
+        receiver, wakes = await _receive([_good(), _good("b")])
+        receiver.close()
+        return t0, receiver, wakes
+
+    t0, receiver, wakes = asyncio.run(main())
+    assert wakes and len(receiver.queue) == 2
+    for _, arrival in receiver.queue:
+        assert t0 - 0.01 <= arrival <= time.time()
+
+
+def test_oversize_datagrams_are_counted_and_not_queued() -> None:
+    async def main():
+        receiver, _ = await _receive([b"{" + b" " * 65_100 + b"}", _good()])
+        receiver.close()
+        return receiver
+
+    receiver = asyncio.run(main())
+    assert receiver.counters["oversize"] == 1 and len(receiver.queue) == 1
+
+
+def test_the_queue_is_bounded_under_a_burst() -> None:
+    async def main():
+        receiver, _ = await _receive([b"junk"] * 3000, queue_max=100, settle=0.5)
+        receiver.close()
+        return receiver
+
+    receiver = asyncio.run(main())
+    assert len(receiver.queue) == 100
+    assert receiver.counters["queue_full"] > 0
+    assert receiver.counters["queue_full"] + 100 == receiver.counters["datagrams"]
+
+
+def _intake(max_age: float = 1.0, capacity: int = 64) -> TrackIntake:
+    receiver = TrackReceiver("127.0.0.1", 0)
+    table = TrackTable(TrackingParams(capacity=capacity, max_age=max_age))
+    return TrackIntake(receiver, table, max_age=max_age, max_future=0.25)
+
+
+def test_intake_counts_every_refusal_by_reason_and_keeps_good_tracks() -> None:
+    intake = _intake()
+    now = time.time()
+    q = intake.receiver.queue
+    for d in (b"{bad", b'{"v": 3}', _good("ok"), _good("future", stamp=now + 5.0),
+              _good("old", stamp=now - 5.0),
+              json.dumps({"v": 1, "frame": "local_enu", "stamp": now,
+                          "tracks": [{"id": "n", "position": [0, 0, float("nan")], "radius": 1}]}).encode()):
+        q.append((d, now))
+    assert intake.process(1.0) == 1
+    c = intake.counters
+    assert c["drop_json"] == 1 and c["drop_version"] == 1 and c["drop_non_finite"] == 1
+    assert c["drop_future"] == 1 and c["drop_stale"] == 1 and c["tracks_ok"] == 1
+    assert intake.table.obstacles(time.time()).ids == ("ok",)
+    assert intake.answered() == [now] and intake.answered() == []
+    assert intake.last_ok is not None
+
+
+def test_intake_respects_its_time_budget() -> None:
+    intake = _intake()
+    now = time.time()
+    for k in range(5000):
+        intake.receiver.queue.append((_good(f"t{k % 50}", stamp=now + k * 1e-6), now))
+    t0 = time.perf_counter()
+    intake.process(0.005)
+    spent = time.perf_counter() - t0
+    assert 0 < len(intake.receiver.queue) < 5000  # stopped early, the rest waits
+    assert spent < 0.5  # one datagram past the budget at most (generous: shared machine)
+
+
+def test_id_churn_keeps_the_table_bounded() -> None:
+    intake = _intake(capacity=8)
+    now = time.time()
+    for k in range(2000):
+        intake.receiver.queue.append((_good(f"id{k}", stamp=now), now))
+    while intake.receiver.queue:
+        intake.process(1.0)
+    assert len(intake.table) == 8 and intake.counters["evicted"] == 2000 - 8
+
+
+def test_parse_udp_url() -> None:
+    assert parse_udp_url("udp://127.0.0.1:14640") == ("127.0.0.1", 14640)
+    assert parse_udp_url("udp://[::1]:5") == ("::1", 5)
+    for bad in ("tcp://1.2.3.4:5", "udp://host", "udp://:5", "udp://h:x", "udp://h:70000"):
+        with pytest.raises(ValueError):
+            parse_udp_url(bad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3),
+       st.lists(st.floats(-50, 50), min_size=3, max_size=3),
+       st.floats(0.1, 20.0), st.floats(0.1, 10.0), st.floats(0.0, 0.1))
+def test_speed_and_accel_clamps_hold(v, prev, vmax, amax, dt) -> None:
+    v, prev = np.array(v), np.array(prev)
+    out = safety.clamp_speed(v, vmax)
+    assert np.linalg.norm(out) <= vmax * (1 + 1e-9)
+    out2 = safety.clamp_accel(out, prev, dt, amax)
+    assert np.linalg.norm(out2 - prev) <= amax * dt + 1e-9
+
+
+def test_clamp_speed_refuses_non_finite() -> None:
+    np.testing.assert_array_equal(safety.clamp_speed(np.array([np.nan, 1, 1]), 5.0), np.zeros(3))
+
+
+def test_geofence_stops_inside_and_lets_back_in() -> None:
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 10.0])
+    v = np.array([5.0, -5.0, 0.0])
+    at_wall = safety.clamp_geofence(v, np.array([10.0, 0.0, 5.0]), lo, hi, 4.0)
+    np.testing.assert_allclose(at_wall, [0.0, 0.0, 0.0])
+    inside = safety.clamp_geofence(v, np.array([5.0, 5.0, 5.0]), lo, hi, 4.0)
+    assert 0 < inside[0] <= 5.0 and -5.0 <= inside[1] < 0
+    outside = safety.clamp_geofence(np.array([-1.0, 0, 0]), np.array([11.0, 5, 5]), lo, hi, 4.0)
+    assert outside[0] == -1.0  # moving back in is allowed
+    assert safety.outside_by(np.array([11.0, 5, 5]), lo, hi) == pytest.approx(1.0)
+    assert safety.yaw_from_heading(0.0) == pytest.approx(90.0)  # ENU east = PX4 yaw 90
+    assert safety.yaw_from_heading(90.0) == pytest.approx(0.0)  # ENU north = PX4 yaw 0
+
+
+def test_flight_log_rows_are_flushed_and_json_is_strict(tmp_path) -> None:
+    log = FlightLog(tmp_path)
+    z = np.zeros(3)
+    log.cycle(0.02, z, z, z, "track", 0, False, 0, 0.1, 90.0, z, 0, 1.0, 0.0, float("nan"), 1.0, "OFFBOARD")
+    log.event("odd", 0.1, value=float("inf"), arr=np.arange(2))
+    log.flush()
+    rows = (tmp_path / "trajectory.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].split(",")[0] == "0.0200"
+    ev = json.loads((tmp_path / "events.jsonl").read_text().splitlines()[-1])
+    assert ev["value"] is None and ev["arr"] == [0, 1]
+    log.close()
+    log.close()  # idempotent
+    assert stats_ms([]) == {"n": 0}
+    assert stats_ms([0.001, 0.002])["max_ms"] == pytest.approx(2.0)
