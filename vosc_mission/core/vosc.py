@@ -182,12 +182,13 @@ class _ConeSet:
     """Relevant cones in the form the batched tests need (all arrays over T cones).
 
     With `v_now` (3,) m/s the test also follows the velocity change: the vehicle keeps
-    v_now for `latency` s, then ramps to the candidate v at max_accel (tau = |v - v_now| /
-    a_max). The ramp's control polygon is v_now for k = latency + tau/2, then v; its second
-    leg and the straight flight after it are one ray, so a candidate is checked by (1) the
-    exact cone from the current position (the paper's condition), (2) the ray of v_now
-    over its first k s and (3) the exact ray/sphere test of v from the point reached
-    after k s (horizon counted from now).
+    v_now for `latency` s, then ramps linearly to the candidate v at max_accel (tau =
+    |v - v_now| / a_max), then flies v. A candidate is checked by (1) the exact cone from
+    the current position (the paper's condition), (2) the control polygon of the ramp (a
+    quadratic Bezier in the relative frame) split once, against R~, and (3) the exact
+    ray/sphere test of the straight flight after it (horizon counted from now). That
+    flight lies on the line through the point reached after k = latency + tau/2 at v_now,
+    which is where `boundary` re-sees the cones.
     """
 
     def __init__(self, cones: Cones, pad: float, horizon: float,
@@ -245,20 +246,42 @@ class _ConeSet:
             return hit, ttc
         dv = v - self.v_now
         tau = (np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)[:, None]  # (C, 1) s
-        k = self.latency + 0.5 * tau
-        hit_a = self.ttc_w < k  # v_now's ray meets the sphere before the change is done
-        b_e = b - k * (v @ self.wT - self.ob_w)  # (v - v_obs) . (d - w k)
-        c_e = self.c - 2.0 * k * self.dw + (k * k) * self.ww  # |d - w k|^2 - R^2
+        lat = self.latency
+        vw = v @ self.wT - self.ob_w  # g . w, g = v - v_obs the new relative velocity
+        # In the relative frame the ramp is the quadratic Bezier P0 = w lat, P1 = w k
+        # (k = lat + tau/2), P2 = P1 + g tau/2. Split once at 1/2, its control polygon is
+        # (A) the ray of w up to lat + tau/4, (B, C) two short legs through the curve's
+        # midpoint M, (D) the line through P1 along g from P1 + g tau/4 on. The curve lies
+        # in the hull of that polygon, so testing the polygon is safe (and much tighter
+        # than the unsplit polygon when v_now heads at the obstacle).
+        hit_p = self.ttc_w < lat + 0.25 * tau  # (A)
+
+        def sq(al, be):  # |d - (al w + be g)|^2 - R~^2
+            return (self.c - 2.0 * (al * self.dw + be * b) + al * al * self.ww
+                    + 2.0 * al * be * vw + be * be * a)
+
+        step = 0.125 * tau
+        dd_seg = step * step * (self.ww + 2.0 * vw + a)  # |D|^2 of legs B and C
+        for al in (lat + 0.25 * tau, lat + 0.375 * tau):  # (B), (C): X1 = al w + be g
+            be = al - lat - 0.25 * tau
+            c1 = sq(al, be)
+            r1d = step * (self.dw + b) - step * (al * self.ww + (al + be) * vw + be * a)
+            f = np.minimum(np.maximum(r1d / np.maximum(dd_seg, TINY), 0.0), 1.0)
+            hit_p = hit_p | (c1 - 2.0 * f * r1d + f * f * dd_seg < 0.0)
+        k = lat + 0.5 * tau  # (D): ray along g from X = w k + g tau/4
+        b_e = b - (k * vw + 0.25 * tau * a)  # g . (d - X)
+        c_e = sq(k, 0.25 * tau)
         disc_e = b_e * b_e - a * c_e
         den_e = b_e + np.sqrt(np.maximum(disc_e, 0.0))
-        s_e = np.maximum(c_e, 0.0) / np.maximum(den_e, TINY)  # ray parameter (s) of contact
-        t_e = k + s_e + np.minimum(s_e, 0.5 * tau)  # leg B is flown at half speed
+        t_e = k + np.maximum(c_e, 0.0) / np.maximum(den_e, TINY)
         hit_e = ((b_e > 0.0) & (disc_e > self.tol_dd * a) & (t_e <= self.horizon)) | (c_e <= 0)
-        ramp = hit_a | hit_e
-        ttc = np.minimum(ttc, np.where(hit_a, self.ttc_w, np.where(hit_e, t_e, np.inf)))
+        ramp = hit_p | hit_e
+        ttc = np.minimum(ttc, np.where(hit_p, np.minimum(self.ttc_w, k),
+                                       np.where(hit_e, t_e, np.inf)))
         return hit | ramp, ttc
 
-    def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed):
+    def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed,
+                 k_fixed: np.ndarray | None = None):
         """Points where generatrix phi of (padded) cone idx meets |v| = speed (C, 3), ok.
 
         phi is measured around the axis from w1 toward w2 (tangent_basis for v_des, so
@@ -267,6 +290,8 @@ class _ConeSet:
         re-seen once from the point reached after k = latency + tau/2 s at v_now (the start
         of the candidate's straight ray, see collide), with k overshot by 30 % + 20 ms:
         the fixed-point iteration approaches from below, so this keeps the point outside.
+        With `k_fixed` (C,) s the cone is seen from the point reached after exactly that
+        time instead (no estimate): callers sweep k when the estimate is not good enough.
         """
         vo = self.v_obs[idx]
         vo2 = self.ob_ob[idx]
@@ -277,11 +302,15 @@ class _ConeSet:
         u, alpha = self.u[idx], self.alpha_pad[idx]
         ok = np.ones(len(idx), bool)
         v = vo
-        for it in range(2 if self.ramp else 1):
+        fixed = self.ramp and k_fixed is not None
+        for it in range(1, 2) if fixed else range(2 if self.ramp else 1):
             if it:
-                dv = v - self.v_now
-                k = (1.3 * self.latency + 0.02
-                     + 0.65 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)
+                if fixed:
+                    k = np.asarray(k_fixed, float)
+                else:
+                    dv = v - self.v_now
+                    k = (1.3 * self.latency + 0.02
+                         + 0.65 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)
                 dp = self.d[idx] - self.w[idx] * k[:, None]
                 dist2 = np.einsum("ij,ij->i", dp, dp)
                 r2 = self.rg2[idx]
@@ -560,8 +589,19 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
     for _round in range(2):
         g_idx, phi, root = _sample_grid(cs, gen, samples, s)
         vb, okb = cs.boundary(g_idx, phi, root, s)
+        if cs.ramp:  # plus a sweep of the velocity-change time k (see boundary)
+            tau_max = (s + float(np.linalg.norm(cs.v_now))) / cs.max_accel
+            ks = cs.latency + 0.5 * tau_max * np.array([0.35, 0.7, 1.0])
+            n = len(g_idx)
+            vk_, okk = cs.boundary(np.tile(g_idx, 3), np.tile(phi, 3), np.tile(root, 3), s,
+                                   k_fixed=np.repeat(ks, n))
+            vb, okb = np.vstack([vb, vk_]), np.concatenate([okb, okk])
+            g_idx, phi, root = np.tile(g_idx, 4), np.tile(phi, 4), np.tile(root, 4)
+            kk = np.concatenate([np.full(n, np.nan), np.repeat(ks, n)])
+        else:
+            kk = np.full(len(g_idx), np.nan)
         keep = np.flatnonzero(okb)
-        vb, g_idx, phi, root = vb[keep], g_idx[keep], phi[keep], root[keep]
+        vb, g_idx, phi, root, kk = vb[keep], g_idx[keep], phi[keep], root[keep], kk[keep]
         vk = _cap_candidates(cs, gen, s, v_des)
         cand = np.vstack([vb, vk]) if len(vk) else vb
         if len(cand) == 0:
@@ -573,7 +613,9 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
                 return cand[best], ttc_best
             v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
             fine = phi[best] + np.linspace(-step, step, 9)
-            vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s)
+            kf = None if np.isnan(kk[best]) else np.full(9, kk[best])
+            vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s,
+                                  k_fixed=kf)
             vf = vf[okf]
             if len(vf):
                 bf, ff = pick(vf)
