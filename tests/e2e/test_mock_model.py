@@ -249,3 +249,20 @@ def test_rows_before_the_mission_clock_get_negative_times(tmp_path) -> None:
     assert [float(r[0]) for r in traj[1:]] == [-2.5, 0.5]
     obst = list(csv.reader(open(tmp_path / "obstacles.csv")))
     assert obst[1][:2] == ["-2.5000", "a,b"]  # ids with commas are quoted
+
+
+def test_return_to_launch_flies_home_and_lands() -> None:
+    m, t = airborne()
+    sp = velocity_sp([2.0, 1.0, 0.0])
+    m.receive_setpoint(sp(t))
+    m.start_offboard(t)
+    t, _ = run(m, t, 3.0, sp)
+    assert np.hypot(*m.position[:2]) > 3.0
+    assert m.return_to_launch(t)[0] == flight.ACCEPTED and m.mode == px4.RTL
+    for _ in range(4000):
+        t += DT
+        m.step(t, DT)
+        if m.landed == px4.ON_GROUND:
+            break
+    assert m.landed == px4.ON_GROUND
+    assert np.hypot(*m.position[:2]) < 0.6  # home is the start point

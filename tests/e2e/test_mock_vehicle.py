@@ -348,7 +348,12 @@ def test_setpoint_rules_loss_to_hold_and_message_intervals() -> None:
         time.sleep(1.2)
         assert g.command(176, 1, px4.MAIN_OFFBOARD, 0).result == mavlink.MAV_RESULT_DENIED
         g.setpoint_velocity(3.0, 0.0, 0.0)
-        assert g.command(176, 1, px4.MAIN_OFFBOARD, 0).result == 0
+        t_cmd = time.monotonic()
+        g.send(g.mav.command_long_encode(1, 1, 176, 0, 1, px4.MAIN_OFFBOARD, 0, 0, 0, 0, 0))
+        t_hb, _ = g.wait("HEARTBEAT", 1.0, lambda b: b.custom_mode == px4.OFFBOARD)
+        t_ack, ack = g.wait("COMMAND_ACK", 1.0, lambda a: a.command == 176)
+        assert ack.result == 0 and t_hb <= t_ack  # the new state is out before the ack
+        print(f"measured: DO_SET_MODE -> OFFBOARD heartbeat {1e3 * (t_hb - t_cmd):.2f} ms")
         for _ in range(5):
             g.setpoint_velocity(3.0, 0.0, 0.0)
             time.sleep(0.05)
@@ -472,3 +477,52 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
         assert res.returncode == 2, args
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
         assert res.stdout == ""
+
+
+def test_sitl_style_mock_sends_to_a_listening_mavsdk() -> None:
+    """--connect-to: the mock speaks first, to MAVSDK listening like on PX4 SITL's 14540."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+
+    async def run() -> float:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        with mock(connect_to=[f"127.0.0.1:{port}"]) as m:
+            t0 = time.monotonic()
+            system = await sdk.first_autopilot(timeout_s=3.0)
+            assert system is not None
+            found = time.monotonic() - t0
+            await ActionAsync(system).arm()  # replies reach the mock's socket
+            assert m.status()["armed"]
+        sdk.destroy()
+        return found
+
+    found = asyncio.run(run())
+    print(f"measured: listening MAVSDK found the mock {found:.3f} s after its ready line")
+
+
+def test_in_process_vehicle_in_a_thread(tmp_path: Path) -> None:
+    import threading
+
+    from vosc_mission.vehicle.mock.config import MockConfig
+    from vosc_mission.vehicle.mock.server import MockVehicle
+
+    vehicle = MockVehicle(MockConfig(health_delay=0.0, log_dir=tmp_path))
+    port, _ = vehicle.open()
+    thread = threading.Thread(target=vehicle.run, daemon=True)
+    thread.start()
+    try:
+        g = Gcs(port)
+        g.hello()
+        _, hb = g.wait("HEARTBEAT", 2.0)
+        assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.get_srcSystem() == 1
+        assert g.command(400, 1).result == 0
+        g.close()
+    finally:
+        vehicle.request_stop()
+        thread.join(5.0)
+        vehicle.close()
+    assert not thread.is_alive()
+    assert "cmd=400 result=0" in (tmp_path / "events.csv").read_text()

@@ -450,6 +450,8 @@ class MockVehicle:
             after.append(self._autopilot_version())
         else:
             res = flight.UNSUPPORTED
+            log.info("unsupported command %d from %d/%d", cmd, msg.get_srcSystem(),
+                     msg.get_srcComponent())
         if ev is not None:
             self._statustext(ev, now)
         if self.gt is not None and cmd not in (M.MAV_CMD_REQUEST_MESSAGE,
@@ -480,6 +482,7 @@ class MockVehicle:
         if mid is None or not math.isfinite(interval_us):
             return flight.DENIED
         if mid not in DEFAULT_INTERVALS:
+            log.debug("SET_MESSAGE_INTERVAL for message %d: not produced", mid)
             return flight.ACCEPTED if mid == 0 else flight.UNSUPPORTED
         if interval_us < 0:
             self.intervals[mid] = None
