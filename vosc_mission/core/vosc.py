@@ -582,50 +582,58 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
 
     Candidates: cap-circle intersections (Eq. 27) of overlapping generator caps and
     `samples` generatrices of every generator's exact boundary, one batch. If none is
-    free, the cones blocking the candidates nearest v_des join the generators once. The
-    best sample is refined on a 9-point grid (corner or smooth minimum) around it.
+    free and the velocity-change model is on, the same generatrices again with a sweep
+    of the change time k (see boundary; first round only). If still none, the cones blocking the
+    candidates nearest v_des join the generators once. The best sample is refined on a
+    9-point grid (corner or smooth minimum) around it.
     """
     step = 2.0 * np.pi / samples
+
+    def refine(cand, g_idx, phi, root, kk, best, n_samples):
+        ttc_best = float(pick_ttc(best))
+        if best >= n_samples:  # a cap intersection K is best
+            return cand[best], ttc_best
+        v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
+        fine = phi[best] + np.linspace(-step, step, 9)
+        kf = None if kk is None else np.full(9, kk[best])
+        vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s,
+                              k_fixed=kf)
+        vf = vf[okf]
+        if len(vf):
+            bf, ff = pick(vf)
+            if ff[bf] and np.linalg.norm(vf[bf] - v_des) < cost:
+                v_best, ttc_best = vf[bf], float(pick_ttc(bf))
+        return v_best, ttc_best
+
     for _round in range(2):
         g_idx, phi, root = _sample_grid(cs, gen, samples, s)
         vb, okb = cs.boundary(g_idx, phi, root, s)
-        if cs.ramp:  # plus a sweep of the velocity-change time k (see boundary)
-            tau_max = (s + float(np.linalg.norm(cs.v_now))) / cs.max_accel
-            ks = cs.latency + 0.5 * tau_max * np.array([0.35, 0.7, 1.0])
-            n = len(g_idx)
-            vk_, okk = cs.boundary(np.tile(g_idx, 3), np.tile(phi, 3), np.tile(root, 3), s,
-                                   k_fixed=np.repeat(ks, n))
-            vb, okb = np.vstack([vb, vk_]), np.concatenate([okb, okk])
-            g_idx, phi, root = np.tile(g_idx, 4), np.tile(phi, 4), np.tile(root, 4)
-            kk = np.concatenate([np.full(n, np.nan), np.repeat(ks, n)])
-        else:
-            kk = np.full(len(g_idx), np.nan)
         keep = np.flatnonzero(okb)
-        vb, g_idx, phi, root, kk = vb[keep], g_idx[keep], phi[keep], root[keep], kk[keep]
         vk = _cap_candidates(cs, gen, s, v_des)
-        cand = np.vstack([vb, vk]) if len(vk) else vb
-        if len(cand) == 0:
+        cand = np.vstack([vb[keep], vk]) if len(vk) else vb[keep]
+        if len(cand):
+            best, free = pick(cand)
+            if free.any():
+                return refine(cand, g_idx[keep], phi[keep], root[keep], None, best, len(keep))
+            near = np.argsort(_norm(cand - v_des))[:8]
+            h = bad_hits()[near]
+        else:
+            h = np.zeros((0, len(cs)), bool)
+        if cs.ramp and _round == 0:  # sweep the velocity-change time k (first round)
+            tau_max = (s + float(np.linalg.norm(cs.v_now))) / cs.max_accel
+            ks = np.repeat(cs.latency + 0.5 * tau_max * np.array([0.35, 0.7, 1.0]), len(g_idx))
+            gi, ph, rt = np.tile(g_idx, 3), np.tile(phi, 3), np.tile(root, 3)
+            vs, oks = cs.boundary(gi, ph, rt, s, k_fixed=ks)
+            keep = np.flatnonzero(oks)
+            if len(keep):
+                best, free = pick(vs[keep])
+                if free.any():
+                    return refine(vs[keep], gi[keep], ph[keep], rt[keep], ks[keep], best,
+                                  len(keep))
+                h = np.vstack([h, bad_hits()[np.argsort(_norm(vs[keep] - v_des))[:8]]])
+        if len(gen) >= max_generators or len(h) == 0:
             return None
-        best, free = pick(cand)
-        if free.any():
-            ttc_best = float(pick_ttc(best))
-            if best >= len(vb):  # a cap intersection K is best
-                return cand[best], ttc_best
-            v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
-            fine = phi[best] + np.linspace(-step, step, 9)
-            kf = None if np.isnan(kk[best]) else np.full(9, kk[best])
-            vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s,
-                                  k_fixed=kf)
-            vf = vf[okf]
-            if len(vf):
-                bf, ff = pick(vf)
-                if ff[bf] and np.linalg.norm(vf[bf] - v_des) < cost:
-                    v_best, ttc_best = vf[bf], float(pick_ttc(bf))
-            return v_best, ttc_best
-        if len(gen) >= max_generators:
-            return None
-        h = bad_hits()[np.argsort(_norm(cand - v_des))[:8]]  # blockers of the nearest 8
-        new = np.setdiff1d(np.flatnonzero(h.any(axis=0)), gen)
+        new = np.setdiff1d(np.flatnonzero(h.any(axis=0)), gen)  # blockers of the nearest
         if len(new) == 0:
             return None
         urgent = new[np.argsort(cs.ttc[new], kind="stable")]
