@@ -104,6 +104,9 @@ def test_offboard_needs_a_fresh_setpoint() -> None:
     assert m.start_offboard(t)[0] == flight.DENIED  # none ever
     m.receive_setpoint(velocity_sp([0, 0, 0])(t))
     assert m.start_offboard(t + 1.5)[0] == flight.DENIED  # stale
+    m.params.set("COM_RCL_EXCEPT", 0)  # no RC on the mock: offboard not excepted
+    assert m.start_offboard(t + 0.5)[0] == flight.DENIED
+    m.params.set("COM_RCL_EXCEPT", 4)
     assert m.start_offboard(t + 0.5)[0] == flight.ACCEPTED
     assert m.offboard_started_at == t + 0.5
 

@@ -526,3 +526,58 @@ def test_in_process_vehicle_in_a_thread(tmp_path: Path) -> None:
         vehicle.close()
     assert not thread.is_alive()
     assert "cmd=400 result=0" in (tmp_path / "events.csv").read_text()
+
+
+def test_hostile_datagrams_do_not_stop_the_vehicle() -> None:
+    """Random bytes and broken MAVLink on the MAVLink port, junk on the control port."""
+    rng = np.random.default_rng(7)
+    with mock() as m:
+        g = Gcs(m.mavlink_port)
+        g.hello()
+        g.wait("HEARTBEAT")
+        good = g.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(g.mav)
+        for k in range(1500):
+            if k % 3 == 0:
+                data = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
+            elif k % 3 == 1:  # valid start, corrupted body / crc
+                data = bytearray(good)
+                data[int(rng.integers(1, len(data)))] ^= 0xFF
+                data = bytes(data)
+            else:
+                data = b"\xfd" + bytes(rng.integers(0, 256, 40, dtype=np.uint8))
+            g.sock.sendto(data, g.addr)
+        ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        ctl.settimeout(1.0)
+        for junk in (b"\xff\xfe", b"[1, 2]", b'{"cmd": "fault", "wind": "strong"}',
+                     b'{"cmd": "fault", "link_drop": NaN}', b'{"cmd": 7}', b"{" * 5000,
+                     b'{"cmd": "param", "name": "MPC_ACC_HOR", "value": "x"}'):
+            ctl.sendto(junk, ("127.0.0.1", m.control_port))
+            reply = json.loads(ctl.recvfrom(65_535)[0])
+            assert reply["ok"] is False and reply["error"]
+        ctl.close()
+        st = m.status()
+        assert st["counters"]["bad_datagrams"] > 0 and st["mode"] == "HOLD"
+        assert g.command(400, 1).result == 0  # still answers commands
+        assert m.status()["armed"]
+        g.close()
+
+
+def test_scheduled_faults_follow_the_mission_clock() -> None:
+    """--freeze-telemetry AT:FOR and --fault-at start when mission time (OFFBOARD) reaches AT."""
+    with mock(freeze_telemetry="0.4:0.6", fault_at='0.2:{"refuse_arm": true}') as m:
+        g = Gcs(m.mavlink_port)
+        g.hello()
+        g.wait("HEARTBEAT")
+        time.sleep(0.6)
+        assert not m.status()["faults"]["refuse_arm"]  # clock not started: nothing yet
+        g.setpoint_velocity(0.0, 0.0, 0.0)
+        assert g.command(176, 1, px4.MAIN_OFFBOARD, 0).result == 0
+        t0 = time.monotonic()
+        got = [(t - t0, x.get_type()) for t, x in g.collect(1.5)]
+        pos = np.array([t for t, kind in got if kind == "LOCAL_POSITION_NED"])
+        gaps = np.diff(pos)
+        k = int(np.argmax(gaps))
+        assert gaps[k] == pytest.approx(0.6, abs=0.1) and pos[k] == pytest.approx(0.4, abs=0.1)
+        assert m.status()["faults"]["refuse_arm"]
+        assert g.command(400, 1).result == mavlink.MAV_RESULT_DENIED
+        g.close()

@@ -34,6 +34,7 @@ POS_GAIN = 1.0  # 1/s, position controller gain (hold, takeoff, land, position s
 YAW_RATE_MAX = math.radians(90.0)  # rad/s
 LIFTOFF_CLIMB = 0.3  # m/s, commanded climb rate that lifts a landed vehicle off
 TAKEOFF_TOLERANCE = 0.15  # m, takeoff done within this of the target altitude
+RCL_EXCEPT_OFFBOARD = 4  # COM_RCL_EXCEPT bit 2: RC loss ignored in offboard
 FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 that bypasses checks
 
 
@@ -182,6 +183,9 @@ class FlightModel:
             return DENIED, Event(3, "Switching to Offboard denied (fault)")
         if not self.setpoint_fresh(now):
             return DENIED, Event(3, "Switching to Offboard denied: no setpoint stream")
+        if not int(self.params["COM_RCL_EXCEPT"]) & RCL_EXCEPT_OFFBOARD:
+            # The mock has no RC: PX4 would fail safe at once unless RC loss is excepted.
+            return DENIED, Event(3, "Offboard denied: no RC, COM_RCL_EXCEPT lacks bit 2")
         if self.mode != px4.OFFBOARD and self.offboard_started_at is None:
             self.offboard_started_at = now
         self.mode = px4.OFFBOARD

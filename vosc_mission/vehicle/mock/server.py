@@ -71,6 +71,13 @@ def _int_param(x: float) -> int | None:
     return int(round(x)) if math.isfinite(x) and abs(x) < 2**31 else None
 
 
+def _reset_parser(parser: mavlink.MAVLink) -> None:
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+
+
 def _udp(addr: tuple[str, int]) -> socket.socket:
     family = socket.AF_INET6 if ":" in addr[0] else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -329,7 +336,12 @@ class MockVehicle:
                 msgs = parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - hostile bytes must never stop the vehicle
                 self.counters["bad_datagrams"] += 1
-                continue
+                msgs = []
+            if parser.buf_index < len(parser.buf):
+                # A datagram holds whole messages: a partial one left over is junk, and
+                # must not swallow the next datagram (a fake length byte could).
+                self.counters["bad_datagrams"] += 1
+            _reset_parser(parser)
             for msg in msgs:
                 try:
                     self._handle(msg, now)
