@@ -331,3 +331,13 @@ def test_wheel_installs_without_extras_and_flies_a_simulation(tmp_path: Path) ->
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is True
     assert (out / "trajectory.csv").stat().st_size > 0
+
+    # The native MAVSDK core and the mock vehicle work from the installed wheel.
+    check = subprocess.run(
+        [str(vosc), "check", "--json", "--mission", str(mission)],
+        cwd=tmp_path, env=clean, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert check.returncode == 3, check.stdout + check.stderr  # 2 m/s > MPC_Z_VEL_MAX_DN 1.5
+    report = json.loads(check.stdout)
+    assert report["vehicle"]["firmware"]
+    assert {f["item"] for f in report["findings"] if f["level"] == "fail"} == {"MPC_Z_VEL_MAX_DN"}
