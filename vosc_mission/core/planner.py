@@ -20,6 +20,7 @@ REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats rem
 MIN_INSERTION_TIME = 0.3  # s, closer insertion points are left to the velocity filter
 LATENCY = 0.1  # s, assumed delay before a new velocity command takes effect
 BUFFER = 0.3  # m, kept between the vehicle and every inflated radius R~
+COMMIT = 0.3  # share of the turn away from the current velocity added to the VOSC cost
 SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test: R~)
 VIA_ANGLE = 50.0  # deg, flanking insertion points on the k R~ circle
 DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
@@ -277,7 +278,8 @@ class VoscPlanner(_Base):
         cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
                                lim.sensing_range, prm.horizon)
         av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
-                   latency=LATENCY, buffer=BUFFER, spare=SPARE)
+                   latency=LATENCY, buffer=BUFFER, spare=SPARE,
+                   commit=COMMIT)
         detail: dict[str, float] = {
             "progress": self._global.progress,
             "local": float(local),

@@ -371,6 +371,7 @@ def avoid(
     buffer: float = 0.3,
     push_gain: float = 2.0,
     spare: float = 0.0,
+    commit: float = 0.0,
 ) -> Avoidance:
     """The velocity closest to `v_des` (3,) m/s that leaves every relevant cone.
 
@@ -389,7 +390,8 @@ def avoid(
     outward push of push_gain (1/s) times the intrusion, so the vehicle never parks on
     an inflated surface where every tangent is numerically a graze. Candidates are
     generated on cones widened by `spare` (m) so that the chosen velocity keeps that much
-    room when it can; the safety test itself always uses R~.
+    room when it can; the safety test itself always uses R~. `commit` (rad/rad) adds
+    that share of the turn away from v_now to the cost (0: pure least deflection).
     """
     v_des = np.asarray(v_des, float).reshape(3)
     if not np.all(np.isfinite(v_des)):
@@ -426,6 +428,19 @@ def avoid(
     bad = {"score": -np.inf, "ttc": 0.0, "v": np.zeros(3), "n": 0}
     u0, vo0 = cs.u[gen[0]], cs.v_obs[gen[0]]
 
+    s_now = 0.0 if v_now is None else float(np.linalg.norm(v_now))
+
+    def cost_of(v: np.ndarray) -> np.ndarray:
+        """Deflection cost, plus `commit` x the turn away from the current velocity, so
+        that symmetric traps (two equally good sides) do not make the choice flip-flop."""
+        c = _cost(v, v_des, s_des)
+        if commit > 0.0 and s_now > 0.2:
+            n = _norm(v)
+            cosn = (v @ v_now) / np.maximum(n * s_now, TINY)
+            c = c + commit * np.where(n > 1e-9, np.arccos(np.minimum(np.maximum(cosn, -1.0),
+                                                                     1.0)), 0.5 * np.pi)
+        return c
+
     def pick(v: np.ndarray) -> tuple[int, np.ndarray]:
         h, t = cs.collide(v)
         free = ~h.any(axis=1)
@@ -436,7 +451,7 @@ def avoid(
         i = int(np.argmax(score))
         if score[i] > bad["score"]:
             bad["score"], bad["ttc"], bad["v"] = float(score[i]), float(worst[i]), v[i]
-        cost = np.where(free, _cost(v, v_des, s_des), np.inf)
+        cost = np.where(free, cost_of(v), np.inf)
         return int(np.argmin(cost)), free
 
     def done(v: np.ndarray, mode: str, ttc_v: float) -> Avoidance:
@@ -451,7 +466,7 @@ def avoid(
                 if free[0]:
                     return done(vb[0], "avoid", float(bad["last"][0]))
         res = _same_speed(cs, gen, s_des, v_des, samples, max_generators, pick,
-                          lambda i: bad["last"][i], lambda: bad["hits"])
+                          lambda i: bad["last"][i], lambda: bad["hits"], cost_of)
         if res is not None:
             return done(res[0], "avoid", res[1])
     # 2. Other speeds, all at once (closest to v_des wins), and standing still.
@@ -577,7 +592,8 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     return threats[order][:limit]
 
 
-def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_hits):
+def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_hits,
+                cost_of):
     """(least-deflection point at speed s on the union's boundary, its ttc) or None.
 
     Candidates: cap-circle intersections (Eq. 27) of overlapping generator caps and
@@ -593,7 +609,7 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
         ttc_best = float(pick_ttc(best))
         if best >= n_samples:  # a cap intersection K is best
             return cand[best], ttc_best
-        v_best, cost = cand[best], float(np.linalg.norm(cand[best] - v_des))
+        v_best, cost = cand[best], float(cost_of(cand[best : best + 1])[0])
         fine = phi[best] + np.linspace(-step, step, 9)
         kf = None if kk is None else np.full(9, kk[best])
         vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s,
@@ -601,7 +617,7 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
         vf = vf[okf]
         if len(vf):
             bf, ff = pick(vf)
-            if ff[bf] and np.linalg.norm(vf[bf] - v_des) < cost:
+            if ff[bf] and float(cost_of(vf[bf : bf + 1])[0]) < cost:
                 v_best, ttc_best = vf[bf], float(pick_ttc(bf))
         return v_best, ttc_best
 
