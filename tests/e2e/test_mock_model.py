@@ -269,3 +269,15 @@ def test_return_to_launch_flies_home_and_lands() -> None:
             break
     assert m.landed == px4.ON_GROUND
     assert np.hypot(*m.position[:2]) < 0.6  # home is the start point
+
+
+def test_yaw_turns_to_the_setpoint_at_a_bounded_rate() -> None:
+    m, t = airborne()
+    nan3 = np.full(3, np.nan)
+    sp = lambda t: flight.Setpoint(t, 0x09C7, nan3, np.zeros(3), nan3, math.pi / 2, None)  # noqa: E731
+    m.receive_setpoint(sp(t))
+    m.start_offboard(t)
+    t, _ = run(m, t, 0.5, sp)
+    assert m.yaw == pytest.approx(flight.YAW_RATE_MAX * 0.5, abs=0.02)
+    t, _ = run(m, t, 1.0, sp)
+    assert m.yaw == pytest.approx(math.pi / 2, abs=1e-6)

@@ -342,6 +342,12 @@ def test_setpoint_rules_loss_to_hold_and_message_intervals() -> None:
         assert g.command(511, lpn, -1).result == 0
         assert not [x for _, x in g.collect(0.4) if x.get_type() == "LOCAL_POSITION_NED"]
         assert g.command(511, lpn, 0).result == 0  # back to the default
+        # Commands for another system or component are ignored silently (PX4 does so).
+        for target in ((42, 1), (1, 42)):
+            g.send(g.mav.command_long_encode(*target, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        assert not [x for _, x in g.collect(0.3) if x.get_type() == "COMMAND_ACK"]
+        assert not m.status()["armed"]
+        assert g.command(31000, 0).result == mavlink.MAV_RESULT_UNSUPPORTED
         # A stale setpoint (> 1 s old) does not allow offboard; a fresh one does.
         assert g.command(400, 1).result == 0
         g.setpoint_velocity(3.0, 0.0, 0.0)  # horizontal only, on the ground
@@ -371,7 +377,8 @@ def test_setpoint_rules_loss_to_hold_and_message_intervals() -> None:
         assert st["in_air"] and st["mode"] == "HOLD"
         # Freeze telemetry: no position messages, heartbeats continue.
         m.fault(freeze_telemetry=0.8)
-        got = [x.get_type() for _, x in g.collect(0.6)]
+        g.collect(0.05)  # what was sent before the freeze and still waits in our socket
+        got = [x.get_type() for _, x in g.collect(0.55)]
         assert "HEARTBEAT" in got or "SYS_STATUS" in got
         assert "LOCAL_POSITION_NED" not in got and "GLOBAL_POSITION_INT" not in got
         time.sleep(0.3)
@@ -477,6 +484,12 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
         assert res.returncode == 2, args
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
         assert res.stdout == ""
+    # The same parser behind `vosc mock-vehicle`.
+    cli = [sys.executable, "-m", "vosc_mission.cli", "mock-vehicle"]
+    res = subprocess.run([*cli, "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "--refuse-offboard" in res.stdout
+    res = subprocess.run([*cli, "--wind", "1,2"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "--wind" in res.stderr
 
 
 def test_sitl_style_mock_sends_to_a_listening_mavsdk() -> None:
