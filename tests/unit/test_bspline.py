@@ -374,3 +374,25 @@ def test_local_bspline_degenerate_same_point_and_fixed_duration():
     assert not lt2.feasible
     with pytest.raises(ValueError):
         local_bspline(p, np.array([np.nan, 0, 0]), p, p, np.zeros(3), 5.0, 5.0)
+
+
+def test_scalar_fast_path_matches_vector_path():
+    route = np.array([[0, 0, 0], [12, 0, 1], [12, 9, 3], [-4, 9, 3]], float)
+    traj = GlobalTrajectory.through_waypoints(route, 6.0, 3.0, 2.5)
+    ts = np.random.default_rng(7).uniform(-1.0, traj.duration + 1.0, 40)
+    pos, vel, acc = traj.position(ts), traj.velocity(ts), traj.acceleration(ts)
+    for k, t in enumerate(ts):
+        np.testing.assert_allclose(traj.position(float(t)), pos[k], atol=1e-9)
+        np.testing.assert_allclose(traj.velocity(float(t)), vel[k], atol=1e-9)
+        np.testing.assert_allclose(traj.acceleration(float(t)), acc[k], atol=1e-7)
+        p, v, a = traj.state(float(t))
+        np.testing.assert_allclose(p, pos[k], atol=1e-9)
+        np.testing.assert_allclose(v, vel[k], atol=1e-9)
+    spline = traj.spline
+    us = np.linspace(*spline.domain, 33)
+    np.testing.assert_allclose([spline.point(u) for u in us], spline(us), atol=1e-9)
+    lt = local_bspline(traj.position(1.0), traj.velocity(1.0), route[1] + [0, 2, 0],
+                       traj.position(6.0), traj.velocity(6.0), 6.0, 3.0)  # fmt: skip
+    tl = np.linspace(0.0, lt.duration, 17)
+    for fn in (lt.position, lt.velocity, lt.acceleration):
+        np.testing.assert_allclose([fn(float(t)) for t in tl], fn(tl), atol=1e-9)

@@ -17,6 +17,8 @@ See docs/trajectories.md for the construction choices.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -131,6 +133,28 @@ class BSpline:
                 f"control points {self.control.shape} do not fit {len(self.knots)} knots "
                 f"of degree {self.degree}"
             )
+        # plain-float copies for the scalar fast path (`point`)
+        object.__setattr__(self, "_kl", np.asarray(self.knots, float).tolist())
+        object.__setattr__(self, "_cl", np.asarray(self.control, float).tolist())
+
+    def point(self, u: float) -> list[float]:
+        """C(u) for one parameter by de Boor's algorithm on plain floats (fast scalar path)."""
+        kl, cl, p = self._kl, self._cl, self.degree  # type: ignore[attr-defined]
+        n = len(cl)
+        lo, hi = kl[p], kl[n]
+        u = lo if u < lo else (hi if u > hi else u)
+        span = bisect.bisect_right(kl, u) - 1
+        span = p if span < p else (n - 1 if span > n - 1 else span)
+        d = [cl[span - p + j] for j in range(p + 1)]
+        for r in range(1, p + 1):
+            for j in range(p, r - 1, -1):
+                i = span - p + j
+                den = kl[i + p - r + 1] - kl[i]
+                al = (u - kl[i]) / den if den > 0 else 0.0
+                be = 1.0 - al
+                a, b = d[j - 1], d[j]
+                d[j] = [be * x + al * y for x, y in zip(a, b, strict=True)]
+        return list(d[p])
 
     @property
     def domain(self) -> tuple[float, float]:
@@ -591,6 +615,60 @@ class GlobalTrajectory:
             cap[ib + 1] = np.minimum(cap[ib + 1], v[ib + 1] * factor)
         return traj
 
+    def __post_init__(self) -> None:
+        # plain-float copies of the sample grid for the scalar fast paths
+        self._lt = self._t.tolist()
+        self._ls = self._s.tolist()
+        self._lv = self._v.tolist()
+        self._la = self._at.tolist()
+        self._lu = self._u.tolist()
+        self._ld = self._dsdu.tolist()
+        self._lp = self._p.tolist()
+
+    def _state1(self, t: float) -> tuple[float, float, float, int]:
+        """Scalar `_state`: (u, speed, tangential accel, interval) at time t (clamped)."""
+        tl = self._lt
+        t = 0.0 if t < 0.0 else (self.duration if t > self.duration else t)
+        i = bisect.bisect_right(tl, t) - 1
+        i = 0 if i < 0 else (len(tl) - 2 if i > len(tl) - 2 else i)
+        tau = t - tl[i]
+        a, v0 = self._la[i], self._lv[i]
+        s0, s1 = self._ls[i], self._ls[i + 1]
+        sv = min(max(s0 + v0 * tau + 0.5 * a * tau * tau, s0), s1)
+        v = max(v0 + a * tau, 0.0)
+        h = s1 - s0
+        u0, u1 = self._lu[i], self._lu[i + 1]
+        if h <= 0.0:
+            return u0, v, a, i
+        sec = (u1 - u0) / h
+        d0, d1 = self._ld[i], self._ld[i + 1]
+        m0 = min(1.0 / d0, 3.0 * sec) if d0 > 0 else 3.0 * sec
+        m1 = min(1.0 / d1, 3.0 * sec) if d1 > 0 else 3.0 * sec
+        x = (sv - s0) / h
+        x2 = x * x
+        x3 = x2 * x
+        u = ((2 * x3 - 3 * x2 + 1) * u0 + (x3 - 2 * x2 + x) * h * m0
+             + (-2 * x3 + 3 * x2) * u1 + (x3 - x2) * h * m1)  # fmt: skip
+        return u, v, a, i
+
+    def _kin1(self, t: float) -> tuple[list[float], list[float], list[float]]:
+        """Scalar (position, velocity, acceleration) as plain lists."""
+        u, v, a, i = self._state1(t)
+        p = self.spline.point(u)  # type: ignore[union-attr]
+        d1 = self._d1.point(u)  # type: ignore[union-attr]
+        d2 = self._d2.point(u)  # type: ignore[union-attr]
+        sp_u = math.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
+        if sp_u > 1e-12:
+            tan = [c / sp_u for c in d1]
+            dot = d2[0] * tan[0] + d2[1] * tan[1] + d2[2] * tan[2]
+            kv = [(d2[c] - dot * tan[c]) / (sp_u * sp_u) for c in range(3)]
+        else:
+            tan = self._tan_int[i].tolist()
+            kv = [0.0, 0.0, 0.0]
+        vel = [c * v for c in tan]
+        acc = [tan[c] * a + kv[c] * v * v for c in range(3)]
+        return p, vel, acc
+
     # -- evaluation -------------------------------------------------------------------------
 
     @property
@@ -642,6 +720,8 @@ class GlobalTrajectory:
 
     def position(self, t: np.ndarray | float) -> np.ndarray:
         """Position (m) at time t (s): (3,) for scalar t, (K, 3) for t of shape (K,)."""
+        if np.ndim(t) == 0 and self.spline is not None:
+            return np.array(self.spline.point(self._state1(float(t))[0]))
         tt, scalar = _as_times(t, self.duration)
         if self.spline is None:
             return _out(np.repeat(self._p, tt.size, axis=0), scalar)
@@ -661,6 +741,8 @@ class GlobalTrajectory:
 
     def velocity(self, t: np.ndarray | float) -> np.ndarray:
         """Velocity (m/s) at time t (s); zero at t <= 0 and t >= duration."""
+        if np.ndim(t) == 0 and self.spline is not None:
+            return np.array(self._kin1(float(t))[1])
         tt, scalar = _as_times(t, self.duration)
         if self.spline is None:
             return _out(np.zeros((tt.size, 3)), scalar)
@@ -669,11 +751,20 @@ class GlobalTrajectory:
 
     def acceleration(self, t: np.ndarray | float) -> np.ndarray:
         """Acceleration (m/s^2): tangential dv/dt plus normal kappa v^2 (d^2C/ds^2 v^2)."""
+        if np.ndim(t) == 0 and self.spline is not None:
+            return np.array(self._kin1(float(t))[2])
         tt, scalar = _as_times(t, self.duration)
         if self.spline is None:
             return _out(np.zeros((tt.size, 3)), scalar)
         v, a, tan, k_vec = self._frames(tt)
         return _out(tan * a[:, None] + k_vec * (v * v)[:, None], scalar)
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position m, velocity m/s, acceleration m/s^2), each (3,), at one time t (s)."""
+        if self.spline is None:
+            return self._p[0].copy(), np.zeros(3), np.zeros(3)
+        p, v, a = self._kin1(float(t))
+        return np.array(p), np.array(v), np.array(a)
 
     def curvature(self, t: np.ndarray | float) -> np.ndarray:
         """Geometric curvature (1/m) of the path at time t: () for scalar t, (K,) else."""
@@ -718,47 +809,52 @@ class GlobalTrajectory:
         """Time t in [t_lo, t_hi] (s) whose position is closest to `point` (3,) m.
 
         Coarse: distances to the precomputed samples inside the window (vectorised).
-        Fine: projection onto the two chords around the best sample, then one Gauss-Newton
-        step on |C(t) - point|^2 (skipped where the trajectory is at rest).
+        Fine: projection onto the two chords around the best sample (time from the arc
+        length on the chord), then one Gauss-Newton step on |C(t) - point|^2 (skipped
+        where the trajectory is at rest), kept only if it gets closer.
         """
         if self.spline is None:
             return 0.0
         hi_t = self.duration if t_hi is None else min(float(t_hi), self.duration)
         lo_t = min(max(float(t_lo), 0.0), hi_t)
-        tg = self._t
-        lo = max(int(np.searchsorted(tg, lo_t, side="left")) - 1, 0)
-        hi = min(int(np.searchsorted(tg, hi_t, side="right")), tg.size - 1)
-        q = np.asarray(point, float)
-        seg = self._p[lo : hi + 1]
-        diff = seg - q
+        tl = self._lt
+        lo = max(bisect.bisect_left(tl, lo_t) - 1, 0)
+        hi = min(bisect.bisect_right(tl, hi_t), len(tl) - 1)
+        q = np.asarray(point, float).reshape(3)
+        diff = self._p[lo : hi + 1] - q
         j = lo + int(np.argmin(np.einsum("ij,ij->i", diff, diff)))
-        best_t, best_d = float(tg[j]), float(np.dot(self._p[j] - q, self._p[j] - q))
+        qx, qy, qz = float(q[0]), float(q[1]), float(q[2])
+        pts = self._lp
+
+        def dist2(pp: list[float]) -> float:
+            return (pp[0] - qx) ** 2 + (pp[1] - qy) ** 2 + (pp[2] - qz) ** 2
+
+        best_t, best_d = tl[j], dist2(pts[j])
         for a_i in (j - 1, j):
             if a_i < lo or a_i + 1 > hi:
                 continue
-            pa, pb = self._p[a_i], self._p[a_i + 1]
-            ab = pb - pa
-            den = float(np.dot(ab, ab))
+            pa, pb = pts[a_i], pts[a_i + 1]
+            ab = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]]
+            den = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
             if den <= 0:
                 continue
-            f = min(max(float(np.dot(q - pa, ab)) / den, 0.0), 1.0)
-            foot = pa + f * ab
-            d = float(np.dot(foot - q, foot - q))
+            f = ((qx - pa[0]) * ab[0] + (qy - pa[1]) * ab[1] + (qz - pa[2]) * ab[2]) / den
+            f = min(max(f, 0.0), 1.0)
+            d = dist2([pa[0] + f * ab[0], pa[1] + f * ab[1], pa[2] + f * ab[2]])
             if d < best_d:
                 best_d = d
-                best_t = self._time_in_interval(a_i, f * float(self._s[a_i + 1] - self._s[a_i]))
+                best_t = self._time_in_interval(a_i, f * (self._ls[a_i + 1] - self._ls[a_i]))
         best_t = min(max(best_t, lo_t), hi_t)
-        pos = self.position(best_t)
-        vel = self.velocity(best_t)
-        vv = float(np.dot(vel, vel))
+        pos, vel, _ = self._kin1(best_t)
+        vv = vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]
         if vv > 1e-12:
-            step = float(np.dot(q - pos, vel)) / vv
-            bound = float(tg[min(j + 1, tg.size - 1)] - tg[max(j - 1, 0)])
+            step = ((qx - pos[0]) * vel[0] + (qy - pos[1]) * vel[1] + (qz - pos[2]) * vel[2]) / vv
+            bound = tl[min(j + 1, len(tl) - 1)] - tl[max(j - 1, 0)]
             cand = min(max(best_t + max(min(step, bound), -bound), lo_t), hi_t)
-            pc = self.position(cand)
-            if float(np.dot(pc - q, pc - q)) < float(np.dot(pos - q, pos - q)):
+            u_c = self._state1(cand)[0]
+            if dist2(self.spline.point(u_c)) < dist2(pos):
                 best_t = cand
-        return best_t
+        return float(best_t)
 
 
 # ----------------------------------------------------------------------------------------
@@ -802,16 +898,25 @@ class LocalTrajectory:
 
     def position(self, t: np.ndarray | float) -> np.ndarray:
         """Position (m) at time t (s) since the start of the local trajectory."""
+        if np.ndim(t) == 0:
+            tc = min(max(float(t), 0.0), self.duration)
+            return np.array(self.spline.point(tc / self._h))
         tt, scalar = _as_times(t, self.duration)
         return _out(self.spline(tt / self._h), scalar)
 
     def velocity(self, t: np.ndarray | float) -> np.ndarray:
         """Velocity (m/s) at time t (s)."""
+        if np.ndim(t) == 0:
+            tc, h = min(max(float(t), 0.0), self.duration), self._h
+            return np.array(self._d1.point(tc / h)) / h
         tt, scalar = _as_times(t, self.duration)
         return _out(self._d1(tt / self._h) / self._h, scalar)
 
     def acceleration(self, t: np.ndarray | float) -> np.ndarray:
         """Acceleration (m/s^2) at time t (s)."""
+        if np.ndim(t) == 0:
+            tc, h = min(max(float(t), 0.0), self.duration), self._h
+            return np.array(self._d2.point(tc / h)) / (h * h)
         tt, scalar = _as_times(t, self.duration)
         return _out(self._d2(tt / self._h) / self._h**2, scalar)
 
@@ -829,6 +934,33 @@ class LocalTrajectory:
         return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
+
+
+@functools.lru_cache(maxsize=16)
+def _local_matrices(n_int: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(knots, inverse constraint matrix, C' basis at 3 nodes per interval, C'' basis at knots)
+    for a local spline with n_int intervals in sigma (cached: they depend on n_int only).
+
+    Constraint rows: C(0), C'(0), C(1..n_int-1), C'(n_int), C(n_int). The limit checks use
+    C' on each interval as a quadratic A + B x + C x^2 (x in [0, 1]): the speed maximum is
+    at an end or at a real root of d|C'|^2/dx (a cubic); C'' is linear, so |acceleration|
+    peaks at the knots. Both checks are exact.
+    """
+    knots = open_uniform_knots(n_int)
+    n = n_int + 3
+    sig_nodes = np.arange(n_int + 1, dtype=float)
+    colloc = cox_de_boor(knots, DEGREE, sig_nodes)
+    eye = BSpline(knots, np.eye(n))
+    d_ends = eye.derivative()(np.array([0.0, float(n_int)]))
+    a = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
+    nodes3 = (np.arange(n_int)[:, None] + np.array([0.0, 0.5, 1.0])[None]).ravel()
+    bd1 = eye.derivative()(nodes3)  # (3 J, n)
+    bd2 = eye.derivative(2)(sig_nodes)  # (J + 1, n)
+    for arr in (knots, bd1, bd2):
+        arr.setflags(write=False)
+    a_inv = np.linalg.inv(a)
+    a_inv.setflags(write=False)
+    return knots, a_inv, bd1, bd2
 
 
 def local_bspline(
@@ -865,32 +997,19 @@ def local_bspline(
             raise ValueError(f"local_bspline: {name} is not finite")
     k = vias.shape[0]
     n_int = k + 1
-    knots = open_uniform_knots(n_int)
-    n = n_int + 3
-    sig_nodes = np.arange(n_int + 1, dtype=float)
-    colloc = cox_de_boor(knots, DEGREE, sig_nodes)
-    d_ends = BSpline(knots, np.eye(n)).derivative()(np.array([0.0, float(n_int)]))
-    a = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
+    knots, a_inv, bd1, bd2 = _local_matrices(n_int)
     zero = np.zeros((1, 3))
     b0 = np.vstack((p0[None], zero, vias, zero, pr[None]))  # position part
     b1 = np.vstack((zero, v0[None], np.zeros((k, 3)), vr[None], zero))  # times h
-    x = np.linalg.solve(a, b0)
-    y = np.linalg.solve(a, b1)
-
-    # Exact limit checks, vectorised over candidate knot spacings h (s). On each interval
-    # C'(sigma) is a quadratic A + B x + C x^2 (x in [0, 1]), so the speed maximum is at an
-    # end or at a real root of d|C'|^2/dx (a cubic: companion-matrix eigenvalues); C'' is
-    # linear, so |acceleration| peaks at the knots.
-    eye = BSpline(knots, np.eye(n))
-    nodes3 = (np.arange(n_int)[:, None] + np.array([0.0, 0.5, 1.0])[None]).ravel()
-    bd1 = eye.derivative()(nodes3)  # (3 J, n)
-    bd2 = eye.derivative(2)(sig_nodes)  # (J + 1, n)
+    x = a_inv @ b0
+    y = a_inv @ b1
     vx = (bd1 @ x).reshape(n_int, 3, 3)  # velocity(h) = vx / h + vy at x = 0, 0.5, 1
     vy = (bd1 @ y).reshape(n_int, 3, 3)
     ax, ay = bd2 @ x, bd2 @ y  # acceleration(h) = ax / h^2 + ay / h
     v_allow = max(max_speed, float(np.linalg.norm(v0)), float(np.linalg.norm(vr))) * (1 + 1e-9)
 
     def violation(h: np.ndarray) -> np.ndarray:
+        """max(speed / allowed, |accel| / max_accel) for each knot spacing h (s), exact."""
         hv = h[:, None, None, None]
         q = vx[None] / hv + vy[None]  # (H, J, 3 nodes, 3)
         q0, qh, q1 = q[:, :, 0], q[:, :, 1], q[:, :, 2]
