@@ -165,17 +165,25 @@ def test_no_position_exits_5(tmp_path: Path) -> None:
     assert all(s.startswith("armed=False") for s in mock_states(log / "vehicle"))
 
 
-def test_bad_input_exits_2(tmp_path: Path) -> None:
+def test_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\n")
     proc = run([*VOSC, "fly-mission", str(bad), "--log", str(tmp_path / "log")], timeout=60)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    proc = run([*VOSC, "fly-mission", str(MISSION), "--connect", "bogus://x", "--log",
-                str(tmp_path / "log2")], timeout=60)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-    proc = run([*VOSC, "fly-mission", str(MISSION), "--tracks", "tcp://1.2.3.4", "--log",
-                str(tmp_path / "log3")], timeout=60)
-    assert proc.returncode == 2 and "--tracks" in proc.stderr, proc.stderr
+    from vosc_mission.service.app import fly_cmd
+
+    cases = [
+        dict(connect="bogus://x"), dict(tracks="tcp://1.2.3.4"), dict(rate=0.0),
+        dict(on_exit="crash"), dict(planner="nope"), dict(tracks="udp://127.0.0.1:99999"),
+    ]
+    for k, case in enumerate(cases):
+        args = dict(mission=MISSION, connect="udpout://127.0.0.1:9", tracks=None,
+                    log_dir=tmp_path / f"l{k}", rate=50.0, on_exit="hold", planner="vosc",
+                    connect_timeout=1.0, timeout=None)
+        args.update(case)
+        assert fly_cmd(**args) == 2, case
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, (case, err)
 
 
 def _wait_rows(path: Path, rows: int, timeout: float) -> None:

@@ -403,8 +403,8 @@ class FlightService:
             self._log_counters(cmd.t)
             deadline += T
             now = loop.time()
-            if now > deadline - W:  # overran into the next slot: skip it, count it
-                missed = math.floor((now - (deadline - W)) / T) + 1
+            if now > deadline + 0.5 * T:  # overran past half of the next slot: skip, count
+                missed = math.floor((now - deadline) / T + 0.5)
                 self._late += missed
                 deadline += missed * T
                 self._count("late_step", cmd.t, missed_slots=missed)
