@@ -20,6 +20,7 @@ REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats rem
 MIN_INSERTION_TIME = 0.3  # s, closer insertion points are left to the velocity filter
 LATENCY = 0.1  # s, assumed delay before a new velocity command takes effect
 BUFFER = 0.3  # m, kept between the vehicle and every inflated radius R~
+SURPRISE = 0.25  # s: moving obstacles are inflated by this times their speed (m)
 COMMIT = 0.3  # share of the turn away from the current velocity added to the VOSC cost
 SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test: R~)
 VIA_ANGLE = 50.0  # deg, flanking insertion points on the k R~ circle
@@ -114,26 +115,36 @@ class VoscPlanner(_Base):
         self._z = risk_quantile(self.params.risk)
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
+        self._local_deadline = -math.inf
         self._last_replan = -math.inf
         self.replans = 0
 
     # -- reference ------------------------------------------------------------------------
 
-    def _reference(self, p: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
+    def _reference(self, t: float, p: np.ndarray,
+                   obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
         """(desired velocity, local trajectory active, skipped a blocked stretch).
 
         Global progress always advances. When the global trajectory near the vehicle runs
         through a sensed obstacle (R~ + BUFFER), the reference is the first trajectory
         point past the blocked stretch, flown at cruise speed: the VOSC filter then goes
         around the obstacle instead of stalling in front of it (reactive local minimum).
+        A local trajectory is dropped when it is finished, left behind (drift), overdue
+        (1.5 x its duration + 1 s) or when its point just ahead runs into an obstacle.
         """
         g = self._global
         if self._local is not None:
             g.progress = max(g.progress, g.nearest(p))
             v_ref, near = self._local.reference(p)
             drift = float(np.linalg.norm(near - p))
-            if (not self._local.finished and drift <= DRIFT_LIMIT
-                    and g.progress < self._rejoin_t):
+            loc = self._local
+            ahead, _ = loc.state(loc.progress + loc.lead)
+            blocked = False
+            if len(obstacles):
+                r = obstacles.radius + self.limits.body_radius + self.params.margin
+                blocked = bool((np.linalg.norm(obstacles.position - ahead, axis=1) < r).any())
+            if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
+                    and t <= self._local_deadline and not blocked):
                 return g.stop_cap(v_ref, self.goal, p), True, False
             self._local = None
         v_ref, _ = g.reference(p)
@@ -177,13 +188,16 @@ class VoscPlanner(_Base):
 
         Guidance time T = smallest time to collision (Eq. 30); the obstacle is predicted at
         the closest approach under the VOSC velocity v* (Eq. 28); the insertion point lies
-        at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the side
-        opposite the obstacle's motion when that is within 60 deg of it, as the paper
-        puts it), flanked by two more points on the same circle (+-VIA_ANGLE along the
-        passing direction) so the cubic cannot cut the corner. The spline runs from the
-        current state through them to the first global-trajectory point past the obstacle
-        that is clear of every sensed obstacle; it is kept only if its samples stay
-        R~ + BUFFER away from every obstacle predicted at constant velocity.
+        at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the paper's
+        side, opposite the obstacle's motion, when the obstacle crosses our way and that
+        side is within 60 deg of the VOSC one: for an obstacle moving along our way it
+        would send us backwards), flanked by two more points on the same circle
+        (+-VIA_ANGLE along the passing direction) so the cubic cannot cut the corner. The
+        spline runs from the current position with v* through them to the first
+        global-trajectory point past the obstacle that is clear of every sensed obstacle;
+        it is kept only if it is no detour of more than twice the direct time + 2 s and
+        its samples stay R~ + BUFFER away from every obstacle predicted at constant
+        velocity. Otherwise the VOSC filter alone avoids.
         """
         thr = np.flatnonzero(cones.threat)
         v_star = av.velocity
@@ -206,8 +220,9 @@ class VoscPlanner(_Base):
             rel, n_rel = tangent_basis(cones.u[i : i + 1], vr[None])[0][0], 1.0
         side = rel / n_rel
         so = float(np.linalg.norm(vo))
-        if so > 0.1 and float(-vo @ side) / so >= 0.5:
-            side = -vo / so
+        crossing = abs(float(vo @ v_star)) <= 0.5 * so * float(np.linalg.norm(v_star))
+        if so > 0.1 and crossing and float(-vo @ side) / so >= 0.5:
+            side = -vo / so  # the paper's side, for crossing obstacles on the VOSC side
         along = vr - (vr @ side) * side
         along = along / max(float(np.linalg.norm(along)), 1e-9)
         k = self.params.expansion
@@ -252,6 +267,10 @@ class VoscPlanner(_Base):
                 lt = local_bspline(p, v0, vias, p_j, v_j, self.cruise, self.limits.max_accel)
         except ValueError:
             return False
+        direct = float(np.linalg.norm(p_j - p)) / max(self.cruise, 1e-3)
+        if lt.duration > 2.0 * direct + 2.0:
+            detail["local_rejected"] = 1.0  # a detour longer than twice the direct way
+            return False
         ts = np.linspace(0.0, lt.duration, 41)
         path = np.asarray(lt.position(ts), float)
         obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
@@ -273,8 +292,13 @@ class VoscPlanner(_Base):
         p, v, early = self._pre(t, position, velocity)
         if early is not None:
             return early
-        v_ref, local, skipped = self._reference(p, obstacles)
+        v_ref, local, skipped = self._reference(t, p, obstacles)
         lim, prm = self.limits, self.params
+        if SURPRISE > 0.0 and len(obstacles):
+            # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
+            speed_o = np.sqrt(np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity))
+            obstacles = Obstacles(obstacles.ids, obstacles.position, obstacles.velocity,
+                                  obstacles.radius + SURPRISE * speed_o, obstacles.covariance)
         cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
                                lim.sensing_range, prm.horizon)
         av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
@@ -294,6 +318,8 @@ class VoscPlanner(_Base):
         if av.mode in ("avoid", "speed", "brake") and t - self._last_replan >= REPLAN_PERIOD:
             self._last_replan = t  # attempts are throttled too (local_bspline costs ms)
             replanned = self._replan(p, v, cones, av, detail)
+            if replanned and self._local is not None:
+                self._local_deadline = t + 1.5 * self._local.duration + 1.0
         cmd = self._limit(t, av.velocity, v)
         mode = {"free": "track", "speed": "avoid"}.get(av.mode, av.mode)
         return PlanDecision(cmd, mode=mode, threats=av.threats, replanned=replanned,
