@@ -36,6 +36,7 @@ class MockConfig:
     mission: Path | None = None
     seed: int | None = None
     home: tuple[float, float, float] = DEFAULT_HOME
+    plant: str = "point"  # "point" (core.plant) or "quad" (rotorpy)
     rate: float = 100.0  # Hz, physics
     lag: float = 0.1  # s, velocity response
     max_accel: float | None = None  # m/s^2 (default: mission's, else MPC_ACC_HOR 3.0)
@@ -140,6 +141,8 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
     g.add_argument("--track-frame", choices=("local_enu", "local_ned"), default="local_enu")
     g.add_argument("--track-velocity", action="store_true", help="include true velocities")
     g = p.add_argument_group("plant")
+    g.add_argument("--plant", choices=("point", "quad"), default="point",
+                   help="point mass (default) or a rotorpy quadrotor (needs the quad extra)")
     g.add_argument("--rate", type=float, default=100.0, help="physics rate, Hz (default 100)")
     g.add_argument("--lag", type=float, default=0.1, help="velocity response time, s (0.1)")
     g.add_argument("--max-accel", type=float,
@@ -202,6 +205,12 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     if not (0.0 <= ns.health_delay <= 600.0):
         raise ConfigError(f"--health-delay: {ns.health_delay:g} outside [0, 600] s")
     cfg.rate, cfg.lag, cfg.max_accel = ns.rate, ns.lag, ns.max_accel
+    cfg.plant = ns.plant
+    if cfg.plant == "quad":
+        import importlib.util
+
+        if importlib.util.find_spec("rotorpy") is None:
+            raise ConfigError("--plant quad: needs rotorpy (pip install 'vosc-mission[quad]')")
     cfg.health_delay, cfg.log_dir, cfg.log_rate = ns.health_delay, ns.log, ns.log_rate
     from vosc_mission.vehicle.mock.px4 import PARAM_SPECS
 

@@ -8,6 +8,7 @@ clock. State is in PX4's local NED frame (m, m/s), ground at down = 0. The MAVLi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +79,7 @@ class FlightModel:
     refuse_offboard: bool = False
     setpoint: Setpoint | None = None
     offboard_started_at: float | None = None  # s monotonic, first OFFBOARD entry
+    plant: Callable | None = None  # point_mass_step's signature; None = point_mass_step
     home: np.ndarray = field(init=False)
     _target: np.ndarray = field(init=False)  # position target of the auto modes
     _armed_at: float = 0.0
@@ -221,7 +223,7 @@ class FlightModel:
             if not self.in_air:
                 self._step_landed(now, cmd)
             else:
-                self.position, self.velocity, self.acceleration = point_mass_step(
+                self.position, self.velocity, self.acceleration = (self.plant or point_mass_step)(
                     self.position, self.velocity, cmd, dt,
                     max_accel=self.params["MPC_ACC_HOR"], lag=self.lag, accel_bias=self.wind,
                 )

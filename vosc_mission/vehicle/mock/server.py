@@ -126,6 +126,10 @@ class MockVehicle:
             position=enu_to_ned(start_enu), params=self.params, lag=config.lag,
             healthy_at=self.boot + config.health_delay,
         )
+        if config.plant == "quad":
+            from vosc_mission.vehicle.mock.quad import RotorpyPlant
+
+            self.model.plant = RotorpyPlant(lag=config.lag)
         self.faults = Faults(
             ack_delay=config.ack_delay, ack_drop=config.ack_drop,
             tracks_drop=config.tracks_drop, tracks_corrupt=config.tracks_corrupt,
