@@ -238,6 +238,24 @@ def test_degenerate_routes(route):
     np.testing.assert_allclose(traj.position(traj.waypoint_times), traj.route, atol=1e-6)
 
 
+def test_crowded_waypoints_refine_knots_and_are_all_passed():
+    rng = np.random.default_rng(0)
+    route = np.vstack([[0, 0, 0], rng.normal(size=(30, 3)) * 0.05 + [5, 0, 0], [[10, 0, 0]]])
+    traj = GlobalTrajectory.through_waypoints(route, 5.0, 5.0, 5.0)
+    assert traj.route.shape == route.shape  # none merged: all farther apart than 0.4 mm
+    assert traj.spline.control.shape[0] > math.ceil(traj.arc_length / 5.0) + 3
+    np.testing.assert_allclose(traj.position(traj.waypoint_times), route, atol=1e-6)
+    check_limits(traj, 5.0, 5.0)
+
+
+def test_straight_route_with_irregular_waypoints_does_not_overshoot():
+    route = np.array([[0, 0, 0], [0, 0, 0.25], [0, 0, 9.0], [0, 0, 9.1], [0, 0, 26.0]])
+    traj = GlobalTrajectory.through_waypoints(route, 4.0, 2.0, 3.5)
+    z = traj.position(np.linspace(0.0, traj.duration, 5001))[:, 2]
+    assert np.all(np.diff(z) >= -1e-12)  # never flies backwards
+    assert traj.arc_length == pytest.approx(26.0, rel=1e-9)
+
+
 def test_single_point_route_is_stationary():
     traj = GlobalTrajectory.through_waypoints(np.array([[1, 2, 3], [1, 2, 3]], float), 5, 5, 5)
     assert traj.duration == 0.0

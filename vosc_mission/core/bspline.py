@@ -236,11 +236,18 @@ def interpolating_spline(
     u = np.arange(m + 1, dtype=float) if sites is None else np.asarray(sites, float)
     knots = open_uniform_knots(m)
     n = m + 3
-    colloc = cox_de_boor(knots, DEGREE, u)  # (m+1, n), at most 4 non-zeros a row
-    d_ends = BSpline(knots, np.eye(n)).derivative()(np.array([0.0, float(m)]))  # (2, n)
-    rows = np.vstack((colloc[:1], d_ends[:1], colloc[1:-1], d_ends[1:], colloc[-1:]))
+    # sparse collocation: the 4 non-zero basis values of each site (Cox-de Boor)
+    span = np.clip(np.searchsorted(knots, u, side="right") - 1, DEGREE, n - 1)
+    vals = _nonzero_basis(knots, DEGREE, span, u)  # (m+1, 4)
+    cols = span[:, None] - DEGREE + np.arange(DEGREE + 1)
+    # row order: C(0), C'(0), C(sites 1..m-1), C'(m), C(m); unit knot spacing at the ends
+    # gives C'(0) = 3 (P1 - P0) and C'(m) = 3 (P_(n-1) - P_(n-2))
+    row_of_site = np.concatenate(([0], np.arange(2, m + 1), [m + 2]))
+    r_idx = np.concatenate((np.repeat(row_of_site, DEGREE + 1), [1, 1, m + 1, m + 1]))
+    c_idx = np.concatenate((cols.ravel(), [0, 1, n - 2, n - 1]))
+    data = np.concatenate((vals.ravel(), [-3.0, 3.0, -3.0, 3.0]))
+    a = sp.csc_matrix((data, (r_idx, c_idx)), shape=(n, n))
     rhs = np.vstack((q[:1], start_tangent[None], q[1:-1], end_tangent[None], q[-1:]))
-    a = sp.csc_matrix(rows)
     ctrl = spla.splu(a).solve(rhs)
     return BSpline(knots, np.asarray(ctrl), DEGREE)
 
