@@ -47,7 +47,8 @@ log = logging.getLogger(__name__)
 
 SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
 MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
-MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
+MAX_PLANNER_FAILURES = 25
+STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)  # consecutive planner errors before giving up (Hold)
 
 
 class Abort(Exception):
@@ -133,11 +134,14 @@ class FlightService:
         self._last_yaw = 0.0
         self._planner_failures = 0
         self._feed_warned = False
-        self._send_times: list[float] = []
-        self._latencies: list[float] = []
+        # Statistics over the last STATS_WINDOW samples: memory stays bounded on long flights
+        # and under floods of valid tracks (one latency sample per answered datagram).
+        self._send_times: deque[float] = deque(maxlen=STATS_WINDOW)
+        self._latencies: deque[float] = deque(maxlen=STATS_WINDOW)
+        self._sent_total = 0
         self._plan_times: deque[float] = deque(maxlen=200)
         self._lead_s = 0.004
-        self._plan_all: list[float] = []
+        self._plan_all: deque[float] = deque(maxlen=STATS_WINDOW)
         self._events = Counter()
         self._cycles = 0
         self._late = 0
@@ -534,6 +538,7 @@ class FlightService:
         self.watchdog.kick()
         self._last_cmd, self._last_send, self._last_yaw = c.cmd, sent, yaw
         self._send_times.append(sent)
+        self._sent_total += 1
         self._cycles += 1
         lat = [sent_unix - a for a in c.answered]
         self._latencies.extend(lat)
@@ -644,7 +649,7 @@ class FlightService:
         return await asyncio.wait_for(coro, timeout)
 
     def _summary(self, code: ExitCode, reason: str) -> dict[str, Any]:
-        sends = np.asarray(self._send_times)
+        sends = np.fromiter(self._send_times, float)
         intervals = np.diff(sends) if sends.size > 1 else np.zeros(0)
         out: dict[str, Any] = {
             "mission": self.mission.name,
@@ -654,15 +659,15 @@ class FlightService:
             "reason": reason,
             "goal_reached": self._goal,
             "mission_time_s": round(self._mission_t() or 0.0, 3),
-            "setpoints": int(sends.size),
+            "setpoints": self._sent_total,
             "rate_hz_asked": self.cfg.rate_hz,
             "rate_hz": round(float((sends.size - 1) / (sends[-1] - sends[0])), 3) if sends.size > 2 else None,
             "interval": stats_ms(intervals),
             "interval_jitter": stats_ms(np.abs(intervals - self.period)),
             "pulled_setpoints": self._pulled,
             "late_slots": self._late,
-            "decision": stats_ms(self._plan_all),
-            "track_to_setpoint": stats_ms(self._latencies),
+            "decision": stats_ms(np.fromiter(self._plan_all, float)),
+            "track_to_setpoint": stats_ms(np.fromiter(self._latencies, float)),
             "tracks": dict(self.receiver.counters),
             "tracks_log_suppressed": self.log.tracks_suppressed,
             "events": dict(self._events),
