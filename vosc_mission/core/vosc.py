@@ -18,6 +18,7 @@ from vosc_mission.core.cones import TINY, Cones, time_to_collision
 
 _UP = np.array([0.0, 0.0, 1.0])
 _EAST = np.array([1.0, 0.0, 0.0])
+BATCH_BUDGET = 24_000  # candidates x cones per collision batch (see avoid)
 _INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): points this close count as outside
 
 
@@ -422,6 +423,11 @@ def avoid(
         return Avoidance(v_des, "free", 0, 0.0, True, float(ttc.min()))
     n_thr = len(threats)
     cs.v_des = v_des
+    # Work budget: candidates x cones per batch stays near BATCH_BUDGET, so hundreds of
+    # cones cost fewer samples (and generators) instead of a quadratic blow-up.
+    per_batch = max(48, BATCH_BUDGET // max(len(cs), 1))
+    max_generators = int(min(max_generators, max(2, per_batch // 12)))
+    samples = int(min(samples, max(6, per_batch // (2 * max_generators))))
     gen = _generators(cs, threats, max_generators)
     # Least-bad candidate seen so far: largest time to collision, and among nearly equal
     # ones (an unavoidable contact) the smallest closing speed on the most urgent threat.
@@ -477,8 +483,9 @@ def avoid(
         speeds = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
     speeds = np.unique(speeds[(speeds > 1e-3) & (speeds <= max_speed + 1e-12)
                               & (np.abs(speeds - s_des) > 1e-6)])
-    n_s = max(8, samples // 2)
-    g_idx, phi, root = _sample_grid(cs, gen[:4], n_s, float(speeds.max(initial=s_des)))
+    n_g = int(min(4, len(gen), max(1, per_batch // (len(speeds) * 8 + 1))))
+    n_s = int(max(4, min(8, per_batch // max(1, len(speeds) * n_g))))
+    g_idx, phi, root = _sample_grid(cs, gen[:n_g], n_s, float(speeds.max(initial=s_des)))
     m = len(g_idx)
     vb, okb = cs.boundary(np.repeat(g_idx, len(speeds)), np.repeat(phi, len(speeds)),
                           np.repeat(root, len(speeds)), np.tile(speeds, m))
