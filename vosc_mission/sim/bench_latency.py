@@ -2,7 +2,7 @@
 
 Geometry (seeded, ENU): the vehicle flies along +x at 80 % of max speed (experiment-1
 limits: 5 m/s, 5 m/s^2, sensing 15 m). Obstacles of radius 0.3-1.0 m are placed inside the
-sensing range; THREAT_SHARE of them so that their relative collision cone (expanded radius
+sensing range, between max(3 m, 3 expanded radii) and 95 % of the range; THREAT_SHARE of them so that their relative collision cone (expanded radius
 = obstacle + body radius + margin) contains the current relative velocity (angle to the cone
 axis below 60 % of the half-angle), the rest anywhere in range. Every obstacle moves at up
 to 60 % of the vehicle's max speed and carries a 5 cm position covariance.
@@ -31,6 +31,7 @@ LIMITS = VehicleLimits(max_speed=5.0, max_accel=5.0, body_radius=0.2, sensing_ra
 ROUTE = np.array([[0.0, 0.0, 10.0], [300.0, 0.0, 10.0]])
 POSITION = np.array([10.0, 0.0, 10.0])
 STEP_S = 0.02
+MIN_DISTANCE = 3.0  # m, nearest obstacle centre
 
 
 @dataclass(frozen=True)
@@ -64,8 +65,10 @@ def threatening_scene(
     vel_o = _unit(rng.normal(size=(m, 3))) * speed_o[:, None]
     rel = v[None, :] - vel_o  # (m, 3) relative velocity
     axis_rel = _unit(rel)
-    d = rng.uniform(1.5 * expanded, 0.95 * limits.sensing_range)
-    d = np.maximum(d, 1.5 * expanded)
+    # not closer than MIN_DISTANCE (or 3 expanded radii): threatening, not already inside
+    # a radius grown by the planner's own inflation (covariance, speed)
+    near = np.maximum(3.0 * expanded, MIN_DISTANCE)
+    d = rng.uniform(near, 0.95 * limits.sensing_range)
     # direction from the vehicle to the obstacle: within 60 % of the cone half-angle of v_r
     half = np.arcsin(np.clip(expanded / d, 0.0, 1.0))
     tilt = rng.uniform(0.0, 0.6, m) * half
