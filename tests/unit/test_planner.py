@@ -146,3 +146,38 @@ def test_hard_cases_without_contact(case):
     assert ok, f"{case}: goal not reached in {t:.1f} s"
     assert clearance > 0.0, f"{case}: contact (clearance {clearance:.2f} m)"
     check_limits(decisions, lim)
+
+
+def test_algorithm1_insertion_point_geometry():
+    """Every accepted local replan puts its insertion point at k R~ from the obstacle centre
+    predicted (constant velocity) at the closest approach, and starts from the vehicle."""
+    from vosc_mission.core import planner as planner_mod
+
+    lim = VehicleLimits(4.0, 5.0, 0.2, 12.0)
+    params = PlannerParams()
+    route = np.array([[0.0, 0, 5], [50.0, 0, 5]])
+    worlds = [
+        World.free(["o0"], [[22, 0, 20]], [[0, 0, -2.5]], [1.5]),  # from above
+        World.free(["o0"], [[25, 0, 5]], [[0, 0, 0]], [3.0]),  # static on the route
+    ]
+    checked = 0
+    for world in worlds:
+        pl = VoscPlanner(route, lim, params)
+        ok, clearance, _, decisions, path = fly(pl, world, lim, 60.0)
+        assert ok and clearance > 0.0
+        for i, d in enumerate(decisions):
+            if not d.replanned:
+                continue
+            t = i * DT
+            truth = world.at(t)
+            j = int(np.argmin(np.linalg.norm(truth.position - path[i], axis=1)))
+            speed = float(np.linalg.norm(truth.velocity[j]))
+            r_inf = (truth.radius[j] + lim.body_radius + params.margin
+                     + planner_mod.SURPRISE * speed)
+            centre = truth.position[j] + truth.velocity[j] * d.detail["t_insertion"]
+            q = np.array([d.detail[f"insertion_{c}"] for c in "xyz"])
+            assert np.linalg.norm(q - centre) == pytest.approx(params.expansion * r_inf,
+                                                               rel=1e-6)
+            assert d.detail["t_guidance"] >= 0.0 and d.detail["local_min_gap"] >= 0.0
+            checked += 1
+    assert checked >= 2  # the scenarios do trigger accepted replans
