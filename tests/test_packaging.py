@@ -287,18 +287,32 @@ def build_context(dest: Path) -> None:
                 shutil.copy2(path, out)
 
 
-@pytest.mark.slow
-def test_wheel_installs_without_extras_and_flies_a_simulation(tmp_path: Path) -> None:
-    ctx, dist, venv = tmp_path / "src", tmp_path / "dist", tmp_path / "venv"
-    ctx.mkdir()
-    build_context(ctx)
+def install_sh(*args: str) -> None:
     env = {**os.environ, "PYTHON": sys.executable}
     env.pop("VIRTUAL_ENV", None)
-    for args in (["wheel", str(ctx), str(dist)], ["venv", str(dist), str(venv)]):
-        proc = subprocess.run(
-            ["sh", str(INSTALL), *args], env=env, capture_output=True, text=True, timeout=900
-        )
-        assert proc.returncode == 0, f"install.sh {shlex.join(args)}\n{proc.stdout}\n{proc.stderr}"
+    proc = subprocess.run(
+        ["sh", str(INSTALL), *args], env=env, capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, f"install.sh {shlex.join(args)}\n{proc.stdout}\n{proc.stderr}"
+
+
+@pytest.fixture(scope="module")
+def wheel_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The image's build stage: `install.sh wheel` on what the Dockerfile copies."""
+    root = tmp_path_factory.mktemp("image")
+    ctx, dist = root / "src", root / "dist"
+    ctx.mkdir()
+    build_context(ctx)
+    install_sh("wheel", str(ctx), str(dist))
+    return dist
+
+
+@pytest.mark.slow
+def test_wheel_installs_without_extras_and_flies_a_simulation(
+    wheel_dir: Path, tmp_path: Path
+) -> None:
+    venv = tmp_path / "venv"
+    install_sh("venv", str(wheel_dir), str(venv))  # the image's runtime stage
     vosc = venv / "bin" / "vosc"
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
 
@@ -341,3 +355,21 @@ def test_wheel_installs_without_extras_and_flies_a_simulation(tmp_path: Path) ->
     report = json.loads(check.stdout)
     assert report["vehicle"]["firmware"]
     assert {f["item"] for f in report["findings"] if f["level"] == "fail"} == {"MPC_Z_VEL_MAX_DN"}
+
+
+@pytest.mark.slow
+def test_arm64_dependencies_all_come_as_binary_wheels(wheel_dir: Path, tmp_path: Path) -> None:
+    """The arm64 image installs with --only-binary too: resolve for aarch64 without installing."""
+    (wheel,) = wheel_dir.glob("vosc_mission-*.whl")
+    platforms = ["manylinux_2_17_aarch64", "manylinux2014_aarch64", "manylinux_2_26_aarch64",
+                 "manylinux_2_27_aarch64", "manylinux_2_28_aarch64"]  # fmt: skip
+    cmd = [sys.executable, "-m", "pip", "install", "--dry-run", "--ignore-installed",
+           "--target", str(tmp_path / "t"), "--python-version", "3.11",
+           "--implementation", "cp", "--only-binary=:all:", str(wheel)]  # fmt: skip
+    for plat in platforms:
+        cmd[4:4] = ["--platform", plat]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    would = next(ln for ln in proc.stdout.splitlines() if ln.startswith("Would install"))
+    for dep in ("numpy", "scipy", "mavsdk", "pymavlink", "matplotlib", "filterpy"):
+        assert f" {dep}-" in would.lower(), dep
