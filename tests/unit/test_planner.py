@@ -181,3 +181,35 @@ def test_algorithm1_insertion_point_geometry():
             assert d.detail["t_guidance"] >= 0.0 and d.detail["local_min_gap"] >= 0.0
             checked += 1
     assert checked >= 2  # the scenarios do trigger accepted replans
+
+
+@pytest.mark.parametrize("bad", ["nan-position", "inf-velocity", "negative-radius",
+                                 "nan-covariance", "on-top", "many-coincident"])
+def test_hostile_obstacle_batches_give_finite_commands(bad):
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    pl = VoscPlanner(np.array([[0.0, 0, 0], [50.0, 0, 0]]), lim, PlannerParams())
+    p, v = np.array([5.0, 0, 0]), np.array([3.0, 0, 0])
+    pos = np.array([[10.0, 0.5, 0], [12.0, -1, 0.5]])
+    vel = np.array([[-1.0, 0, 0], [0, 0.5, 0]])
+    rad = np.array([1.0, 1.0])
+    cov = None
+    if bad == "nan-position":
+        pos[0, 1] = np.nan
+    elif bad == "inf-velocity":
+        vel[1, 0] = np.inf
+    elif bad == "negative-radius":
+        rad[0] = -3.0
+    elif bad == "nan-covariance":
+        cov = np.full((2, 3, 3), np.nan)
+    elif bad == "on-top":
+        pos[0] = p
+    elif bad == "many-coincident":
+        pos = np.repeat(pos[:1], 300, axis=0)
+        vel = np.repeat(vel[:1], 300, axis=0)
+        rad = np.repeat(rad[:1], 300)
+    ob = Obstacles(tuple(f"o{i}" for i in range(len(pos))), pos, vel, rad, cov)
+    for k in range(5):
+        d = pl.plan(0.02 * k, p, v, ob)
+        assert np.all(np.isfinite(d.velocity)), bad
+        assert np.linalg.norm(d.velocity) <= lim.max_speed + 1e-9
+        assert all(math.isfinite(x) for x in d.detail.values())

@@ -3,7 +3,9 @@
 All arrays are batches over obstacles: positions/velocities (N, 3) in m and m/s (ENU),
 radii (N,) in m, angles in rad, times in s. Nothing here divides by zero or returns NaN:
 degenerate inputs (zero relative velocity, obstacle centre on the vehicle, coincident
-obstacles) get defined values documented per field.
+obstacles) get defined values documented per field. Positions, velocities and radii must
+be finite (VoscPlanner drops obstacles that are not); a non-finite or negative projected
+covariance counts as no inflation.
 """
 
 from __future__ import annotations

@@ -292,6 +292,14 @@ class VoscPlanner(_Base):
         p, v, early = self._pre(t, position, velocity)
         if early is not None:
             return early
+        dropped = 0
+        if len(obstacles):
+            good = (np.isfinite(obstacles.position).all(axis=1)
+                    & np.isfinite(obstacles.velocity).all(axis=1)
+                    & np.isfinite(obstacles.radius))
+            if not good.all():  # a broken track must not poison the whole decision
+                dropped = int((~good).sum())
+                obstacles = obstacles.select(good)
         v_ref, local, skipped = self._reference(t, p, obstacles)
         lim, prm = self.limits, self.params
         if SURPRISE > 0.0 and len(obstacles):
@@ -312,6 +320,8 @@ class VoscPlanner(_Base):
             "candidates": float(av.candidates),
             "obstacles": float(len(obstacles)),
         }
+        if dropped:
+            detail["dropped"] = float(dropped)
         if math.isfinite(av.min_ttc):
             detail["min_ttc"] = av.min_ttc
         replanned = False
