@@ -220,6 +220,13 @@ def test_sigterm_mid_flight_holds_and_keeps_the_log(tmp_path: Path) -> None:
     assert json.loads((log / "summary.json").read_text())["outcome"] == "interrupted"
 
 
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmRSS")
+
+
 def _flood(port: int, stop: threading.Event, counter: list[int]) -> None:
     junk = [
         b"{not json", b"\xff\xfe", b"[]", b'{"v": 2}',
@@ -230,10 +237,19 @@ def _flood(port: int, stop: threading.Event, counter: list[int]) -> None:
         b"x" * 65_200,  # above the 65 000-byte limit
     ]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        k = 0
+        k = j = 0
+        now = time.time()
         while not stop.is_set():
+            if k % 4 == 3:  # valid, far outside the sensing range, churning ids
+                if k % 1024 == 3:
+                    now = time.time()
+                data = (b'{"v":1,"frame":"local_enu","stamp":%.3f,"tracks":[{"id":"churn%d",'
+                        b'"position":[900,900,50],"radius":1}]}' % (now, k))
+            else:
+                data = junk[j % len(junk)]
+                j += 1
             try:
-                s.sendto(junk[k % len(junk)], ("127.0.0.1", port))
+                s.sendto(data, ("127.0.0.1", port))
             except OSError:
                 pass
             k += 1
@@ -256,7 +272,10 @@ def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None
             flooder = threading.Thread(target=_flood, args=(tp, stop, sent), daemon=True)
             t0 = time.monotonic()
             flooder.start()
-            time.sleep(3.0)
+            rss = [_rss_kib(proc.pid)]
+            for _ in range(6):
+                time.sleep(0.5)
+                rss.append(_rss_kib(proc.pid))
             stop.set()
             flooder.join(5)
             flood_s = time.monotonic() - t0
@@ -275,7 +294,10 @@ def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None
     mission = load_mission(MISSION)
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
     assert verdict.reached_goal and not verdict.contact, verdict
+    assert tracks["evicted"] > 0  # id churn: the table stayed at its capacity
+    assert max(rss) - rss[0] < 64 * 1024, rss  # memory bounded: < 64 MiB growth under the flood
     figures = {"flood_datagrams": sent[0] if sent else 0, "flood_s": round(flood_s, 2),
+               "rss_kib": [rss[0], max(rss)],
                **setpoint_figures(log / "vehicle", 50.0), "tracks": tracks,
                "track_to_setpoint": summary["track_to_setpoint"]}
     (log / "e2e_figures.json").write_text(json.dumps(figures, indent=2))

@@ -96,7 +96,7 @@ def fly_mission(
         planner_obj = make_planner(planner, mission)
     except (ValueError, RuntimeError) as exc:
         raise ServiceInputError(f"--planner: {exc}") from None
-    receiver = TrackReceiver(host, port)
+    receiver = TrackReceiver(host, port, queue_max=int(overrides.get("track_queue", ServiceConfig.track_queue)))
     try:
         host, port = receiver.bind()
     except OSError as exc:

@@ -52,6 +52,6 @@ class ServiceConfig:
     track_max_age: float = 1.0  # s, tracks older than this are dropped (and aged out)
     track_max_future: float = 0.25  # s, stamps further ahead of our clock are dropped
     track_capacity: int = 64  # tracks held at most
-    track_queue: int = 4096  # datagrams waiting at most (oldest dropped beyond)
+    track_queue: int = 256  # datagrams waiting at most (oldest dropped beyond): bounds the delay
     intake_budget_ms: float = 3.0  # ms of track decoding per wake-up at most
     planner: str = "vosc"

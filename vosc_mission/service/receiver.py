@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
 _TS = struct.Struct("@ll")
 READ_BATCH = 64  # datagrams read per reader callback at most
+RCVBUF = 1 << 18  # bytes of kernel receive buffer asked: small, so old datagrams are not hoarded
 
 
 def parse_udp_url(url: str) -> tuple[str, int]:
@@ -52,7 +53,7 @@ class TrackReceiver:
     arrival is a UNIX time (s): the kernel's receive stamp where available.
     """
 
-    def __init__(self, host: str, port: int, queue_max: int = 4096,
+    def __init__(self, host: str, port: int, queue_max: int = 256,
                  on_arrival: Callable[[], None] | None = None) -> None:
         self.host, self.port = host, port
         self.queue: deque[tuple[bytes, float]] = deque(maxlen=queue_max)
@@ -72,7 +73,7 @@ class TrackReceiver:
             sock.setblocking(False)
             sock.bind((self.host, self.port))
             with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
             if _SO_TIMESTAMPNS is not None:
                 try:
                     sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
