@@ -324,7 +324,7 @@ def _sample_grid(
         def neg_k(x: np.ndarray) -> np.ndarray:
             return -curvature(d1s(x), d2s(x))
 
-        snap_pts.append(_golden(neg_k, half[peak] - dh, half[peak] + dh))
+        snap_pts.append(_golden(neg_k, half[peak] - dh, half[peak] + dh, iters=30))
     if dip.size:
         def speed(x: np.ndarray) -> np.ndarray:
             return np.linalg.norm(d1s(x), axis=1)
