@@ -463,6 +463,19 @@ def avoid(
     def done(v: np.ndarray, mode: str, ttc_v: float) -> Avoidance:
         return Avoidance(v, mode, n_thr, _angle(v_des, v), True, ttc_v, bad["n"])
 
+    # 0. Contact during the reaction latency is certain under the model: no candidate can
+    #    be safe, so only look for the least bad among a few (stop, dodges, slower v_des).
+    if cs.ramp and bool((cs.ttc_w[threats] < cs.latency).any()):
+        few = [np.zeros((1, 3)), _evasive(cs, gen[0], max_speed)]
+        if s_des > 1e-6:
+            few.append(np.outer(np.array([0.5, 1.0]), v_des))
+        cand = np.vstack(few)
+        best, free = pick(cand)
+        if free.any():
+            return done(cand[best], "brake" if not cand[best].any() else "avoid",
+                        float(bad["last"][best]))
+        v = bad["v"]
+        return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, bad["ttc"], bad["n"])
     # 1. Same speed (paper: one threat -> point B, several -> the union's boundary).
     if s_des > 1e-6:
         if n_thr == 1:
