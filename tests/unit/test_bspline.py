@@ -262,6 +262,10 @@ def test_single_point_route_is_stationary():
     np.testing.assert_allclose(traj.position(3.0), [1, 2, 3])
     np.testing.assert_allclose(traj.velocity(np.array([0.0, 1.0])), 0.0)
     assert traj.nearest_time(np.array([5.0, 5.0, 5.0])) == 0.0
+    p, v, a = traj.state(1.0)
+    np.testing.assert_allclose(p, [1, 2, 3])
+    np.testing.assert_allclose(np.concatenate((v, a)), 0.0)
+    assert traj.arc_length == 0.0 and traj.waypoint_times.shape == (1,)
 
 
 @pytest.mark.parametrize(

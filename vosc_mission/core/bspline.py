@@ -852,7 +852,11 @@ class GlobalTrajectory:
                 best_d = d
                 best_t = self._time_in_interval(a_i, f * (self._ls[a_i + 1] - self._ls[a_i]))
         best_t = min(max(best_t, lo_t), hi_t)
-        pos, vel, _ = self._kin1(best_t)
+        u_b, v_b, _, _ = self._state1(best_t)
+        pos = self.spline.point(u_b)
+        d1 = self._d1.point(u_b)  # type: ignore[union-attr]
+        n1 = math.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
+        vel = [c * v_b / n1 for c in d1] if n1 > 1e-12 else [0.0, 0.0, 0.0]
         vv = vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]
         if vv > 1e-12:
             step = ((qx - pos[0]) * vel[0] + (qy - pos[1]) * vel[1] + (qz - pos[2]) * vel[2]) / vv
