@@ -523,7 +523,7 @@ def _evasive(cs: _ConeSet, i: int, speed: float) -> np.ndarray:
     u, w1, w2 = u[0], w1[0], w2[0]
     r = math.sqrt(0.5)
     dirs = np.stack([-u, w1, -w1, w2, -w2, r * (w1 - u), r * (-w1 - u), r * (w2 - u)])
-    return cs.v_obs[i] * 0.0 + speed * dirs
+    return speed * dirs
 
 
 def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
