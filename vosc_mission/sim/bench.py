@@ -230,7 +230,7 @@ def run_paper(
 def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:
     """Aggregates per (experiment, planner, obstacles): n, success rate, means over successful
     runs (path, time, jerk), worst and mean min clearance, median of the per-run p50 and
-    max of the per-run p99 decision times."""
+    median of the per-run p99 decision times."""
     groups: dict[tuple[str, str, int], list[dict]] = {}
     for r in rows:
         groups.setdefault((r["experiment"], r["planner"], int(r["obstacles"])), []).append(r)
@@ -252,7 +252,7 @@ def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:
             "min_clearance_worst": _agg(rs, "min_clearance_m", np.min),
             "min_clearance_mean": _agg(rs, "min_clearance_m", np.mean),
             "plan_ms_p50": _agg(rs, "plan_ms_p50", np.median),
-            "plan_ms_p99": _agg(rs, "plan_ms_p99", np.max),
+            "plan_ms_p99": _agg(rs, "plan_ms_p99", np.median),
         }
     return out
 

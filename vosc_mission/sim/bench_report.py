@@ -40,7 +40,7 @@ METRICS = (
     ("flight time (s, mean of successful runs)", "flight_time_s"),
     ("smoothness: RMS jerk (m/s^3, mean of successful runs)", "jerk_rms"),
     ("minimum clearance (m, worst run / mean)", "min_clearance"),
-    ("decision time (ms, median of run p50 / max of run p99)", "plan_ms"),
+    ("decision time (ms, median over runs of each run p50 / p99)", "plan_ms"),
 )
 
 
