@@ -363,7 +363,7 @@ def avoid(
     cones: Cones,
     max_speed: float,
     horizon: float = np.inf,
-    samples: int = 16,
+    samples: int = 12,
     pad: float = 1e-4,
     max_generators: int = 8,
     v_now: np.ndarray | None = None,
@@ -657,8 +657,8 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
             h = np.zeros((0, len(cs)), bool)
         if cs.ramp and _round == 0:  # sweep the velocity-change time k (first round)
             tau_max = (s + float(np.linalg.norm(cs.v_now))) / cs.max_accel
-            ks = np.repeat(cs.latency + 0.5 * tau_max * np.array([0.35, 0.7, 1.0]), len(g_idx))
-            gi, ph, rt = np.tile(g_idx, 3), np.tile(phi, 3), np.tile(root, 3)
+            ks = np.repeat(cs.latency + 0.5 * tau_max * np.array([0.5, 1.0]), len(g_idx))
+            gi, ph, rt = np.tile(g_idx, 2), np.tile(phi, 2), np.tile(root, 2)
             vs, oks = cs.boundary(gi, ph, rt, s, k_fixed=ks)
             keep = np.flatnonzero(oks)
             if len(keep):
