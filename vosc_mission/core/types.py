@@ -58,7 +58,7 @@ class Obstacles:
 
     def select(self, mask: np.ndarray) -> Obstacles:
         """The obstacles where the boolean mask (N,) is true."""
-        ids = tuple(i for i, keep in zip(self.ids, mask) if keep)
+        ids = tuple(i for i, keep in zip(self.ids, mask, strict=True) if keep)
         cov = None if self.covariance is None else self.covariance[mask]
         return Obstacles(ids, self.position[mask], self.velocity[mask], self.radius[mask], cov)
 
