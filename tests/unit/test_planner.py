@@ -213,3 +213,19 @@ def test_hostile_obstacle_batches_give_finite_commands(bad):
         assert np.all(np.isfinite(d.velocity)), bad
         assert np.linalg.norm(d.velocity) <= lim.max_speed + 1e-9
         assert all(math.isfinite(x) for x in d.detail.values())
+
+
+def test_single_waypoint_route_holds_position_and_still_avoids():
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    pl = VoscPlanner(np.array([[0.0, 0, 5]]), lim, PlannerParams())
+    world = World.free(["o0"], [[12, 0, 5]], [[-2.0, 0, 0]], [0.5])  # comes straight at it
+    p, v, t = np.array([0.5, 0, 5]), np.zeros(3), 0.0
+    closest = math.inf
+    for _ in range(500):
+        truth = world.at(t)
+        closest = min(closest, float(np.linalg.norm(truth.position[0] - p)) - 0.5 - 0.2)
+        d = pl.plan(t, p, v, truth.within(p, lim.sensing_range))
+        assert np.all(np.isfinite(d.velocity))
+        p, v, _ = point_mass_step(p, v, d.velocity, DT, lim.max_accel)
+        t += DT
+    assert closest > 0.0

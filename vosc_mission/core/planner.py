@@ -58,7 +58,11 @@ class _Base:
         self._done = False
 
     def _pre(self, t: float, position, velocity):
-        """(p, v, early decision or None): sanitised state; 'done' or unusable input."""
+        """(p, v, early decision or None): sanitised state; unusable input brakes.
+
+        Within goal_tolerance of the goal the planner latches `done`; `_done_decision`
+        then commands zero velocity (ramped within max_accel).
+        """
         p = np.asarray(position, float).reshape(3)
         v = np.asarray(velocity, float).reshape(3)
         if not np.all(np.isfinite(v)):
@@ -66,13 +70,15 @@ class _Base:
         if not np.all(np.isfinite(p)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
-        dist = float(np.linalg.norm(self.goal - p))
-        if self._done or dist <= self.params.goal_tolerance:
+        if float(np.linalg.norm(self.goal - p)) <= self.params.goal_tolerance:
             self._done = True
-            cmd = self._limit(t, np.zeros(3), v)
-            return p, v, PlanDecision(cmd, mode="done", goal_reached=True,
-                                      detail={"goal_distance": dist})
         return p, v, None
+
+    def _done_decision(self, t: float, p: np.ndarray, v: np.ndarray,
+                       target: np.ndarray | None = None) -> PlanDecision:
+        cmd = self._limit(t, np.zeros(3) if target is None else target, v)
+        return PlanDecision(cmd, mode="done", goal_reached=True,
+                            detail={"goal_distance": float(np.linalg.norm(self.goal - p))})
 
     def _track(self, p: np.ndarray) -> np.ndarray:
         v_ref, _ = self._global.reference(p)
@@ -89,6 +95,8 @@ class BsplineFollower(_Base):
         p, v, early = self._pre(t, position, velocity)
         if early is not None:
             return early
+        if self._done:
+            return self._done_decision(t, p, v)
         v_ref = self._track(p)
         cmd = self._limit(t, v_ref, v)
         return PlanDecision(cmd, mode="track",
@@ -158,9 +166,9 @@ class VoscPlanner(_Base):
 
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
         """First global-trajectory point past a blocked stretch starting near the progress."""
-        if len(obstacles) == 0:
-            return None
         g = self._global
+        if len(obstacles) == 0 or g.duration <= 0.0:
+            return None
         horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
         step = max(1, int(round(0.2 / g._dt)))
         i0 = int(g.progress / g._dt) if g.duration > 0 else 0
@@ -300,8 +308,16 @@ class VoscPlanner(_Base):
             if not good.all():  # a broken track must not poison the whole decision
                 dropped = int((~good).sum())
                 obstacles = obstacles.select(good)
-        v_ref, local, skipped = self._reference(t, p, obstacles)
         lim, prm = self.limits, self.params
+        if self._done:  # hold the goal, but still get out of the way of what comes at us
+            if len(obstacles) == 0:
+                return self._done_decision(t, p, v)
+            cones = relative_cones(p, np.zeros(3), obstacles, lim.body_radius, prm.margin,
+                                   self._z, lim.sensing_range, prm.horizon)
+            av = avoid(np.zeros(3), cones, lim.max_speed, prm.horizon, v_now=v,
+                       max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
+            return self._done_decision(t, p, v, av.velocity)
+        v_ref, local, skipped = self._reference(t, p, obstacles)
         if SURPRISE > 0.0 and len(obstacles):
             # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
             speed_o = np.sqrt(np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity))
