@@ -166,7 +166,9 @@ class MockVehicle:
         self.sock = _udp(self.cfg.bind)
         self.control = _udp(self.cfg.control_bind)
         if self.cfg.tracks_to:
-            self.track_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            v6 = any(":" in host for host, _ in self.cfg.tracks_to)
+            self.track_sock = socket.socket(socket.AF_INET6 if v6 else socket.AF_INET,
+                                            socket.SOCK_DGRAM)
             self.track_sock.setblocking(False)
         if self.cfg.log_dir is not None:
             self.gt = GroundTruthLog(Path(self.cfg.log_dir))
