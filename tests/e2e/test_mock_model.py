@@ -281,3 +281,21 @@ def test_yaw_turns_to_the_setpoint_at_a_bounded_rate() -> None:
     assert m.yaw == pytest.approx(flight.YAW_RATE_MAX * 0.5, abs=0.02)
     t, _ = run(m, t, 1.0, sp)
     assert m.yaw == pytest.approx(math.pi / 2, abs=1e-6)
+
+
+def test_position_setpoint_is_reached_without_overshoot() -> None:
+    m, t = airborne(params={"MPC_ACC_HOR": 3.0})
+    target = np.array([4.0, -3.0, -2.5])
+    nan3 = np.full(3, np.nan)
+    sp = lambda t: flight.Setpoint(t, 0x0DF8, target, nan3, nan3, None, None)  # noqa: E731
+    m.receive_setpoint(sp(t))
+    m.start_offboard(t)
+    start = m.position.copy()
+    progress = []
+    for _ in range(1000):
+        t += DT
+        m.receive_setpoint(sp(t))
+        m.step(t, DT)
+        progress.append(np.dot(m.position - start, target - start) / np.sum((target - start) ** 2))
+    assert np.linalg.norm(m.position - target) < 0.02
+    assert max(progress) < 1.02  # braking comes in time

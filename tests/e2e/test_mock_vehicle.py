@@ -26,6 +26,7 @@ from mavsdk.asyncio.plugins.offboard import (
     OffboardAsync,
     OffboardError,
     OffboardResult,
+    PositionNedYaw,
     VelocityNedYaw,
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
@@ -248,6 +249,14 @@ def test_offboard_refused_when_configured_then_allowed() -> None:
         handle.fault(refuse_offboard=False)
         await off.start()
         await poll(tel.flight_mode, lambda m: m == FlightMode.OFFBOARD, 1.0)
+        # A position setpoint: lift off (the climb part) and go there.
+        await off.set_position_ned(PositionNedYaw(1.0, -1.0, -1.5, 0.0))
+
+        def near(pv) -> bool:
+            p = pv.position
+            return math.dist((p.north_m, p.east_m, p.down_m), (1.0, -1.0, -1.5)) < 0.25
+
+        await poll(tel.position_velocity_ned, near, 8.0)
         sdk.destroy()
 
     with mock(refuse_offboard=True) as m:
