@@ -17,7 +17,8 @@ TRAJECTORY_HEADER = "t,x,y,z,vx,vy,vz"
 OBSTACLES_HEADER = "t,id,x,y,z,radius"
 SETPOINTS_HEADER = "recv_time,t,frame,type_mask,x,y,z,vx,vy,vz,yaw"
 EVENTS_HEADER = "recv_time,t,event,detail"
-PENDING_MAX = 500_000  # rows per file kept before the mission clock starts
+PENDING_MAX = 200_000  # entries per file kept before the mission clock starts (oldest dropped)
+STILL_PERIOD = 1.0  # s between obstacle snapshots before the clock starts (they are still)
 
 
 def _f(x: float) -> str:
@@ -45,6 +46,7 @@ class GroundTruthLog:
             self._files[name] = fh
         self._pending: dict[str, deque] = {k: deque(maxlen=PENDING_MAX) for k in self._files}
         self.t0: float | None = None  # monotonic time of mission t = 0
+        self._last_still = -float("inf")
         self.dirty = False
 
     # Each row is (monotonic stamp, formatter(t) -> line).
@@ -64,8 +66,13 @@ class GroundTruthLog:
             f"{_csv_id(i)},{_f(p[0])},{_f(p[1])},{_f(p[2])},{_f(r)}\n"
             for i, p, r in zip(ids, position.tolist(), radius.tolist(), strict=True)
         ]
-        if rows:
-            self._row("obstacles", mono, lambda t: "".join(f"{t:.4f},{r}" for r in rows))
+        if not rows:
+            return
+        if self.t0 is None:  # still world: one snapshot per STILL_PERIOD is enough
+            if mono - self._last_still < STILL_PERIOD:
+                return
+            self._last_still = mono
+        self._row("obstacles", mono, lambda t: "".join(f"{t:.4f},{r}" for r in rows))
 
     def setpoint(self, unix: float, mono: float, frame: int, type_mask: int,
                  pos: np.ndarray, vel: np.ndarray, yaw: float | None) -> None:
