@@ -159,6 +159,8 @@ def test_algorithm1_insertion_point_geometry():
     worlds = [
         World.free(["o0"], [[22, 0, 20]], [[0, 0, -2.5]], [1.5]),  # from above
         World.free(["o0"], [[25, 0, 5]], [[0, 0, 0]], [3.0]),  # static on the route
+        World.free(["o0"], [[20, -15, 5]], [[0, 2.5, 0]], [1.0]),  # crossing
+        World.free(["o0"], [[8, 0, 5]], [[1.0, 0, 0]], [1.0]),  # overtaking
     ]
     checked = 0
     for world in worlds:

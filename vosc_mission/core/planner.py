@@ -17,13 +17,14 @@ from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, Vehi
 from vosc_mission.core.vosc import Avoidance, avoid, tangent_basis
 
 REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats remain
+REPLAN_BACKOFF = 1.0  # s, wait after an attempt whose local trajectory was refused
 MIN_INSERTION_TIME = 0.3  # s, closer insertion points are left to the velocity filter
 LATENCY = 0.1  # s, assumed delay before a new velocity command takes effect
 BUFFER = 0.3  # m, kept between the vehicle and every inflated radius R~
 SURPRISE = 0.25  # s: moving obstacles are inflated by this times their speed (m)
 COMMIT = 0.3  # share of the turn away from the current velocity added to the VOSC cost
 SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test: R~)
-VIA_ANGLE = 50.0  # deg, flanking insertion points on the k R~ circle
+VIA_ANGLE = 0.0  # deg, flanking insertion points on the k R~ circle (0: none)
 DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
 
 
@@ -124,7 +125,7 @@ class VoscPlanner(_Base):
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
         self._local_deadline = -math.inf
-        self._last_replan = -math.inf
+        self._next_replan = -math.inf
         self.replans = 0
 
     # -- reference ------------------------------------------------------------------------
@@ -199,13 +200,15 @@ class VoscPlanner(_Base):
         at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the paper's
         side, opposite the obstacle's motion, when the obstacle crosses our way and that
         side is within 60 deg of the VOSC one: for an obstacle moving along our way it
-        would send us backwards), flanked by two more points on the same circle
-        (+-VIA_ANGLE along the passing direction) so the cubic cannot cut the corner. The
-        spline runs from the current position with v* through them to the first
-        global-trajectory point past the obstacle that is clear of every sensed obstacle;
-        it is kept only if it is no detour of more than twice the direct time + 2 s and
-        its samples stay R~ + BUFFER away from every obstacle predicted at constant
-        velocity. Otherwise the VOSC filter alone avoids.
+        would send us backwards); with VIA_ANGLE > 0 two more points on the same circle
+        (+-VIA_ANGLE along the passing direction) flank it (off by default: one point, as
+        in the paper, gave evener legs and more accepted trajectories). The spline runs
+        from the current position with v* through it to the first global-trajectory
+        point past the obstacle that is clear of every sensed obstacle by k R~ and about
+        a leg away; it is kept only if it is no detour of more than three times the
+        direct time + 2 s and its samples stay outside R~ of every obstacle predicted at
+        constant velocity. Otherwise the VOSC filter alone avoids (it also stays active
+        while a local trajectory is flown).
         """
         thr = np.flatnonzero(cones.threat)
         v_star = av.velocity
@@ -234,27 +237,28 @@ class VoscPlanner(_Base):
         along = vr - (vr @ side) * side
         along = along / max(float(np.linalg.norm(along)), 1e-9)
         k = self.params.expansion
-        ang = np.radians(np.array([-VIA_ANGLE, 0.0, VIA_ANGLE]))
+        ang = np.radians(np.array([-VIA_ANGLE, 0.0, VIA_ANGLE]) if VIA_ANGLE > 0 else
+                         np.zeros(1))
         dt_via = k * radius * np.sin(ang) / math.sqrt(vv)  # s, when each via is abreast
         t_via = np.maximum(t_ca + dt_via, 0.0)
         centres = (p + d)[None] + vo[None] * t_via[:, None]  # Eq. 28
         vias = centres + k * radius * (np.cos(ang)[:, None] * side + np.sin(ang)[:, None]
                                        * along)  # Eq. 29 (middle row)
-        q = vias[1]
+        q = vias[len(vias) // 2]
         g, gt = self.trajectory, self._global
         s0 = gt.progress
-        t_c = nearest_on_samples(gt.times, gt.pos, centres[1], s0, g.duration)
-        t_q = nearest_on_samples(gt.times, gt.pos, vias[2], s0, g.duration)
+        t_c = nearest_on_samples(gt.times, gt.pos, centres[len(vias) // 2], s0, g.duration)
+        t_q = nearest_on_samples(gt.times, gt.pos, vias[-1], s0, g.duration)
         if max(t_c, t_q) <= s0 + 1e-3:
             return False  # nothing ahead to go around: leave it to the velocity filter
         obs_now = p + cones.d
-        # Rejoin: the first global point (0.1 s grid) past the obstacle that is clear of all
+        # Rejoin: the first global point (0.25 s grid) past the obstacle that is clear of all
         # sensed obstacles by k R~ and about as far from the last via as the legs between
         # vias are long (the local spline is uniform in time: even legs, even speed).
         leg = float(np.mean(np.linalg.norm(np.diff(np.vstack([p[None], vias]), axis=0),
                                            axis=1)))
         t0 = max(t_c, t_q)
-        ts = np.minimum(t0 + 0.1 * np.arange(1, 301), g.duration)
+        ts = np.minimum(t0 + 0.25 * np.arange(1, 81), g.duration)
         pts = gt.pos[np.minimum(np.rint(ts / gt._dt).astype(int), len(gt.pos) - 1)]
         ahead = (t_ca + ts - t0)[:, None, None]
         gap = (np.linalg.norm(pts[:, None, :] - (obs_now[None] + cones.v_obs[None] * ahead),
@@ -276,13 +280,13 @@ class VoscPlanner(_Base):
         except ValueError:
             return False
         direct = float(np.linalg.norm(p_j - p)) / max(self.cruise, 1e-3)
-        if lt.duration > 2.0 * direct + 2.0:
+        if lt.duration > 3.0 * direct + 2.0:
             detail["local_rejected"] = 1.0  # a detour longer than twice the direct way
             return False
         ts = np.linspace(0.0, lt.duration, 41)
         path = np.asarray(lt.position(ts), float)
         obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
-        gap = np.linalg.norm(path[:, None, :] - obs_at, axis=2) - cones.radius[None] - BUFFER
+        gap = np.linalg.norm(path[:, None, :] - obs_at, axis=2) - cones.radius[None]
         detail["local_min_gap"] = float(gap.min())
         detail.update({"insertion_x": float(q[0]), "insertion_y": float(q[1]),
                        "insertion_z": float(q[2]), "t_insertion": t_ca, "t_rejoin": t_join,
@@ -341,9 +345,10 @@ class VoscPlanner(_Base):
         if math.isfinite(av.min_ttc):
             detail["min_ttc"] = av.min_ttc
         replanned = False
-        if av.mode in ("avoid", "speed", "brake") and t - self._last_replan >= REPLAN_PERIOD:
-            self._last_replan = t  # attempts are throttled too (local_bspline costs ms)
+        if av.mode in ("avoid", "speed", "brake") and t >= self._next_replan:
             replanned = self._replan(p, v, cones, av, detail)
+            # attempts are throttled too (a replan costs ~1-2 ms); a failed one waits longer
+            self._next_replan = t + (REPLAN_PERIOD if replanned else REPLAN_BACKOFF)
             if replanned and self._local is not None:
                 self._local_deadline = t + 1.5 * self._local.duration + 1.0
         cmd = self._limit(t, av.velocity, v)
