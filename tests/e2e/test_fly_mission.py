@@ -294,7 +294,7 @@ def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None
     mission = load_mission(MISSION)
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
     assert verdict.reached_goal and not verdict.contact, verdict
-    assert tracks["evicted"] > 0  # id churn: the table stayed at its capacity
+    assert tracks["drop_table_full"] > 0  # id churn far away: refused, the real track kept
     assert max(rss) - rss[0] < 64 * 1024, rss  # memory bounded: < 64 MiB growth under the flood
     figures = {"flood_datagrams": sent[0] if sent else 0, "flood_s": round(flood_s, 2),
                "rss_kib": [rss[0], max(rss)],

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.service import safety
 from vosc_mission.service.flightlog import FlightLog, stats_ms
-from vosc_mission.service.receiver import TrackIntake, TrackReceiver, parse_udp_url
+from vosc_mission.service.receiver import FairQueue, TrackIntake, TrackReceiver, parse_udp_url
 from vosc_mission.tracks import Track, encode_message
 
 
@@ -47,8 +47,8 @@ def test_datagrams_wake_the_loop_and_carry_kernel_arrival_times() -> None:
 
     t0, receiver, wakes = asyncio.run(main())
     assert wakes and len(receiver.queue) == 2
-    for _, arrival in receiver.queue:
-        assert t0 - 0.01 <= arrival <= time.time()
+    while (item := receiver.queue.pop()) is not None:
+        assert t0 - 0.01 <= item[1] <= time.time()
 
 
 def test_oversize_datagrams_are_counted_and_not_queued() -> None:
@@ -70,11 +70,13 @@ def test_the_queue_is_bounded_under_a_burst() -> None:
     receiver = asyncio.run(main())
     assert len(receiver.queue) == 100
     assert receiver.counters["queue_full"] > 0
-    assert receiver.counters["queue_full"] + 100 == receiver.counters["datagrams"]
+    c = receiver.counters  # every datagram is accounted for, in the kernel or by us
+    assert c["queue_full"] + 100 == c["datagrams"]
+    assert c["datagrams"] + c["kernel_dropped"] <= 3000
 
 
 def _intake(max_age: float = 1.0, capacity: int = 64) -> TrackIntake:
-    receiver = TrackReceiver("127.0.0.1", 0)
+    receiver = TrackReceiver("127.0.0.1", 0, queue_max=10_000)
     table = TrackTable(TrackingParams(capacity=capacity, max_age=max_age))
     return TrackIntake(receiver, table, max_age=max_age, max_future=0.25)
 
@@ -82,12 +84,11 @@ def _intake(max_age: float = 1.0, capacity: int = 64) -> TrackIntake:
 def test_intake_counts_every_refusal_by_reason_and_keeps_good_tracks() -> None:
     intake = _intake()
     now = time.time()
-    q = intake.receiver.queue
     for d in (b"{bad", b'{"v": 3}', _good("ok"), _good("future", stamp=now + 5.0),
               _good("old", stamp=now - 5.0),
               json.dumps({"v": 1, "frame": "local_enu", "stamp": now,
                           "tracks": [{"id": "n", "position": [0, 0, float("nan")], "radius": 1}]}).encode()):
-        q.append((d, now))
+        intake.receiver.push(d, now)
     assert intake.process(1.0) == 1
     c = intake.counters
     assert c["drop_json"] == 1 and c["drop_version"] == 1 and c["drop_non_finite"] == 1
@@ -101,7 +102,7 @@ def test_intake_respects_its_time_budget() -> None:
     intake = _intake()
     now = time.time()
     for k in range(5000):
-        intake.receiver.queue.append((_good(f"t{k % 50}", stamp=now + k * 1e-6), now))
+        intake.receiver.push(_good(f"t{k % 50}", stamp=now + k * 1e-6), now)
     t0 = time.perf_counter()
     intake.process(0.005)
     spent = time.perf_counter() - t0
@@ -113,10 +114,31 @@ def test_id_churn_keeps_the_table_bounded() -> None:
     intake = _intake(capacity=8)
     now = time.time()
     for k in range(2000):
-        intake.receiver.queue.append((_good(f"id{k}", stamp=now), now))
-    while intake.receiver.queue:
+        intake.receiver.push(_good(f"id{k}", stamp=now), now)
+    while len(intake.receiver.queue):
         intake.process(1.0)
     assert len(intake.table) == 8 and intake.counters["evicted"] == 2000 - 8
+
+
+def test_a_flooding_sender_cannot_crowd_out_a_well_behaved_one() -> None:
+    q = FairQueue(max_items=50)
+    for k in range(1000):
+        q.push("flooder", b"junk%d" % k, float(k))
+        if k % 100 == 0:
+            q.push("perception", b"good%d" % k, float(k))
+    assert len(q) == 50
+    items = [q.pop() for _ in range(50)]
+    assert q.pop() is None and len(q) == 0
+    good = [d for d, _ in items if d.startswith(b"good")]
+    assert len(good) == 10  # every datagram of the quiet sender survived
+    assert items[0][0] == b"good0" and items[1][0].startswith(b"junk")  # round robin
+
+
+def test_the_fair_queue_bounds_bytes_and_senders() -> None:
+    q = FairQueue(max_items=1000, max_bytes=10_000, max_senders=4)
+    for k in range(100):
+        q.push(k % 10, b"x" * 500, 0.0)
+    assert len(q) <= 20 and len(q._q) <= 4
 
 
 def test_parse_udp_url() -> None:

@@ -106,6 +106,18 @@ def test_capacity_is_bounded_and_evicts_the_stalest() -> None:
     assert len(table) == 4 and len(table._slot) == 4
 
 
+def test_with_a_reference_far_tracks_give_way_and_cannot_evict_near_ones() -> None:
+    table = TrackTable(TrackingParams(capacity=4, max_age=1000.0))
+    table.set_reference(np.zeros(3))
+    table.ingest(_det("near", 1.0, [2, 0, 0]))
+    for k in range(3):
+        table.ingest(_det(f"mid{k}", 1.0, [10 + k, 0, 0]))
+    for k in range(500):  # a churn of far ids, newer than everything held
+        assert table.ingest(_det(f"far{k}", 2.0 + k, [900, 900, 50])) == tracking.TABLE_FULL
+    assert table.ingest(_det("closer", 600.0, [5, 0, 0])) == tracking.EVICTED  # mid2 goes
+    assert set(table.obstacles(600.0).ids) == {"near", "mid0", "mid1", "closer"}
+
+
 def test_reported_velocity_with_full_covariance_is_taken_as_is() -> None:
     cov = np.diag([0.1, 0.2, 0.3, 0.01, 0.02, 0.03])
     table = TrackTable()

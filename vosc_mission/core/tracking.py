@@ -24,7 +24,8 @@ _I3 = np.eye(3)
 NEW = "new"
 UPDATED = "updated"
 OUT_OF_ORDER = "out_of_order"  # stamp not newer than the track's last one: dropped
-EVICTED = "evicted"  # table full: the stalest track made room for this one
+EVICTED = "evicted"  # table full: the farthest (or stalest) track made room for this one
+TABLE_FULL = "table_full"  # table full and this track is the farthest: dropped
 
 
 def transition_matrix(dt: float) -> np.ndarray:
@@ -103,13 +104,18 @@ class TrackTable:
         self._ids: list[str | None] = [None] * n
         self._slot: dict[str, int] = {}
         self._ids_cache: tuple[np.ndarray, tuple[str, ...]] | None = None
+        self.reference: np.ndarray | None = None  # (3,) m, e.g. the vehicle: far tracks go first
+
+    def set_reference(self, point: np.ndarray | None) -> None:
+        """When the table is full, the track farthest from `point` (m, ENU) gives way."""
+        self.reference = None if point is None else np.asarray(point, float).reshape(3)
 
     def __len__(self) -> int:
         return len(self._slot)
 
     # ---- writing ------------------------------------------------------------------
     def ingest(self, obs: Observation) -> str:
-        """Take one observation in. Returns NEW, UPDATED, OUT_OF_ORDER or EVICTED."""
+        """Take one observation in. Returns NEW, UPDATED, OUT_OF_ORDER, EVICTED or TABLE_FULL."""
         slot = self._slot.get(obs.id)
         if slot is not None:
             if not obs.stamp > self._stamp[slot]:
@@ -118,7 +124,13 @@ class TrackTable:
             return UPDATED
         outcome = NEW
         if len(self._slot) >= self.params.capacity:
-            slot = int(np.argmin(np.where(self._active, self._stamp, np.inf)))
+            if self.reference is not None and np.all(np.isfinite(self.reference)):
+                dist = np.where(self._active, np.linalg.norm(self._x[:, :3] - self.reference, axis=1), -np.inf)
+                slot = int(np.argmax(dist))
+                if float(np.linalg.norm(np.asarray(obs.position, float) - self.reference)) >= dist[slot]:
+                    return TABLE_FULL  # a newcomer farther than every track held: not worth a slot
+            else:
+                slot = int(np.argmin(np.where(self._active, self._stamp, np.inf)))
             self._free(slot)
             outcome = EVICTED
         else:

@@ -12,12 +12,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import socket
 import struct
 import sys
 import time
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
 from collections.abc import Callable
+from typing import Any
 
 from vosc_mission.core import tracking
 from vosc_mission.core.tracking import TrackTable
@@ -26,8 +28,9 @@ from vosc_mission.tracks import MAX_DATAGRAM, Track, TrackError, decode_message
 log = logging.getLogger(__name__)
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform == "linux" else None)
 _TS = struct.Struct("@ll")
-READ_BATCH = 64  # datagrams read per reader callback at most
+READ_BATCH = 256  # datagrams read per reader callback at most (~1 ms)
 RCVBUF = 1 << 18  # bytes of kernel receive buffer asked: small, so old datagrams are not hoarded
 
 
@@ -47,23 +50,92 @@ def parse_udp_url(url: str) -> tuple[str, int]:
     return host.strip("[]"), p
 
 
-class TrackReceiver:
-    """Non-blocking UDP socket read on the event loop into a bounded queue of (data, arrival).
+class FairQueue:
+    """Bounded per-sender queues of (data, arrival), popped round-robin over senders.
 
-    arrival is a UNIX time (s): the kernel's receive stamp where available.
+    A flooding sender fills only its own share: when the total (datagrams or bytes) is
+    over its bound, the oldest datagram of the sender with the most waiting is dropped,
+    so a well-behaved perception process keeps getting its few datagrams through.
+    """
+
+    def __init__(self, max_items: int = 256, max_bytes: int = 4 << 20, max_senders: int = 32) -> None:
+        self.max_items, self.max_bytes, self.max_senders = max_items, max_bytes, max_senders
+        self._q: OrderedDict[Any, deque[tuple[bytes, float]]] = OrderedDict()
+        self._n = 0
+        self._bytes = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def push(self, sender: Any, data: bytes, arrival: float) -> int:
+        """Queue one datagram; returns how many older datagrams were dropped to make room."""
+        q = self._q.get(sender)
+        dropped = 0
+        if q is None:
+            if len(self._q) >= self.max_senders:  # forget the least recently heard sender
+                _, old = self._q.popitem(last=False)
+                dropped += len(old)
+                self._n -= len(old)
+                self._bytes -= sum(len(d) for d, _ in old)
+            q = self._q[sender] = deque()
+        else:
+            self._q.move_to_end(sender)
+        q.append((data, arrival))
+        self._n += 1
+        self._bytes += len(data)
+        while self._n > self.max_items or self._bytes > self.max_bytes:
+            victim = max(self._q.values(), key=len)
+            d, _ = victim.popleft()
+            self._n -= 1
+            self._bytes -= len(d)
+            dropped += 1
+        return dropped
+
+    def pop(self) -> tuple[bytes, float] | None:
+        """The oldest datagram of the next sender in turn, or None when empty."""
+        while self._q:
+            sender, q = next(iter(self._q.items()))
+            if not q:
+                del self._q[sender]
+                continue
+            item = q.popleft()
+            self._q.move_to_end(sender)  # round robin: this sender goes to the back
+            if not q:
+                del self._q[sender]
+            self._n -= 1
+            self._bytes -= len(item[0])
+            return item
+        return None
+
+    def clear(self) -> int:
+        n = self._n
+        self._q.clear()
+        self._n = self._bytes = 0
+        return n
+
+
+class TrackReceiver:
+    """Non-blocking UDP socket read on the event loop into a bounded fair queue.
+
+    Each datagram is queued with its arrival time, a UNIX time (s): the kernel's receive
+    stamp where available. Datagrams the kernel had to drop (receive buffer full) are
+    counted as `kernel_dropped` (SO_RXQ_OVFL, Linux).
     """
 
     def __init__(self, host: str, port: int, queue_max: int = 256,
                  on_arrival: Callable[[], None] | None = None) -> None:
         self.host, self.port = host, port
-        self.queue: deque[tuple[bytes, float]] = deque(maxlen=queue_max)
+        self.queue = FairQueue(max_items=queue_max)
         self.counters: Counter[str] = Counter()
         self.on_arrival = on_arrival
+        self.kernel_drops_at = -math.inf  # UNIX time when kernel drops were last seen
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._buf = bytearray(MAX_DATAGRAM + 1)
         self._view = memoryview(self._buf)
         self._kernel_ts = False
+        self._ovfl = False
+        self._ovfl_last = 0
 
     def bind(self) -> tuple[str, int]:
         """Bind the socket (port 0 = a free one). Returns the bound (host, port). Raises OSError."""
@@ -80,6 +152,12 @@ class TrackReceiver:
                     self._kernel_ts = True
                 except OSError:
                     self._kernel_ts = False
+            if _SO_RXQ_OVFL is not None:
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+                    self._ovfl = True
+                except OSError:
+                    self._ovfl = False
         except OSError:
             sock.close()
             raise
@@ -103,15 +181,22 @@ class TrackReceiver:
             self._sock.close()
             self._sock = None
 
+    def push(self, data: bytes, arrival: float, sender: Any = None) -> None:
+        """Queue one datagram as if it had been received (also used by tests)."""
+        dropped = self.queue.push(sender, data, arrival)
+        if dropped:
+            self.counters["queue_full"] += dropped
+
     def _on_readable(self) -> None:
         sock = self._sock
         if sock is None:
             return
         got = 0
-        anc = socket.CMSG_SPACE(_TS.size) if self._kernel_ts else 0
+        anc = ((socket.CMSG_SPACE(_TS.size) if self._kernel_ts else 0)
+               + (socket.CMSG_SPACE(4) if self._ovfl else 0))
         for _ in range(READ_BATCH):
             try:
-                n, ancdata, flags, _addr = sock.recvmsg_into([self._view], anc)
+                n, ancdata, flags, addr = sock.recvmsg_into([self._view], anc)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # e.g. ICMP errors surfacing on the socket
@@ -119,18 +204,24 @@ class TrackReceiver:
                 break
             arrival = None
             for level, kind, data in ancdata:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TS.size:
+                if level != socket.SOL_SOCKET:
+                    continue
+                if kind == _SO_TIMESTAMPNS and len(data) >= _TS.size:
                     sec, nsec = _TS.unpack_from(data)
                     arrival = sec + nsec * 1e-9
+                elif kind == _SO_RXQ_OVFL and len(data) >= 4:
+                    total = int.from_bytes(data[:4], sys.byteorder)
+                    if total > self._ovfl_last:
+                        self.counters["kernel_dropped"] += total - self._ovfl_last
+                        self._ovfl_last = total
+                        self.kernel_drops_at = time.time()
             if arrival is None:
                 arrival = time.time()
             self.counters["datagrams"] += 1
             if flags & socket.MSG_TRUNC or n > MAX_DATAGRAM:
                 self.counters["oversize"] += 1
                 continue
-            if len(self.queue) == self.queue.maxlen:
-                self.counters["queue_full"] += 1  # the oldest waiting datagram is dropped
-            self.queue.append((bytes(self._view[:n]), arrival))
+            self.push(bytes(self._view[:n]), arrival, addr)
             got += 1
         if got and self.on_arrival is not None:
             self.on_arrival()
@@ -160,9 +251,7 @@ class TrackIntake:
 
     def discard_waiting(self) -> int:
         """Drop every waiting datagram unread (e.g. before the flight). Returns how many."""
-        n = len(self.receiver.queue)
-        self.receiver.queue.clear()
-        return n
+        return self.receiver.queue.clear()
 
     def process(self, budget_s: float, now_unix: Callable[[], float] = time.time) -> int:
         """Decode waiting datagrams for at most budget_s seconds. Returns tracks accepted."""
@@ -170,8 +259,11 @@ class TrackIntake:
         c = self.counters
         accepted = 0
         start = time.perf_counter()
-        while queue:
-            data, arrival = queue.popleft()
+        while True:
+            item = queue.pop()
+            if item is None:
+                break
+            data, arrival = item
             try:
                 tracks = decode_message(data)
             except TrackError as exc:
@@ -194,6 +286,9 @@ class TrackIntake:
                 outcome = self.table.ingest(tr)
                 if outcome == tracking.OUT_OF_ORDER:
                     c["drop_out_of_order"] += 1
+                    continue
+                if outcome == tracking.TABLE_FULL:
+                    c["drop_table_full"] += 1
                     continue
                 if outcome == tracking.EVICTED:
                     c["evicted"] += 1

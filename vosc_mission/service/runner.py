@@ -349,6 +349,7 @@ class FlightService:
             ):
                 self.log.event("takeoff_done", None, z=round(float(pos[2]), 3))
                 return
+            self.table.set_reference(pos)
             self.intake.process(0.005)
             self.intake.answered()
             if loop.time() > deadline:
@@ -446,6 +447,7 @@ class FlightService:
                         "vehicle left to the autopilot", touch=False)
         if age > self.cfg.stale_hold:
             raise Abort(ExitCode.FAILED, f"no position for {age:.1f} s (link or telemetry lost)")
+        self.table.set_reference(pos)
         answered = self.intake.answered()
         now_unix = time.time()
         self._check_feed(t, now_unix)
@@ -462,6 +464,10 @@ class FlightService:
             brake = True
             mode = "brake_stale"
             self._count("telemetry_stale", t, age_ms=round(age * 1e3, 1))
+        elif self._feed_degraded(now_unix):
+            brake = True
+            mode = "brake_tracks_degraded"
+            self._count("tracks_degraded", t, kernel_dropped=self.receiver.counters["kernel_dropped"])
         else:
             p0 = time.perf_counter()
             try:
@@ -507,6 +513,16 @@ class FlightService:
             obstacles=sensed, plan_s=plan_s, pos_age=age, answered=answered,
             goal=bool(decision.goal_reached or decision.mode == "done") if decision is not None else False,
             brake=brake, flight_mode=st.flight_mode,
+        )
+
+    def _feed_degraded(self, now_unix: float) -> bool:
+        """The kernel is dropping datagrams (a flood) and the feed's own messages stopped
+        coming through: the obstacle picture may be missing something, so brake."""
+        last = self.intake.last_ok
+        return (
+            last is not None
+            and now_unix - self.receiver.kernel_drops_at < 0.5
+            and now_unix - last > self.cfg.degraded_gap
         )
 
     def _check_feed(self, t: float, now_unix: float) -> None:
