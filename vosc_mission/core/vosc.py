@@ -18,7 +18,7 @@ from vosc_mission.core.cones import TINY, Cones, time_to_collision
 
 _UP = np.array([0.0, 0.0, 1.0])
 _EAST = np.array([1.0, 0.0, 0.0])
-BATCH_BUDGET = 24_000  # candidates x cones per collision batch (see avoid)
+BATCH_BUDGET = 12_000  # candidates x cones per collision batch (see avoid)
 _INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): points this close count as outside
 
 
@@ -678,7 +678,9 @@ def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_
 
 
 def _cap_candidates(cs: _ConeSet, gen: np.ndarray, s: float, v_des: np.ndarray) -> np.ndarray:
-    """Intersections K (Eq. 27) of the cap circles of overlapping generator caps, (P*2, 3)."""
+    """Intersections K (Eq. 27) of the cap circles of overlapping caps of the (at most 5)
+    most urgent generators, (P*2, 3)."""
+    gen = gen[:5]
     if len(gen) < 2:
         return np.zeros((0, 3))
     alpha = cs.alpha_pad[gen]
