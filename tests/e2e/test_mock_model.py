@@ -299,3 +299,19 @@ def test_position_setpoint_is_reached_without_overshoot() -> None:
         progress.append(np.dot(m.position - start, target - start) / np.sum((target - start) ** 2))
     assert np.linalg.norm(m.position - target) < 0.02
     assert max(progress) < 1.02  # braking comes in time
+
+
+def test_landing_descends_fast_high_and_slowly_near_the_ground() -> None:
+    m, t = airborne(alt=20.0)
+    m.land(t)
+    speeds = {}
+    for _ in range(6000):
+        t += DT
+        m.step(t, DT)
+        speeds.setdefault(round(-m.position[2]), m.velocity[2])
+        if m.landed == px4.ON_GROUND:
+            break
+    assert m.landed == px4.ON_GROUND
+    assert speeds[15] == pytest.approx(m.params["MPC_Z_VEL_MAX_DN"], abs=0.05)
+    assert speeds[2] == pytest.approx(m.params["MPC_LAND_SPEED"], abs=0.05)
+    assert speeds[2] < speeds[7] < speeds[15]

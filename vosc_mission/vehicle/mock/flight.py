@@ -277,12 +277,24 @@ class FlightModel:
             return self._offboard_command(self.setpoint)
         if self.mode == px4.LAND or (self.mode == px4.RTL and self._rtl_landing):
             cmd = self._track(self._target)
-            cmd[2] = self.params["MPC_LAND_SPEED"]
+            cmd[2] = self._land_speed()
             return cmd
         cmd = self._track(self._target)
         if self.mode == px4.TAKEOFF:
             cmd[2] = max(cmd[2], -self.params["MPC_TKO_SPEED"])
         return cmd
+
+    def _land_speed(self) -> float:
+        """PX4's descent profile: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, MPC_LAND_SPEED
+        below MPC_LAND_ALT2, linear in between (m/s, down positive)."""
+        alt = -self.position[2]
+        hi, lo = self.params["MPC_LAND_ALT1"], self.params["MPC_LAND_ALT2"]
+        fast, slow = self.params["MPC_Z_VEL_MAX_DN"], self.params["MPC_LAND_SPEED"]
+        if alt <= lo or hi <= lo:
+            return slow
+        if alt >= hi:
+            return max(fast, slow)
+        return slow + (max(fast, slow) - slow) * (alt - lo) / (hi - lo)
 
     def _track(self, target: np.ndarray) -> np.ndarray:
         """Position controller: P gain, speed bounded by what braking allows."""

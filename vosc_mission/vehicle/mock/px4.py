@@ -62,6 +62,8 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_ACC_HOR", 3.0, PARAM_REAL32, 0.5, 15.0, "max acceleration, m/s^2"),
     ParamSpec("MPC_TKO_SPEED", 1.5, PARAM_REAL32, 1.0, 5.0, "takeoff climb rate, m/s"),
     ParamSpec("MPC_LAND_SPEED", 0.7, PARAM_REAL32, 0.6, 4.0, "landing descent rate, m/s"),
+    ParamSpec("MPC_LAND_ALT1", 10.0, PARAM_REAL32, 0.0, 122.0, "slow-down start altitude, m"),
+    ParamSpec("MPC_LAND_ALT2", 5.0, PARAM_REAL32, 0.0, 122.0, "MPC_LAND_SPEED below, m"),
     ParamSpec("COM_OF_LOSS_T", 1.0, PARAM_REAL32, 0.0, 60.0, "offboard loss timeout, s"),
     ParamSpec("COM_RCL_EXCEPT", 4.0, PARAM_INT32, 0.0, 31.0, "RC loss exceptions bitmask"),
     ParamSpec("COM_DISARM_LAND", 2.0, PARAM_REAL32, -1.0, 20.0, "auto-disarm after landing, s"),
