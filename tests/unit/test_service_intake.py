@@ -193,3 +193,36 @@ def test_flight_log_rows_are_flushed_and_json_is_strict(tmp_path) -> None:
     log.close()  # idempotent
     assert stats_ms([]) == {"n": 0}
     assert stats_ms([0.001, 0.002])["max_ms"] == pytest.approx(2.0)
+
+
+def test_every_vehicle_link_fulfils_the_protocol() -> None:
+    """Contract: the MAVSDK adapter and the test fake have every VehicleLink method, same shape."""
+    import inspect
+
+    from tests.unit.test_service_loop import FakeLink
+    from vosc_mission.vehicle.link import VehicleLink
+    from vosc_mission.vehicle.mavsdk_link import MavsdkLink
+
+    wanted = {name: member for name, member in inspect.getmembers(VehicleLink, inspect.isfunction)
+              if not name.startswith("_")}
+    assert {"connect", "wait_ready", "state", "arm", "disarm", "takeoff", "land", "hold",
+            "set_velocity_ned", "start_offboard", "stop_offboard", "emergency_brake",
+            "emergency_hold", "close"} <= set(wanted)
+    for impl in (MavsdkLink, FakeLink):
+        for name, proto in wanted.items():
+            got = getattr(impl, name, None)
+            assert got is not None, (impl.__name__, name)
+            assert inspect.iscoroutinefunction(got) == inspect.iscoroutinefunction(proto), (impl, name)
+            assert list(inspect.signature(got).parameters) == list(inspect.signature(proto).parameters), (impl, name)
+
+
+def test_connection_urls_are_checked() -> None:
+    from vosc_mission.vehicle.link import LinkError
+    from vosc_mission.vehicle.mavsdk_link import check_url
+
+    for ok in ("udpin://0.0.0.0:14540", "udpout://127.0.0.1:5", "serial:///dev/ttyAMA0:921600",
+               "tcpout://10.0.0.2:5760"):
+        assert check_url(ok) == ok
+    for bad in ("udp://:14540", "bogus://x", "serial:///dev/ttyAMA0", "udpin://", "14540"):
+        with pytest.raises(LinkError):
+            check_url(bad)

@@ -84,6 +84,9 @@ class FakeLink:
             if now >= self.frozen_until:
                 self.pos_time = now
 
+    def set_mode_listener(self, callback) -> None:
+        self.mode_listener = callback
+
     async def wait_ready(self, timeout_s: float) -> VehicleState:
         await asyncio.sleep(0.05)
         return self.state()

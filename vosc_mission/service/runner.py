@@ -225,9 +225,8 @@ class FlightService:
                 loop.add_signal_handler(sig, self._on_signal, sig)
         self.receiver.on_arrival = self._on_arrival
         self.receiver.attach(loop)
-        if hasattr(self.link, "set_mode_listener"):
-            self.link.set_mode_listener(
-                lambda m: self.log.event("flight_mode", self._mission_t(), mode=m))
+        self.link.set_mode_listener(
+            lambda m: self.log.event("flight_mode", self._mission_t(), mode=m))
         self.watchdog.start()
         code, reason, touch = ExitCode.OK, "goal reached", True
         self.log.event("start", None, mission=self.mission.name, connect=self.cfg.connect_url,

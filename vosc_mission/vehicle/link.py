@@ -11,6 +11,7 @@ watchdog thread can stop the vehicle while the event loop is stuck.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -84,8 +85,8 @@ class VehicleLink(Protocol):
         """The latest telemetry, without waiting."""
         ...
 
-    def set_state_listener(self, callback) -> None:
-        """Call `callback()` (on the event loop) whenever a new position arrives; None clears."""
+    def set_mode_listener(self, callback: Callable[[str], None] | None) -> None:
+        """Call `callback(mode_name)` on the event loop whenever the flight mode changes."""
         ...
 
     async def arm(self) -> None: ...
