@@ -3,6 +3,7 @@
 - both scripted paper missions and every hard case in missions/cases/ reach the goal with
   no contact (clearance judged between samples);
 - the randomized indoor setting (experiment 3), 2..8 obstacles x 10 seeds, all succeed;
+- with goal_tolerance 0.1 m the paper missions and some indoor seeds still arrive;
 - the B-spline follower (no avoidance) collides on both paper missions: the scenarios do
   threaten the route, so the first point is not vacuous.
 """
@@ -85,6 +86,31 @@ def test_vosc_random_indoor_shipped_seed_threatens_and_is_avoided() -> None:
     assert follower.contact, _explain(follower)
     s = run_simulation(mission, "vosc")
     assert s.success, _explain(s)
+
+
+def _tight(mission: Mission, tolerance: float = 0.1) -> Mission:
+    return dataclasses.replace(
+        mission, planner=dataclasses.replace(mission.planner, goal_tolerance=tolerance)
+    )
+
+
+@pytest.mark.parametrize("name", PAPER_SCRIPTED + ("paper_random_indoor.yaml",))
+def test_vosc_paper_missions_settle_on_the_goal_with_tight_tolerance(name: str) -> None:
+    """goal_tolerance 0.1 m: the vehicle arrives (it used to stop 0.2-0.4 m short)."""
+    s = run_simulation(_tight(load_mission(MISSIONS / name)), "vosc")
+    assert s.reached_goal and s.end_reason == "goal", _explain(s)
+    assert s.final_distance_m <= 0.1 + 1e-9, _explain(s)
+
+
+@pytest.mark.parametrize("count", (2, 5, 8))
+def test_vosc_random_indoor_settles_on_the_goal_with_tight_tolerance(count: int) -> None:
+    mission = _tight(_indoor(count))
+    failures = []
+    for seed in range(3):
+        s = run_simulation(mission, "vosc", seed=seed)
+        if not s.success:
+            failures.append(_explain(s))
+    assert not failures, "\n".join(failures)
 
 
 @pytest.mark.parametrize("planner", [p for p in PLANNER_NAMES if is_available(p)])

@@ -7,8 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from vosc_mission.core.follower import BsplineFollower
+from vosc_mission.core.guidance import APPROACH_GAIN, approach_velocity
 from vosc_mission.core.planner import VoscPlanner
 from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
@@ -68,7 +71,9 @@ def test_protocol_and_goal():
         assert isinstance(d, PlanDecision) and d.mode == "track" and not d.goal_reached
         done = planner.plan(0.02, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty())
         assert done.goal_reached and done.mode == "done"
-        assert np.allclose(done.velocity, 0.0, atol=lim.max_accel * 0.02 + 1e-12)
+        # holds the goal: a slow settle onto it (gain x 0.1 m), not a stop 0.1 m short
+        assert np.linalg.norm(done.velocity) <= APPROACH_GAIN * 0.1 + 1e-9
+        assert done.velocity[0] > 0.0 and np.allclose(done.velocity[1:], 0.0)
 
 
 def test_bad_route_and_bad_state():
@@ -223,11 +228,70 @@ def test_single_waypoint_route_holds_position_and_still_avoids():
     world = World.free(["o0"], [[12, 0, 5]], [[-2.0, 0, 0]], [0.5])  # comes straight at it
     p, v, t = np.array([0.5, 0, 5]), np.zeros(3), 0.0
     closest = math.inf
-    for _ in range(500):
+    pushed = 0.0  # m, farthest from the hover point after it was reached
+    for _ in range(750):
         truth = world.at(t)
         closest = min(closest, float(np.linalg.norm(truth.position[0] - p)) - 0.5 - 0.2)
         d = pl.plan(t, p, v, truth.within(p, lim.sensing_range))
         assert np.all(np.isfinite(d.velocity))
+        if d.goal_reached:
+            pushed = max(pushed, float(np.linalg.norm(p - pl.goal)))
         p, v, _ = point_mass_step(p, v, d.velocity, DT, lim.max_accel)
         t += DT
     assert closest > 0.0
+    # the obstacle pushed it off the hover point (by more than the goal tolerance) and it
+    # flew back once the obstacle had passed (t = 15 s, the obstacle 18 m past it)
+    assert pushed > 2 * PlannerParams().goal_tolerance
+    assert np.linalg.norm(p - pl.goal) < 0.05 and np.linalg.norm(v) < 0.05
+
+
+@pytest.mark.parametrize("accel", [5.0, 8.66, 20.0])
+@pytest.mark.parametrize("cls", [VoscPlanner, BsplineFollower])
+def test_settles_on_the_goal_with_a_tight_tolerance(cls, accel):
+    """Tracking a trajectory that ends at rest used to stall 0.5 a lead^2 short of the goal
+    (0.22 m at 5 m/s^2, 0.38 m at 8.66 m/s^2: the feed-forward read 0.3 s ahead is zero
+    and so is the correction): the final approach settles on it to 2 cm."""
+    lim = VehicleLimits(8.66, accel, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [30.0, 10, 5], [40.0, -5, 5]])
+    pl = cls(route, lim, PlannerParams(goal_tolerance=0.02))
+    ok, _, t, decisions, path = fly(pl, World.free([], np.zeros((0, 3)), np.zeros((0, 3)),
+                                                   np.zeros(0)), lim, 40.0)
+    assert ok, f"stopped {np.linalg.norm(path[-1] - route[-1]):.3f} m from the goal"
+    assert t < pl.trajectory.duration + 3.0  # the settle is short
+    check_limits(decisions, lim)
+
+
+def test_flies_back_to_the_goal_after_being_pushed_off():
+    """At the goal (done) and displaced 4 m (a gust, an avoidance): it flies straight back,
+    within the limits, and settles there; `done` stays latched."""
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [20.0, 0, 0]])
+    for cls in (VoscPlanner, BsplineFollower):
+        pl = cls(route, lim, PlannerParams())
+        assert pl.plan(0.0, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty()).goal_reached
+        p, v, t = np.array([18.0, 3.0, -2.0]), np.zeros(3), 0.02
+        decisions = []
+        for _ in range(400):
+            d = pl.plan(t, p, v, Obstacles.empty())
+            assert d.goal_reached and d.mode == "done"
+            decisions.append(d)
+            p, v, _ = point_mass_step(p, v, d.velocity, DT, lim.max_accel)
+            t += DT
+        assert np.linalg.norm(p - pl.goal) < 0.02, cls.name
+        first = decisions[5].velocity
+        assert first @ (pl.goal - np.array([18.0, 3.0, -2.0])) > 0.0  # heads back at once
+        check_limits(decisions, lim)
+
+
+@given(goal=st.lists(st.floats(-50, 50), min_size=3, max_size=3),
+       pos=st.lists(st.floats(-50, 50), min_size=3, max_size=3),
+       speed=st.floats(0.1, 20.0), accel=st.floats(0.1, 20.0))
+def test_approach_velocity_points_at_the_goal_within_the_caps(goal, pos, speed, accel):
+    g, p = np.array(goal), np.array(pos)
+    v = approach_velocity(g, p, speed, accel)
+    d = float(np.linalg.norm(g - p))
+    expected = min(speed, APPROACH_GAIN * d, math.sqrt(accel * d))
+    assert np.linalg.norm(v) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    if d > 1e-6:
+        assert np.allclose(np.cross(v, g - p), 0.0, atol=1e-6 * d * max(expected, 1.0))
+        assert v @ (g - p) >= 0.0

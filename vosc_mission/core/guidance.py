@@ -5,7 +5,10 @@ only ahead of the previous one, so progress never goes back), not the point "now
 clock, so delays or detours never make the vehicle chase a running schedule. Desired
 velocity = feed-forward trajectory velocity a short lead ahead + a bounded position
 correction toward the nearest point, capped by the cruise speed and by the speed from
-which the vehicle can still stop at the goal. ENU, m, s, m/s.
+which the vehicle can still stop at the goal. The last stretch (and any return to the goal
+after being pushed off it) is a direct final approach, `approach_velocity`: the
+feed-forward of a trajectory that ends at rest is zero within `lead` of its end, so pure
+tracking would stall there (about 0.5 a lead^2 = 0.2-0.4 m short). ENU, m, s, m/s.
 """
 
 from __future__ import annotations
@@ -39,6 +42,25 @@ def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: fl
     j = int(np.argmin(dist))
     t = times[i0 + j] + f[j] * (times[i0 + j + 1] - times[i0 + j])
     return float(min(max(t, lo), hi))
+
+
+APPROACH_GAIN = 1.5  # 1/s, final approach: speed = gain x distance near the goal
+
+
+def approach_velocity(goal: np.ndarray, position: np.ndarray, speed: float,
+                      max_accel: float, gain: float = APPROACH_GAIN) -> np.ndarray:
+    """Velocity (m/s) straight at `goal` (m): |v| = min(speed, gain d, sqrt(max_accel d)).
+
+    d = distance to the goal (m). sqrt(a d) is the speed from which half of max_accel
+    (m/s^2) stops the vehicle on the goal (same as `Tracker.stop_cap`); gain d makes the
+    last centimetres an exponential settle (time constant 1/gain s) instead of a stall.
+    """
+    e = np.asarray(goal, float) - np.asarray(position, float)
+    d = float(np.linalg.norm(e))
+    if not math.isfinite(d) or d < 1e-9:
+        return np.zeros(3)
+    s = min(float(speed), gain * d, math.sqrt(max(max_accel, 0.0) * d))
+    return e * (s / d)
 
 
 class Tracker:

@@ -12,7 +12,13 @@ import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, relative_cones, risk_quantile
-from vosc_mission.core.guidance import RateLimiter, Tracker, clip_norm, nearest_on_samples
+from vosc_mission.core.guidance import (
+    RateLimiter,
+    Tracker,
+    approach_velocity,
+    clip_norm,
+    nearest_on_samples,
+)
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
 from vosc_mission.core.vosc import Avoidance, avoid, tangent_basis
 
@@ -26,6 +32,7 @@ COMMIT = 0.3  # share of the turn away from the current velocity added to the VO
 SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test: R~)
 VIA_ANGLE = 0.0  # deg, flanking insertion points on the k R~ circle (0: none)
 DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
+FINAL_TIME = 0.6  # s of global trajectory left: from there on, direct final approach
 
 
 def _check_route(route) -> np.ndarray:
@@ -62,7 +69,7 @@ class _Base:
         """(p, v, early decision or None): sanitised state; unusable input brakes.
 
         Within goal_tolerance of the goal the planner latches `done`; `_done_decision`
-        then commands zero velocity (ramped within max_accel).
+        then holds the goal (final approach velocity, ramped within max_accel).
         """
         p = np.asarray(position, float).reshape(3)
         v = np.asarray(velocity, float).reshape(3)
@@ -75,13 +82,37 @@ class _Base:
             self._done = True
         return p, v, None
 
+    def _hold(self, p: np.ndarray) -> np.ndarray:
+        """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
+        return approach_velocity(self.goal, p, self.cruise, self.limits.max_accel)
+
     def _done_decision(self, t: float, p: np.ndarray, v: np.ndarray,
                        target: np.ndarray | None = None) -> PlanDecision:
-        cmd = self._limit(t, np.zeros(3) if target is None else target, v)
+        cmd = self._limit(t, self._hold(p) if target is None else target, v)
         return PlanDecision(cmd, mode="done", goal_reached=True,
                             detail={"goal_distance": float(np.linalg.norm(self.goal - p))})
 
+    def _final(self, p: np.ndarray) -> np.ndarray | None:
+        """Final-approach velocity (m/s) once less than FINAL_TIME s of the global trajectory
+        is left (advances the global progress), else None.
+
+        Tracking alone stalls short of the goal: the trajectory ends at rest, so its
+        feed-forward read `lead` s ahead is zero in the last `lead` s (0.5 a lead^2, about
+        0.2-0.4 m before the goal) and the correction toward the nearest point, which is
+        the vehicle itself, is zero too. The direct approach (`approach_velocity`) also
+        brings the vehicle back when an avoidance pushed it off after the end.
+        """
+        g = self._global
+        if g.duration > 0.0:
+            g.progress = max(g.progress, g.nearest(p))
+        if g.progress >= g.duration - FINAL_TIME:
+            return self._hold(p)
+        return None
+
     def _track(self, p: np.ndarray) -> np.ndarray:
+        fin = self._final(p)
+        if fin is not None:
+            return fin
         v_ref, _ = self._global.reference(p)
         return self._global.stop_cap(v_ref, self.goal, p)
 
@@ -134,7 +165,8 @@ class VoscPlanner(_Base):
                    obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
         """(desired velocity, local trajectory active, skipped a blocked stretch).
 
-        Global progress always advances. When the global trajectory near the vehicle runs
+        Global progress always advances. With less than FINAL_TIME s of the global
+        trajectory left the reference is the direct final approach (`_final`). When the global trajectory near the vehicle runs
         through a sensed obstacle (R~ + BUFFER), the reference is the first trajectory
         point past the blocked stretch, flown at cruise speed: the VOSC filter then goes
         around the obstacle instead of stalling in front of it (reactive local minimum).
@@ -142,8 +174,11 @@ class VoscPlanner(_Base):
         (1.5 x its duration + 1 s) or when its point just ahead runs into an obstacle.
         """
         g = self._global
+        fin = self._final(p)
+        if fin is not None:
+            self._local = None
+            return fin, False, False
         if self._local is not None:
-            g.progress = max(g.progress, g.nearest(p))
             v_ref, near = self._local.reference(p)
             drift = float(np.linalg.norm(near - p))
             loc = self._local
@@ -316,9 +351,10 @@ class VoscPlanner(_Base):
         if self._done:  # hold the goal, but still get out of the way of what comes at us
             if len(obstacles) == 0:
                 return self._done_decision(t, p, v)
-            cones = relative_cones(p, np.zeros(3), obstacles, lim.body_radius, prm.margin,
+            hold = self._hold(p)
+            cones = relative_cones(p, hold, obstacles, lim.body_radius, prm.margin,
                                    self._z, lim.sensing_range, prm.horizon)
-            av = avoid(np.zeros(3), cones, lim.max_speed, prm.horizon, v_now=v,
+            av = avoid(hold, cones, lim.max_speed, prm.horizon, v_now=v,
                        max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
             return self._done_decision(t, p, v, av.velocity)
         v_ref, local, skipped = self._reference(t, p, obstacles)
