@@ -226,3 +226,21 @@ def test_connection_urls_are_checked() -> None:
     for bad in ("udp://:14540", "bogus://x", "serial:///dev/ttyAMA0", "udpin://", "14540"):
         with pytest.raises(LinkError):
             check_url(bad)
+
+
+def test_phase_shift_puts_the_slots_just_after_a_periodic_feed() -> None:
+    from vosc_mission.service.runner import phase_shift
+
+    T = 0.020
+    rng = np.random.default_rng(3)
+    # Two arrival clusters per slot phase (a 20 Hz feed on a 50 Hz grid), +-0.3 ms of noise.
+    rel = np.mod(np.concatenate([0.002 + rng.normal(0, 0.0003, 60), 0.008 + rng.normal(0, 0.0003, 60)]), T)
+    shift = phase_shift(rel, T)
+    wait_before = np.mod(-rel, T)  # time from arrival to the next slot
+    wait_after = np.mod(shift - rel, T)
+    assert wait_after.max() < wait_before.max() - 0.005
+    assert wait_after.max() < T - 0.014 + 0.003  # period minus the 14 ms gap, plus bin and margin
+    assert wait_after.min() > 0.0  # every cluster ends before its slot
+    # An aperiodic feed (phases everywhere) gives no shift; an aligned grid stays put.
+    assert phase_shift(rng.uniform(0, T, 2000), T) == 0.0
+    assert phase_shift(np.mod(rel - shift, T), T) == 0.0

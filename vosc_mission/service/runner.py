@@ -48,6 +48,14 @@ log = logging.getLogger(__name__)
 SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
 MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
 MAX_PLANNER_FAILURES = 25
+# Phase lock of the setpoint grid to a periodic track feed (see _phase_shift).
+PHASE_EVERY = 25  # slots between phase estimates
+PHASE_WINDOW_S = 2.0  # s of arrivals considered
+PHASE_MIN_SAMPLES = 10
+PHASE_BIN_S = 0.0005  # s, histogram bin
+PHASE_NOISE = 0.25  # a bin with at most this fraction of the mean bin count counts as empty
+PHASE_MARGIN_S = 0.001  # s between the end of an arrival cluster and the slot
+PHASE_STEP_S = 0.0002  # s the grid moves per slot at most (adds at most this to jitter)
 STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)  # consecutive planner errors before giving up (Hold)
 
 
@@ -87,6 +95,30 @@ class _Cmd:
     goal: bool
     brake: bool
     flight_mode: str
+
+
+def phase_shift(rel: np.ndarray, period: float, bin_s: float = PHASE_BIN_S,
+                noise: float = PHASE_NOISE, margin: float = PHASE_MARGIN_S) -> float:
+    """Shift (s, within +-period/2) of the setpoint grid that minimises the longest wait.
+
+    `rel` are arrival phases (s) after a grid slot, in [0, period). A periodic feed
+    arrives at a few fixed phases; histogram them (bins of bin_s), find the longest
+    circular stretch of (nearly, <= noise x the mean count) empty bins, put the slots at its
+    start plus `margin`: every arrival then waits at most one period minus that stretch.
+    0 when there is no usable gap (aperiodic feed) or the grid is already there.
+    """
+    nb = max(int(round(period / bin_s)), 4)
+    hist = np.bincount(np.minimum((np.asarray(rel) / period * nb).astype(int), nb - 1), minlength=nb)
+    empty = hist <= noise * len(rel) / nb
+    if empty.all() or not empty.any():
+        return 0.0
+    best_len = best_start = run = 0
+    for i, e in enumerate(np.concatenate([empty, empty])):
+        run = run + 1 if e else 0
+        if best_len < run <= nb:
+            best_len, best_start = run, i - run + 1
+    shift = math.remainder((best_start % nb) * period / nb + margin, period)
+    return shift if abs(shift) > bin_s else 0.0
 
 
 def default_mission_timeout(mission: Mission) -> float:
@@ -142,6 +174,9 @@ class FlightService:
         self._plan_times: deque[float] = deque(maxlen=200)
         self._lead_s = 0.004
         self._plan_all: deque[float] = deque(maxlen=STATS_WINDOW)
+        self._arrivals: deque[float] = deque(maxlen=512)  # loop-clock arrivals of answered tracks
+        self._shift_left = 0.0  # s of grid shift still to apply
+        self._shifted = 0.0  # s of grid shift applied in total
         self._events = Counter()
         self._cycles = 0
         self._late = 0
@@ -406,12 +441,27 @@ class FlightService:
                 raise Abort(ExitCode.FAILED, f"goal not reached within {timeout:.0f} s of mission time")
             self._log_counters(cmd.t)
             deadline += T
+            if self._cycles % PHASE_EVERY == 0:
+                self._shift_left = self._phase_shift(deadline)
+            if self._shift_left:
+                step = max(-PHASE_STEP_S, min(PHASE_STEP_S, self._shift_left))
+                deadline += step
+                self._shift_left -= step
+                self._shifted += step
             now = loop.time()
             if now > deadline + 0.5 * T:  # overran past half of the next slot: skip, count
                 missed = math.floor((now - deadline) / T + 0.5)
                 self._late += missed
                 deadline += missed * T
                 self._count("late_step", cmd.t, missed_slots=missed)
+
+    def _phase_shift(self, deadline: float) -> float:
+        """Grid shift (s) that puts the slots just after the track feed's arrival phases."""
+        now = asyncio.get_running_loop().time()
+        arr = np.fromiter((a for a in self._arrivals if now - a < PHASE_WINDOW_S), float)
+        if arr.size < PHASE_MIN_SAMPLES:
+            return 0.0
+        return phase_shift(np.mod(arr - deadline, self.period), self.period)
 
     def _lead(self) -> float:
         """Planning lead before a send time (s): p95 of recent compute times plus 0.5 ms."""
@@ -557,6 +607,8 @@ class FlightService:
         self._cycles += 1
         lat = [sent_unix - a for a in c.answered]
         self._latencies.extend(lat)
+        offset = sent_unix - sent  # UNIX minus loop clock, for the arrival phases
+        self._arrivals.extend(a - offset for a in c.answered)
         self.log.cycle(
             c.t, c.pos, c.vel, c.cmd, c.mode, c.threats, c.replanned, len(c.obstacles),
             c.plan_s * 1e3, yaw, c.planner_v, len(c.obstacles), c.pos_age * 1e3, late * 1e3,
@@ -680,6 +732,7 @@ class FlightService:
             "interval": stats_ms(intervals),
             "interval_jitter": stats_ms(np.abs(intervals - self.period)),
             "pulled_setpoints": self._pulled,
+            "grid_shift_ms": round(self._shifted * 1e3, 3),
             "late_slots": self._late,
             "decision": stats_ms(np.fromiter(self._plan_all, float)),
             "track_to_setpoint": stats_ms(np.fromiter(self._latencies, float)),
