@@ -1,11 +1,12 @@
 # Experiment 1 of the seed paper (Sec. IV-A, "single dynamic obstacle environment"),
 # exactly as the paper states it. Local ENU frame, metres, seconds.
 #
-# Paper: start (0, 0, 0), goal (100, 100, 100), max acceleration 5 m/s^2, "a flight speed
-# of 5 m/s along all three axes", detection range 15 m; one dynamic obstacle r = 5 m at
-# (10, 10, 20) moving (1, 1, 0) m/s; static obstacles r = 7, 5, 7 m at (40, 40, 40),
-# (70, 70, 70), (80, 80, 80). Printed anchors: threat detected at 1.316 s, new velocity
-# (5.18, 5.18, 4.69) m/s at 1.367 s, VOSC parameters (7.97, 45 deg, 55.9 deg, 23.07 deg).
+# Paper: start (0, 0, 0), goal (100, 100, 100), "a maximum acceleration of 5 m/s2 and a
+# flight speed of 5 m/s along all three axes", detection range 15 m; one dynamic obstacle
+# r = 5 m at (10, 10, 20) moving (1, 1, 0) m/s; static obstacles r = 7, 5, 7 m at
+# (40, 40, 40), (70, 70, 70), (80, 80, 80). Printed anchors: threat detected at 1.316 s,
+# new velocity (5.18, 5.18, 4.69) m/s at 1.367 s, VOSC parameters (7.97, 45 deg,
+# 55.9 deg, 23.07 deg).
 name: paper-single-dynamic
 frame: local_enu
 vehicle:
@@ -14,7 +15,15 @@ vehicle:
   # printed VOSC parameter r = 7.97 lies on the speed sphere |v_U| = 8.66 m/s (it does not
   # work with |v_U| = 5), so the mission speed is 8.66 m/s, not 5.
   max_speed: 8.66     # m/s
-  max_accel: 5.0      # m/s^2 (paper)
+  # "along all three axes" is read for BOTH limits (lead's decision): 5 m/s^2 on each
+  # axis is a norm bound of 5*sqrt(3) = 8.66 m/s^2, the same reading as max_speed.
+  # With 5 m/s^2 as a NORM bound the vehicle cannot clear static-40 (r = 7 m at
+  # (40, 40, 40), on the route): its inflated surface (7 + 1.3 margin = 8.3 m) comes into
+  # the 15 m sensing range only 15 - 8.3 = 6.7 m ahead, while stopping from 8.66 m/s
+  # takes 8.66^2 / (2 x 5) = 7.5 m plus 0.87 m of reaction (0.1 s) = 8.4 m: `vosc
+  # simulate` then enters static-40 by about 0.34 m. At 8.66 m/s^2 the stop takes
+  # 4.33 + 0.87 = 5.2 m < 6.7 m.
+  max_accel: 8.66     # m/s^2 = 5 m/s^2 along each axis (paper)
   body_radius: 0.0    # m: the paper treats the UAV as a point mass
   sensing_range: 15.0 # m (paper: 15 m detection / warning threshold)
 route:                # straight line start -> goal, as in the paper

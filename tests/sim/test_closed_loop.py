@@ -98,7 +98,7 @@ def _tight(mission: Mission, tolerance: float = 0.1) -> Mission:
 def test_vosc_paper_missions_settle_on_the_goal_with_tight_tolerance(name: str) -> None:
     """goal_tolerance 0.1 m: the vehicle arrives (it used to stop 0.2-0.4 m short)."""
     s = run_simulation(_tight(load_mission(MISSIONS / name)), "vosc")
-    assert s.reached_goal and s.end_reason == "goal", _explain(s)
+    assert s.success and s.end_reason == "goal", _explain(s)
     assert s.final_distance_m <= 0.1 + 1e-9, _explain(s)
 
 

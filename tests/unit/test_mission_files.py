@@ -58,7 +58,9 @@ def test_file_loads_and_round_trips(path: Path) -> None:
 def test_experiment_1_is_the_papers() -> None:
     m = load_mission(ROOT / "missions" / "paper_single_dynamic.yaml")
     np.testing.assert_array_equal(m.route, [[0, 0, 0], [100, 100, 100]])
-    assert (m.vehicle.max_accel, m.vehicle.sensing_range, m.vehicle.body_radius) == (5, 15, 0)
+    assert (m.vehicle.sensing_range, m.vehicle.body_radius) == (15, 0)
+    # "5 m/s^2 along all three axes": a norm bound of 5 sqrt(3) (see the mission file)
+    assert m.vehicle.max_accel == pytest.approx(5 * np.sqrt(3), abs=0.01)
     assert m.vehicle.max_speed == pytest.approx(5 * np.sqrt(3), abs=0.01)
     assert m.planner.margin == pytest.approx(1.3)
     spec = {o.id: (o.position.tolist(), o.velocity.tolist(), o.radius) for o in m.obstacles}
