@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from vosc_mission.core.follower import BsplineFollower
-from vosc_mission.core.guidance import APPROACH_GAIN, approach_velocity
+from vosc_mission.core.guidance import APPROACH_GAIN, approach_velocity, sensing_speed_limit
 from vosc_mission.core.planner import VoscPlanner
 from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
@@ -290,8 +290,68 @@ def test_approach_velocity_points_at_the_goal_within_the_caps(goal, pos, speed, 
     g, p = np.array(goal), np.array(pos)
     v = approach_velocity(g, p, speed, accel)
     d = float(np.linalg.norm(g - p))
-    expected = min(speed, APPROACH_GAIN * d, math.sqrt(accel * d))
+    expected = min(speed, APPROACH_GAIN * d, math.sqrt(accel * d)) if d >= 1e-9 else 0.0
     assert np.linalg.norm(v) == pytest.approx(expected, rel=1e-9, abs=1e-12)
     if d > 1e-6:
         assert np.allclose(np.cross(v, g - p), 0.0, atol=1e-6 * d * max(expected, 1.0))
         assert v @ (g - p) >= 0.0
+
+
+@given(rng=st.floats(0.1, 100.0), radius=st.floats(0.0, 120.0), accel=st.floats(0.1, 20.0),
+       latency=st.floats(0.0, 0.5))
+def test_sensing_speed_limit_stops_on_the_free_distance(rng, radius, accel, latency):
+    """Known answer: reaction + braking distance from v_safe = sensing_range - radius."""
+    v = sensing_speed_limit(rng, radius, accel, latency)
+    d_free = rng - radius
+    if d_free <= 0.0:
+        assert v == 0.0
+    else:
+        assert v > 0.0
+        assert v * latency + v * v / (2.0 * accel) == pytest.approx(d_free, rel=1e-9)
+
+
+def _side_row_world(on_route: bool) -> World:
+    """Spheres r = 6 m every 10 m along y = 14 m (always one in the 15 m range, never in
+    the way), plus optionally one on the route at x = 150 m."""
+    pos = [[x, 14.0, 0.0] for x in np.arange(0.0, 221.0, 10.0)]
+    if on_route:
+        pos.append([150.0, 0.0, 0.0])
+    n = len(pos)
+    return World.free([f"o{i}" for i in range(n)], pos, np.zeros((n, 3)), [6.0] * n)
+
+
+def test_sensing_limited_speed_caps_cruise_and_stops_before_a_late_obstacle(monkeypatch):
+    """The planner never cruises faster than it can stop before an obstacle as large as the
+    largest one sensed, first seen at the edge of the range: here
+    v = sqrt((a L)^2 + 2 a (15 - 6.3)) - a L = 7.95 m/s instead of the 15 m/s cruise; the
+    sphere on the route (first seen 8.7 m ahead of its inflated surface) is cleared. Without
+    the rule the vehicle flies through it."""
+    from vosc_mission.core import planner as planner_mod
+
+    lim = VehicleLimits(15.0, 4.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [220.0, 0, 0]])
+    params = PlannerParams()
+    r_inf = 6.0 + lim.body_radius + params.margin
+    al = lim.max_accel * planner_mod.LATENCY
+    expected = math.sqrt(al * al + 2 * lim.max_accel * (lim.sensing_range - r_inf)) - al
+    pl = VoscPlanner(route, lim, params)
+    ok, clearance, _, decisions, path = fly(pl, _side_row_world(True), lim, 120.0)
+    assert ok and clearance > 0.0
+    speed = np.linalg.norm(np.diff(path, axis=0), axis=1) / DT
+    assert expected * 0.95 < speed.max() <= expected + 1e-6
+    assert min(d.detail["v_safe"] for d in decisions if "v_safe" in d.detail) == (
+        pytest.approx(expected, rel=1e-9))
+    check_limits(decisions, lim)
+    monkeypatch.setattr(planner_mod, "SENSING_LIMIT", False)
+    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, params), _side_row_world(True),
+                                    lim, 120.0)
+    assert clearance < 0.0  # at cruise speed the late obstacle cannot be avoided
+
+
+def test_safe_speed_without_obstacles_and_with_a_huge_one():
+    lim = VehicleLimits(15.0, 4.0, 0.2, 15.0)
+    pl = VoscPlanner(np.array([[0.0, 0, 0], [100.0, 0, 0]]), lim, PlannerParams())
+    free = sensing_speed_limit(15.0, 0.2 + 0.1, 4.0, 0.1)
+    assert pl.safe_speed(Obstacles.empty()) == pytest.approx(min(free, 15.0))
+    huge = Obstacles(("big",), np.array([[0.0, 40, 0]]), np.zeros((1, 3)), np.array([30.0]))
+    assert pl.safe_speed(huge) == pytest.approx(0.5)  # floor: the range cannot stop it

@@ -63,6 +63,23 @@ def approach_velocity(goal: np.ndarray, position: np.ndarray, speed: float,
     return e * (s / d)
 
 
+def sensing_speed_limit(sensing_range: float, radius: float, max_accel: float,
+                        latency: float) -> float:
+    """Highest speed (m/s) from which the vehicle still stops before an obstacle first seen
+    at the edge of the sensing range.
+
+    An obstacle of (inflated) radius `radius` (m) whose centre enters the range
+    `sensing_range` (m) leaves d_free = sensing_range - radius of free way; the stop takes
+    v latency (reaction, s) + v^2 / (2 max_accel) (braking, m/s^2). Returns the v that
+    makes the two equal, v = sqrt((a L)^2 + 2 a d_free) - a L, and 0 when d_free <= 0.
+    """
+    d_free = float(sensing_range) - float(radius)
+    if not d_free > 0.0 or not max_accel > 0.0:
+        return 0.0
+    al = float(max_accel) * max(float(latency), 0.0)
+    return math.sqrt(al * al + 2.0 * float(max_accel) * d_free) - al
+
+
 class Tracker:
     """Progress-based tracking of one trajectory (global or local).
 

@@ -18,6 +18,7 @@ from vosc_mission.core.guidance import (
     approach_velocity,
     clip_norm,
     nearest_on_samples,
+    sensing_speed_limit,
 )
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
 from vosc_mission.core.vosc import Avoidance, avoid, tangent_basis
@@ -33,6 +34,8 @@ SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test
 VIA_ANGLE = 0.0  # deg, flanking insertion points on the k R~ circle (0: none)
 DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
 FINAL_TIME = 0.6  # s of global trajectory left: from there on, direct final approach
+SENSING_LIMIT = True  # cap the desired speed to what the sensing range can still stop
+MIN_SAFE_SPEED = 0.5  # m/s, floor of that cap (sensing range shorter than an obstacle)
 
 
 def _check_route(route) -> np.ndarray:
@@ -224,6 +227,27 @@ class VoscPlanner(_Base):
             return pts[-1]
         return pts[first + int(clear[0])]
 
+    def safe_speed(self, obstacles: Obstacles) -> float:
+        """Sensing-limited speed (m/s): the desired velocity never exceeds it (SENSING_LIMIT).
+
+        A real vehicle must be able to stop before an obstacle it first sees at the edge
+        of its sensing range. Its size is unknown before it is seen: the largest inflated
+        radius among the obstacles sensed now stands for it (R~ = radius + body_radius +
+        margin, the SURPRISE inflation of moving ones included; body_radius + margin
+        when nothing is sensed). v_safe = sqrt((a L)^2 + 2 a d_free) - a L with
+        d_free = sensing_range - R~, a = max_accel, L = LATENCY (the reaction distance
+        v L is part of the stop). Floored at min(MIN_SAFE_SPEED, cruise), capped at the
+        cruise speed. Only the reference is capped: evasive VOSC velocities may be faster.
+        """
+        lim = self.limits
+        r = lim.body_radius + self.params.margin
+        if len(obstacles):
+            good = obstacles.radius[np.isfinite(obstacles.radius)]
+            if len(good):
+                r += max(float(good.max()), 0.0)
+        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
+        return float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
+
     # -- Algorithm 1 ----------------------------------------------------------------------
 
     def _replan(self, p: np.ndarray, v: np.ndarray, cones: Cones, av: Avoidance,
@@ -363,6 +387,9 @@ class VoscPlanner(_Base):
             speed_o = np.sqrt(np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity))
             obstacles = Obstacles(obstacles.ids, obstacles.position, obstacles.velocity,
                                   obstacles.radius + SURPRISE * speed_o, obstacles.covariance)
+        v_safe = self.safe_speed(obstacles)
+        if SENSING_LIMIT:
+            v_ref = clip_norm(v_ref, v_safe)
         cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
                                lim.sensing_range, prm.horizon)
         av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
@@ -375,6 +402,7 @@ class VoscPlanner(_Base):
             "deflection_deg": math.degrees(av.deflection),
             "candidates": float(av.candidates),
             "obstacles": float(len(obstacles)),
+            "v_safe": v_safe,
         }
         if dropped:
             detail["dropped"] = float(dropped)
