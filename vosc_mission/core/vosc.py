@@ -195,17 +195,16 @@ class _ConeSet:
     def __init__(self, cones: Cones, pad: float, horizon: float,
                  v_now: np.ndarray | None = None, max_accel: float = np.inf,
                  latency: float = 0.0, spare: float = 0.0):
-        self.d = cones.d
-        self.dT = np.ascontiguousarray(cones.d.T)
-        self.v_obs = cones.v_obs
-        self.oT = np.ascontiguousarray(cones.v_obs.T)
+        d, vo = cones.d, cones.v_obs
+        n = len(cones.dist)
+        self.d = d
+        self.v_obs = vo
         self.u = cones.u
         self.dd = cones.dist * cones.dist
         self.r2 = cones.radius * cones.radius
         self.c = self.dd - self.r2
         self.tol_dd = _INSIDE_TOL * self.dd
-        self.ob_d = np.einsum("ij,ij->i", cones.v_obs, cones.d)
-        self.ob_ob = np.einsum("ij,ij->i", cones.v_obs, cones.v_obs)
+        self.ob_ob = (vo * vo).sum(axis=1)
         # candidates are generated on cones widened by `spare` metres (while that keeps
         # the vehicle outside) and by `pad` rad; feasibility is always checked on R~
         r_gen = np.where(cones.dist > cones.radius + 2.0 * spare, cones.radius + spare,
@@ -213,73 +212,94 @@ class _ConeSet:
         self.rg2 = r_gen * r_gen
         alpha_gen = np.arcsin(np.clip(r_gen / np.maximum(cones.dist, TINY), 0.0, 1.0))
         self.alpha_pad = np.minimum(alpha_gen + pad, 0.5 * np.pi - 1e-9)
-        self.pad = np.full(len(cones.dist), pad)
+        self.pad = pad
         self.horizon = horizon
         self.ttc = cones.ttc
-        self.v_des = np.zeros(3)  # set by avoid: orients the generatrix angle phi
+        self.v_des = np.zeros(3)  # orients the generatrix angle phi: see set_desired
+        self.a1 = self.a2 = self.ca = self.sa = None
         self.ramp = v_now is not None and np.isfinite(max_accel) and max_accel > 0
+        # One matmul per batch: [v, 1] @ m gives g.d (and g.w), g = v - v_obs; with the
+        # candidates' |v|^2 in a third column it also gives |g|^2 (see collide).
+        k = 3 if self.ramp else 2
+        m = np.zeros((5, k * n))
+        m[:3, :n] = d.T
+        m[4, :n] = -(vo * d).sum(axis=1)
+        m[:3, n : 2 * n] = -2.0 * vo.T
+        m[3, n : 2 * n] = 1.0
+        m[4, n : 2 * n] = self.ob_ob
         if self.ramp:
             self.v_now = np.asarray(v_now, float).reshape(3)
             self.max_accel = float(max_accel)
             self.latency = float(latency)
-            self.w = self.v_now - cones.v_obs  # (T, 3) relative velocity before the change
-            self.wT = np.ascontiguousarray(self.w.T)
-            self.dw = np.einsum("ij,ij->i", cones.d, self.w)
-            self.ww = np.einsum("ij,ij->i", self.w, self.w)
-            self.ob_w = np.einsum("ij,ij->i", cones.v_obs, self.w)
-            self.ttc_w = time_to_collision(cones.d, self.w, cones.radius)
+            self.w = self.v_now - vo  # (T, 3) relative velocity before the change
+            self.dw = (d * self.w).sum(axis=1)
+            self.dw2 = 2.0 * self.dw
+            self.ww = (self.w * self.w).sum(axis=1)
+            self.ttc_w = time_to_collision(d, self.w, cones.radius)
+            m[:3, 2 * n :] = self.w.T
+            m[4, 2 * n :] = -(vo * self.w).sum(axis=1)
+        self._m = m
 
     def __len__(self) -> int:
         return len(self.c)
 
     def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
-        vv = np.einsum("ij,ij->i", v, v)[:, None]
-        b = v @ self.dT - self.ob_d
-        a = vv - 2.0 * (v @ self.oT) + self.ob_ob
-        disc = b * b - a * self.c
+        n = len(self.c)
+        vv = (v * v).sum(axis=1)
+        va = np.empty((len(v), 5))
+        va[:, :3] = v
+        va[:, 3] = vv
+        va[:, 4] = 1.0
+        prod = va @ self._m
+        b = prod[:, :n]  # g . d
+        a = prod[:, n : 2 * n]  # |g|^2
+        c = self.c
+        disc = b * b - a * c
         den = b + np.sqrt(np.maximum(disc, 0.0))
         hit = (b > 0.0) & (disc > self.tol_dd * a)
         if self.horizon < np.inf:
-            hit &= self.c <= self.horizon * den
-        ttc = np.where(hit, self.c / np.maximum(den, TINY), np.inf)
+            hit &= c <= self.horizon * den
+        ttc = np.where(hit, c / np.maximum(den, TINY), np.inf)
         if not self.ramp:
             return hit, ttc
+        vw = prod[:, 2 * n :]  # g . w
         dv = v - self.v_now
-        tau = (np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)[:, None]  # (C, 1) s
+        s4 = np.sqrt((dv * dv).sum(axis=1))[:, None] * (0.25 / self.max_accel)  # tau/4, s
         lat = self.latency
-        vw = v @ self.wT - self.ob_w  # g . w, g = v - v_obs the new relative velocity
-        # In the relative frame the ramp is the quadratic Bezier P0 = w lat, P1 = w k
-        # (k = lat + tau/2), P2 = P1 + g tau/2. Split once at 1/2, its control polygon is
-        # (A) the ray of w up to lat + tau/4, (B, C) two short legs through the curve's
-        # midpoint M, (D) the line through P1 along g from P1 + g tau/4 on. The curve lies
-        # in the hull of that polygon, so testing the polygon is safe (and much tighter
-        # than the unsplit polygon when v_now heads at the obstacle).
-        hit_p = self.ttc_w < lat + 0.25 * tau  # (A)
-
-        def sq(al, be):  # |d - (al w + be g)|^2 - R~^2
-            return (self.c - 2.0 * (al * self.dw + be * b) + al * al * self.ww
-                    + 2.0 * al * be * vw + be * be * a)
-
-        step = 0.125 * tau
-        dd_seg = step * step * (self.ww + 2.0 * vw + a)  # |D|^2 of legs B and C
-        for al in (lat + 0.25 * tau, lat + 0.375 * tau):  # (B), (C): X1 = al w + be g
-            be = al - lat - 0.25 * tau
-            c1 = sq(al, be)
-            r1d = step * (self.dw + b) - step * (al * self.ww + (al + be) * vw + be * a)
-            f = np.minimum(np.maximum(r1d / np.maximum(dd_seg, TINY), 0.0), 1.0)
-            hit_p = hit_p | (c1 - 2.0 * f * r1d + f * f * dd_seg < 0.0)
-        k = lat + 0.5 * tau  # (D): ray along g from X = w k + g tau/4
-        b_e = b - (k * vw + 0.25 * tau * a)  # g . (d - X)
-        c_e = sq(k, 0.25 * tau)
+        al = lat + s4  # (C, 1)
+        k = al + s4  # lat + tau/2
+        # In the relative frame the ramp is the quadratic Bezier P0 = w lat, P1 = w k,
+        # P2 = P1 + g tau/2. Split once at 1/2, its control polygon is (A) the ray of w up
+        # to Q1 = w (lat + tau/4), (B) the straight segment Q1 -> Q2 = w k + g tau/4
+        # through the curve's midpoint (both middle legs lie on it), (D) the line from Q2
+        # along g. The curve lies in the hull of that polygon, so testing the polygon is
+        # safe (and much tighter than the unsplit polygon when v_now heads at the obstacle).
+        near = self.ttc_w < al  # (A)
+        ww = self.ww
+        # (B): points Q1 + h (w + g), 0 <= h <= tau/4; |d - Q1|^2 - R~^2 = c1
+        q = (self.dw + b) - al * (ww + vw)  # (d - Q1) . (w + g)
+        e2 = (ww + a) + 2.0 * vw  # |w + g|^2
+        c1 = c - al * (self.dw2 - al * ww)
+        h = np.minimum(np.maximum(q, 0.0) / np.maximum(e2, TINY), s4)
+        q2 = q + q
+        near |= c1 - h * (q2 - h * e2) < 0.0
+        # (D): ray along g from Q2 (the end of B): |d - Q2|^2 - R~^2 and g . (d - Q2)
+        c_e = c1 - s4 * (q2 - s4 * e2)
+        b_e = (b - al * vw) - s4 * (vw + a)
         disc_e = b_e * b_e - a * c_e
-        den_e = b_e + np.sqrt(np.maximum(disc_e, 0.0))
-        t_e = k + np.maximum(c_e, 0.0) / np.maximum(den_e, TINY)
-        hit_e = ((b_e > 0.0) & (disc_e > self.tol_dd * a) & (t_e <= self.horizon)) | (c_e <= 0)
-        ramp = hit_p | hit_e
-        ttc = np.minimum(ttc, np.where(hit_p, np.minimum(self.ttc_w, k),
-                                       np.where(hit_e, t_e, np.inf)))
-        return hit | ramp, ttc
+        t_e = k + np.maximum(c_e, 0.0) / np.maximum(b_e + np.sqrt(np.maximum(disc_e, 0.0)),
+                                                    TINY)
+        far = ((b_e > 0.0) & (disc_e > self.tol_dd * a) & (t_e <= self.horizon)) | (c_e <= 0)
+        ttc = np.minimum(ttc, np.where(near, np.minimum(self.ttc_w, k),
+                                       np.where(far, t_e, np.inf)))
+        return hit | near | far, ttc
+
+    def set_desired(self, v_des: np.ndarray) -> None:
+        """Orient the generatrix angle phi of every cone by v_des (3,) m/s (see boundary)."""
+        self.v_des = v_des
+        self.a1, self.a2 = tangent_basis(self.u, v_des - self.v_obs)
+        self.ca, self.sa = np.cos(self.alpha_pad), np.sin(self.alpha_pad)
 
     def boundary(self, idx: np.ndarray, phi: np.ndarray, root: np.ndarray, speed,
                  k_fixed: np.ndarray | None = None):
@@ -294,42 +314,41 @@ class _ConeSet:
         With `k_fixed` (C,) s the cone is seen from the point reached after exactly that
         time instead (no estimate): callers sweep k when the estimate is not good enough.
         """
+        if self.a1 is None:
+            self.set_desired(self.v_des)
         vo = self.v_obs[idx]
         vo2 = self.ob_ob[idx]
-        a1, a2 = tangent_basis(self.u[idx], self.v_des - vo)
-        m = np.cos(phi)[:, None] * a1 + np.sin(phi)[:, None] * a2  # unit, across the axis
-        sgn = np.where(root == 0, 1.0, -1.0)
+        m = np.cos(phi)[:, None] * self.a1[idx] + np.sin(phi)[:, None] * self.a2[idx]
+        sgn = 1.0 - 2.0 * np.asarray(root, float)  # root 0: +, root 1: -
         s2 = np.asarray(speed, float) ** 2
-        u, alpha = self.u[idx], self.alpha_pad[idx]
-        ok = np.ones(len(idx), bool)
-        v = vo
-        fixed = self.ramp and k_fixed is not None
-        for it in range(1, 2) if fixed else range(2 if self.ramp else 1):
-            if it:
-                if fixed:
-                    k = np.asarray(k_fixed, float)
-                else:
-                    dv = v - self.v_now
-                    k = (1.3 * self.latency + 0.02
-                         + 0.65 * np.sqrt(np.einsum("ij,ij->i", dv, dv)) / self.max_accel)
-                dp = self.d[idx] - self.w[idx] * k[:, None]
-                dist2 = np.einsum("ij,ij->i", dp, dp)
-                r2 = self.rg2[idx]
-                ok = dist2 > self.r2[idx]
-                u = dp / np.sqrt(np.maximum(dist2, TINY))[:, None]
-                alpha = np.minimum(np.arcsin(np.sqrt(np.minimum(r2 / np.maximum(dist2, TINY),
-                                                                1.0))) + self.pad[idx],
-                                   0.5 * np.pi - 1e-9)
-                n = m - np.einsum("ij,ij->i", m, u)[:, None] * u
-                m_ = n / np.maximum(_norm(n), TINY)[:, None]
-            else:
-                m_ = m
-            e = np.cos(alpha)[:, None] * u + np.sin(alpha)[:, None] * m_
-            ae = np.einsum("ij,ij->i", vo, e)
+        ok = True
+        if self.ramp and k_fixed is not None:
+            k = np.asarray(k_fixed, float)
+        else:
+            e = self.ca[idx][:, None] * self.u[idx] + self.sa[idx][:, None] * m
+            ae = (vo * e).sum(axis=1)
             disc = ae * ae - vo2 + s2
             lam = sgn * np.sqrt(np.maximum(disc, 0.0)) - ae
-            v = vo + lam[:, None] * e
-        return v, ok & (disc >= 0.0) & (lam > 0.0)
+            if not self.ramp:
+                return vo + lam[:, None] * e, (disc >= 0.0) & (lam > 0.0)
+            dv = vo + lam[:, None] * e - self.v_now
+            k = (1.3 * self.latency + 0.02
+                 + (0.65 / self.max_accel) * np.sqrt((dv * dv).sum(axis=1)))
+        dp = self.d[idx] - self.w[idx] * k[:, None]
+        dist2 = (dp * dp).sum(axis=1)
+        ok = dist2 > self.r2[idx]
+        dist2 = np.maximum(dist2, TINY)
+        u = dp / np.sqrt(dist2)[:, None]
+        alpha = np.minimum(np.arcsin(np.sqrt(np.minimum(self.rg2[idx] / dist2, 1.0)))
+                           + self.pad, 0.5 * np.pi - 1e-9)
+        n = m - (m * u).sum(axis=1)[:, None] * u
+        n_n = np.sqrt((n * n).sum(axis=1))
+        e = (np.cos(alpha)[:, None] * u
+             + (np.sin(alpha) / np.maximum(n_n, TINY))[:, None] * n)
+        ae = (vo * e).sum(axis=1)
+        disc = ae * ae - vo2 + s2
+        lam = sgn * np.sqrt(np.maximum(disc, 0.0)) - ae
+        return vo + lam[:, None] * e, ok & (disc >= 0.0) & (lam > 0.0)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -422,7 +441,7 @@ def avoid(
     if len(threats) == 0:
         return Avoidance(v_des, "free", 0, 0.0, True, float(ttc.min()))
     n_thr = len(threats)
-    cs.v_des = v_des
+    cs.set_desired(v_des)
     # Work budget: candidates x cones per batch stays near BATCH_BUDGET, so hundreds of
     # cones cost fewer samples (and generators) instead of a quadratic blow-up.
     per_batch = max(48, BATCH_BUDGET // max(len(cs), 1))
