@@ -31,6 +31,12 @@ def _pyplot():
     return plt
 
 
+def _max_n_locator(n: int):
+    from matplotlib.ticker import MaxNLocator
+
+    return MaxNLocator(n)
+
+
 def find_run_files(run_dir: str | Path) -> tuple[Path, Path | None]:
     """(trajectory.csv, obstacles.csv or None) of a run directory.
 
@@ -134,6 +140,9 @@ def plot_trajectories_3d(
     span = allp.max(axis=0) - allp.min(axis=0)
     span = np.maximum(span, max(0.1 * span.max(), 1e-3))
     ax.set_box_aspect(tuple(span / span.max()))
+    for axis, extent in zip((ax.xaxis, ax.yaxis, ax.zaxis), span / span.max(), strict=True):
+        if extent < 0.3:  # a flat axis: few ticks, or their labels overlap
+            axis.set_major_locator(_max_n_locator(3))
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("z up (m)")

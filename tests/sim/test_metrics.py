@@ -186,3 +186,28 @@ def test_quoted_ids_and_extra_columns(tmp_path: Path) -> None:
     traj.write_text('t,x,y,z,vx,vy,vz,mode,note\n0,1,2,3,4,5,6,track,"x, y"\n')
     tr = metrics.read_trajectory(traj)
     np.testing.assert_allclose(tr.position, [[1, 2, 3]])
+
+
+def test_judge_flight_log_take_off_and_after_goal() -> None:
+    """Rows before mission time 0 (take-off) count for contact, not for path and time;
+    contact after the goal is reported apart."""
+    t = np.arange(-2.0, 8.0 + 1e-9, 0.1)
+    pos = np.zeros((len(t), 3))
+    climb = t < 0
+    pos[climb, 2] = 2.0 + t[climb]  # climbs from z = 0 to 2 m before t = 0
+    pos[~climb] = np.column_stack([t[~climb], np.zeros((~climb).sum()), np.full((~climb).sum(), 2)])
+    pos[t > 5.0] = [5.0, 0.0, 2.0]  # holds at the goal
+    vel = np.gradient(pos, t, axis=0)
+    traj = TrajectoryLog(t, pos, vel)
+    ot = t.copy()
+    # obstacle 0 grazes the climb at t = -1.5 (z = 0.5); obstacle 1 drifts onto the goal later
+    o0 = np.tile([0.3, 0.0, 0.5], (len(ot), 1))
+    o1 = np.column_stack([np.full(len(ot), 5.0), 8.0 - ot, np.full(len(ot), 2.0)])
+    obs = ObstacleLog(np.concatenate([ot, ot]), np.repeat([0, 1], len(ot)),
+                      np.vstack([o0, o1]), np.array([0.4, 0.5]), ("low", "late"))
+    j = metrics.judge_arrays(traj, obs, np.array([5.0, 0, 2.0]), 0.05, 0.0)
+    assert j.reached_goal and j.contact and j.contact_id == "low" and not j.success
+    assert j.contact_t_s < 0.0
+    assert j.flight_time_s == pytest.approx(5.0, abs=1e-9)  # from t = 0 to the goal
+    assert j.path_length_m == pytest.approx(5.0, abs=1e-9)  # the climb is not counted
+    assert j.contact_after_goal  # "late" reaches the hovering vehicle at t ~ 7.5 s

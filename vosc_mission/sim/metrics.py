@@ -321,12 +321,13 @@ class RunJudgement:
     min_clearance_m: float | None
     min_clearance_t_s: float | None
     min_clearance_id: str | None
-    path_length_m: float  # up to the goal (or the whole log if never reached)
-    flight_time_s: float  # from the first sample to the goal (or to the last sample)
+    path_length_m: float  # from t_start up to the goal (or to the end of the log)
+    flight_time_s: float  # from mission time t_start to the goal (or to the last sample)
     max_speed_mps: float
     max_accel_mps2: float
     jerk_rms: float
     final_distance_m: float  # distance to the goal at the last sample used
+    contact_after_goal: bool = False  # contact in the rows logged after the goal
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -338,23 +339,37 @@ def judge_arrays(
     goal: np.ndarray,
     goal_tolerance: float,
     body_radius: float,
+    t_start: float = 0.0,
 ) -> RunJudgement:
     """Judge a run from arrays: goal, contact and clearance (between samples), kinematics.
 
     The vehicle and the obstacles are put on the union of their time stamps (inside the
-    trajectory's span) by linear interpolation, then the run is cut at the first sample
-    within `goal_tolerance` of the goal.
+    trajectory's span) by linear interpolation. The mission starts at `t_start` (s, mission
+    time 0; flight logs may hold earlier rows, e.g. the take-off) and ends at the first
+    sample from then on within `goal_tolerance` of the goal. Contact and clearance cover
+    everything logged up to that end (take-off included); path length, flight time, speed,
+    acceleration and jerk cover t_start to the end; `contact_after_goal` reports contact in
+    the rows logged after the goal (hold, landing).
     """
     t = traj.t
     grid = np.union1d(t, obstacles.t[(obstacles.t >= t[0]) & (obstacles.t <= t[-1])])
     pos = np.column_stack([np.interp(grid, t, traj.position[:, i]) for i in range(3)])
     vel = np.column_stack([np.interp(grid, t, traj.velocity[:, i]) for i in range(3)])
-    hit = goal_reached_index(pos, goal, goal_tolerance)
+    first = int(np.searchsorted(grid, t_start, side="left"))
+    first = min(first, len(grid) - 1)
+    hit = goal_reached_index(pos[first:], goal, goal_tolerance)
+    hit = None if hit is None else hit + first
     end = len(grid) if hit is None else hit + 1
-    grid, pos, vel = grid[:end], pos[:end], vel[:end]
     obs_pos, valid = obstacles.on_grid(grid)
-    c = clearance(grid, pos, obs_pos, obstacles.radius, body_radius, valid)
+    c = clearance(grid[:end], pos[:end], obs_pos[:end], obstacles.radius, body_radius,
+                  valid[:end])
+    after = False
+    if end < len(grid):
+        tail = slice(end - 1, len(grid))
+        after = clearance(grid[tail], pos[tail], obs_pos[tail], obstacles.radius, body_radius,
+                          valid[tail]).contact
     cid = None if c.min_clearance_index is None else str(obstacles.ids[c.min_clearance_index])
+    fly = slice(first, end)
     return RunJudgement(
         success=hit is not None and not c.contact,
         reached_goal=hit is not None,
@@ -364,22 +379,25 @@ def judge_arrays(
         min_clearance_m=c.min_clearance_m,
         min_clearance_t_s=c.min_clearance_t_s,
         min_clearance_id=cid,
-        path_length_m=path_length(pos),
-        flight_time_s=float(grid[-1] - grid[0]),
-        max_speed_mps=max_speed(vel),
-        max_accel_mps2=max_accel(grid, vel),
-        jerk_rms=jerk_rms(grid, vel),
-        final_distance_m=float(np.linalg.norm(pos[-1] - np.asarray(goal, float))),
+        path_length_m=path_length(pos[fly]),
+        flight_time_s=float(grid[end - 1] - grid[first]),
+        max_speed_mps=max_speed(vel[fly]),
+        max_accel_mps2=max_accel(grid[fly], vel[fly]),
+        jerk_rms=jerk_rms(grid[fly], vel[fly]),
+        final_distance_m=float(np.linalg.norm(pos[end - 1] - np.asarray(goal, float))),
+        contact_after_goal=after,
     )
 
 
 def judge_run(
-    trajectory_csv: str | Path, obstacles_csv: str | Path, mission: Mission
+    trajectory_csv: str | Path, obstacles_csv: str | Path, mission: Mission,
+    t_start: float = 0.0,
 ) -> RunJudgement:
     """Judge logged files against a mission: goal reached, contact, clearance, kinematics.
 
     Goal = last route point, tolerance = mission.planner.goal_tolerance, body radius from
-    mission.vehicle. Raises RunLogError for unreadable files.
+    mission.vehicle, mission start at t_start (see judge_arrays). Raises RunLogError for
+    unreadable files.
     """
     return judge_arrays(
         read_trajectory(trajectory_csv),
@@ -387,4 +405,5 @@ def judge_run(
         np.asarray(mission.route[-1], float),
         float(mission.planner.goal_tolerance),
         float(mission.vehicle.body_radius),
+        t_start,
     )
