@@ -229,7 +229,7 @@ def test_connection_urls_are_checked() -> None:
 
 
 def test_phase_shift_puts_the_slots_just_after_a_periodic_feed() -> None:
-    from vosc_mission.service.runner import phase_shift
+    from vosc_mission.service.timing import phase_shift
 
     T = 0.020
     rng = np.random.default_rng(3)

@@ -4,7 +4,8 @@ One asyncio task runs the flight sequence; the setpoint loop inside it runs on a
 deadlines (period 1/rate). Track datagrams wake the loop at once: they are decoded on
 arrival, and a setpoint that answers new tracks may go out up to `pull_ms` before its
 slot (never more, so interval jitter stays below pull_ms), which bounds the
-track-to-setpoint latency by one period minus pull_ms. docs/service.md has the details.
+track-to-setpoint latency by one period minus pull_ms. The grid itself drifts slowly to
+sit just after a periodic feed's arrivals (service/timing.py). docs/service.md has details.
 """
 
 from __future__ import annotations
@@ -30,6 +31,13 @@ from vosc_mission.service import safety
 from vosc_mission.service.config import ExitCode, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog, stats_ms
 from vosc_mission.service.receiver import TrackIntake, TrackReceiver
+from vosc_mission.service.timing import (
+    PHASE_EVERY,
+    PHASE_MIN_SAMPLES,
+    PHASE_STEP_S,
+    PHASE_WINDOW_S,
+    phase_shift,
+)
 from vosc_mission.service.watchdog import LoopWatchdog
 from vosc_mission.vehicle.link import (
     ArmDenied,
@@ -47,16 +55,8 @@ log = logging.getLogger(__name__)
 
 SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
 MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
-MAX_PLANNER_FAILURES = 25
-# Phase lock of the setpoint grid to a periodic track feed (see _phase_shift).
-PHASE_EVERY = 25  # slots between phase estimates
-PHASE_WINDOW_S = 2.0  # s of arrivals considered
-PHASE_MIN_SAMPLES = 10
-PHASE_BIN_S = 0.0005  # s, histogram bin
-PHASE_NOISE = 0.25  # a bin with at most this fraction of the mean bin count counts as empty
-PHASE_MARGIN_S = 0.001  # s between the end of an arrival cluster and the slot
-PHASE_STEP_S = 0.0002  # s the grid moves per slot at most (adds at most this to jitter)
-STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)  # consecutive planner errors before giving up (Hold)
+MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
+STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)
 
 
 class Abort(Exception):
@@ -95,30 +95,6 @@ class _Cmd:
     goal: bool
     brake: bool
     flight_mode: str
-
-
-def phase_shift(rel: np.ndarray, period: float, bin_s: float = PHASE_BIN_S,
-                noise: float = PHASE_NOISE, margin: float = PHASE_MARGIN_S) -> float:
-    """Shift (s, within +-period/2) of the setpoint grid that minimises the longest wait.
-
-    `rel` are arrival phases (s) after a grid slot, in [0, period). A periodic feed
-    arrives at a few fixed phases; histogram them (bins of bin_s), find the longest
-    circular stretch of (nearly, <= noise x the mean count) empty bins, put the slots at its
-    start plus `margin`: every arrival then waits at most one period minus that stretch.
-    0 when there is no usable gap (aperiodic feed) or the grid is already there.
-    """
-    nb = max(int(round(period / bin_s)), 4)
-    hist = np.bincount(np.minimum((np.asarray(rel) / period * nb).astype(int), nb - 1), minlength=nb)
-    empty = hist <= noise * len(rel) / nb
-    if empty.all() or not empty.any():
-        return 0.0
-    best_len = best_start = run = 0
-    for i, e in enumerate(np.concatenate([empty, empty])):
-        run = run + 1 if e else 0
-        if best_len < run <= nb:
-            best_len, best_start = run, i - run + 1
-    shift = math.remainder((best_start % nb) * period / nb + margin, period)
-    return shift if abs(shift) > bin_s else 0.0
 
 
 def default_mission_timeout(mission: Mission) -> float:
