@@ -159,10 +159,17 @@ def _failures(rows: Sequence[dict]) -> list[str]:
 
 def tables(rows: Sequence[dict], planners: Sequence[str], plan: Plan) -> str:
     """The whole table.md."""
+    import os
+    import platform
+
     planners = _planner_order(rows, planners)
     groups = summarize_groups(rows)
     lines = [
         "# VOSC benchmark", "",
+        f"Regenerate: `vosc bench paper --out DIR --seeds {plan.seeds}"
+        f"{' --quick' if plan.exp3_counts != Plan().exp3_counts else ''}"
+        f" --planners {','.join(planners)}` (Python {platform.python_version()}, "
+        f"{platform.machine()}, {os.cpu_count()} CPUs).", "",
         f"{len(rows)} runs, planners {', '.join(planners)}, seeds 0..{plan.seeds - 1} for the "
         "random families. Lock-step simulation at 50 Hz, point-mass plant with the mission's "
         "acceleration limit, the same sensing range, limits and plant for every planner. "
