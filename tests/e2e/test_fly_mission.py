@@ -99,6 +99,7 @@ def test_flies_the_mission_avoids_the_obstacle_and_lands(tmp_path: Path) -> None
     proc = run([*VOSC, "fly-mission", str(MISSION), "--log", str(log), "--on-exit", "land"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "goal reached" in proc.stdout
+    assert "ground truth" in proc.stdout and "no contact" in proc.stdout, proc.stdout
     mission = load_mission(MISSION)
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
     assert verdict.reached_goal and not verdict.contact, verdict

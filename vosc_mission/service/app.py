@@ -171,4 +171,21 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
         f"log {s.get('log_dir', '')}",
         file=stream,
     )
+    if connect is None:
+        print(_ground_truth_line(mission, Path(s.get("log_dir", ""))), file=stream)
     return int(result.code)
+
+
+def _ground_truth_line(mission_path: Path, log_dir: Path) -> str:
+    """One line judging the built-in mock's ground truth (goal, contact, clearance)."""
+    from vosc_mission.sim.metrics import RunLogError, judge_run
+
+    truth = log_dir / "vehicle"
+    try:
+        v = judge_run(truth / "trajectory.csv", truth / "obstacles.csv", load_mission(mission_path))
+    except (RunLogError, OSError, ValueError) as exc:
+        return f"ground truth ({truth}): not judged ({exc})"
+    contact = f"CONTACT at t = {v.contact_t_s:.2f} s" if v.contact else "no contact"
+    goal = "goal reached" if v.reached_goal else "goal NOT reached"
+    clearance = "" if v.min_clearance_m is None else f", min clearance {v.min_clearance_m:.2f} m"
+    return f"ground truth ({truth}): {goal}, {contact}{clearance}"
