@@ -355,3 +355,41 @@ def test_safe_speed_without_obstacles_and_with_a_huge_one():
     assert pl.safe_speed(Obstacles.empty()) == pytest.approx(min(free, 15.0))
     huge = Obstacles(("big",), np.array([[0.0, 40, 0]]), np.zeros((1, 3)), np.array([30.0]))
     assert pl.safe_speed(huge) == pytest.approx(0.5)  # floor: the range cannot stop it
+
+
+def _pocket_world() -> World:
+    """A closed pocket: 5 rings of 8 spheres (r = 3 m, 4.5 m apart, inflated spheres
+    overlapping) along x = 30..46 m around the route, and a 3 x 3 wall at x = 50 m. The
+    mouth faces the start; from inside, every way forward is blocked."""
+    g = (-4.5, 0.0, 4.5)
+    pos = [[50.0, y, 10 + z] for y in g for z in g]
+    pos += [[x, y, 10 + z] for x in range(30, 50, 4) for y in g for z in g
+            if (y, z) != (0.0, 0.0)]
+    n = len(pos)
+    return World.free([f"w{i}" for i in range(n)], pos, np.zeros((n, 3)), [3.0] * n)
+
+
+def test_static_pocket_backs_off_and_goes_around(monkeypatch):
+    """Trapped in the pocket (no progress for STUCK_TIME s), the planner backs out along
+    its own path and goes around the whole cluster (one virtual sphere); without the
+    escape it waits in the pocket until the time-out."""
+    from vosc_mission.core import escape
+    from vosc_mission.core import planner as planner_mod
+
+    lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
+    route = np.array([[0.0, 0, 10], [100.0, 0, 10]])
+    world = _pocket_world()
+    pl = VoscPlanner(route, lim, PlannerParams())
+    ok, clearance, t, decisions, path = fly(pl, world, lim, 80.0)
+    assert ok and clearance > 0.0, f"t = {t:.1f} s, at {path[-1]}"
+    assert pl._trap.traps == 1
+    back = [i for i, d in enumerate(decisions) if d.detail.get("trap") == 1.0]
+    assert back, "no back-off"
+    i0 = back[0]
+    assert path[back[-1], 0] < path[i0, 0] - 10.0  # backed out towards the mouth (x = 30 m)
+    assert any(d.detail.get("virtual", 0.0) >= 1.0 for d in decisions[back[-1]:])
+    check_limits(decisions, lim)
+    monkeypatch.setattr(planner_mod, "ESCAPE", False)
+    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, PlannerParams()), world, lim,
+                                    escape.STUCK_TIME + 20.0)
+    assert not ok and clearance > 0.0 and 30.0 < path[-1, 0] < 46.0  # held in the pocket

@@ -12,6 +12,7 @@ import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, relative_cones, risk_quantile
+from vosc_mission.core.escape import STATIC_SPEED, TrapMonitor, cluster_sphere
 from vosc_mission.core.guidance import (
     RateLimiter,
     Tracker,
@@ -36,6 +37,8 @@ DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is
 FINAL_TIME = 0.6  # s of global trajectory left: from there on, direct final approach
 SENSING_LIMIT = True  # cap the desired speed to what the sensing range can still stop
 MIN_SAFE_SPEED = 0.5  # m/s, floor of that cap (sensing range shorter than an obstacle)
+ESCAPE = True  # static pockets: back off and go around the whole cluster (core.escape)
+BACKOFF_SPEED = 0.6  # share of the cruise speed flown while backing out of a pocket
 
 
 def _check_route(route) -> np.ndarray:
@@ -161,6 +164,55 @@ class VoscPlanner(_Base):
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
+        self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise))
+
+    # -- static pockets -------------------------------------------------------------------
+
+    def _enter_trap(self, t: float, p: np.ndarray, obstacles: Obstacles) -> bool:
+        """Stuck: enclose the static cluster holding the vehicle in one virtual sphere."""
+        g, lim = self._global, self.limits
+        static = np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity) < (
+            STATIC_SPEED * STATIC_SPEED)
+        if not static.any() or g.duration <= 0.0:
+            self._trap.reset()
+            return False
+        pos = obstacles.position[static]
+        r = np.maximum(obstacles.radius[static], 0.0) + lim.body_radius + self.params.margin
+        i0 = int(g.progress / g._dt)
+        ahead = 2.0 * lim.sensing_range / max(self.cruise, 1e-3)
+        idx = np.arange(i0, min(i0 + int(ahead / g._dt) + 1, len(g.pos)),
+                        max(1, int(round(0.2 / g._dt))))
+        sphere = cluster_sphere(p, pos, r, g.pos[idx])
+        if sphere is None:
+            self._trap.reset()
+            return False
+        centre, radius = sphere
+        radius += BUFFER
+        if float(np.linalg.norm(self.goal - centre)) <= radius:
+            self._trap.reset()  # the goal is in the pocket: going around cannot help
+            return False
+        inside = np.linalg.norm(g.pos - centre, axis=1) < radius + BUFFER
+        inside &= g.times >= g.progress
+        hits = np.flatnonzero(inside)
+        exit_s = float(g.times[hits[-1]]) + g._dt if len(hits) else math.inf
+        self._trap.trap(t, p, (centre, radius), exit_s)
+        return True
+
+    def _with_virtual(self, obstacles: Obstacles) -> tuple[Obstacles, int]:
+        """The sensed obstacles plus the active virtual spheres (static)."""
+        virt = self._trap.active()
+        if not virt:
+            return obstacles, 0
+        extra = self.limits.body_radius + self.params.margin
+        pos = np.array([s.centre for s in virt])
+        rad = np.array([s.radius - extra for s in virt])
+        cov = obstacles.covariance
+        if cov is not None:
+            cov = np.concatenate([cov, np.zeros((len(virt), 3, 3))])
+        return Obstacles(obstacles.ids + tuple(f"virtual-{i}" for i in range(len(virt))),
+                         np.vstack([obstacles.position, pos]),
+                         np.vstack([obstacles.velocity, np.zeros((len(virt), 3))]),
+                         np.concatenate([obstacles.radius, rad]), cov), len(virt)
 
     # -- reference ------------------------------------------------------------------------
 
@@ -227,7 +279,7 @@ class VoscPlanner(_Base):
             return pts[-1]
         return pts[first + int(clear[0])]
 
-    def safe_speed(self, obstacles: Obstacles) -> float:
+    def safe_speed(self, obstacles: Obstacles, surprise: bool = False) -> float:
         """Sensing-limited speed (m/s): the desired velocity never exceeds it (SENSING_LIMIT).
 
         A real vehicle must be able to stop before an obstacle it first sees at the edge
@@ -242,7 +294,11 @@ class VoscPlanner(_Base):
         lim = self.limits
         r = lim.body_radius + self.params.margin
         if len(obstacles):
-            good = obstacles.radius[np.isfinite(obstacles.radius)]
+            rad = obstacles.radius
+            if surprise and SURPRISE > 0.0:  # the same inflation as the cones get
+                rad = rad + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+                                                         obstacles.velocity))
+            good = rad[np.isfinite(rad)]
             if len(good):
                 r += max(float(good.max()), 0.0)
         v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
@@ -381,17 +437,34 @@ class VoscPlanner(_Base):
             av = avoid(hold, cones, lim.max_speed, prm.horizon, v_now=v,
                        max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
             return self._done_decision(t, p, v, av.velocity)
-        v_ref, local, skipped = self._reference(t, p, obstacles)
+        v_safe = self.safe_speed(obstacles, surprise=True)
+        trap = 0.0
+        n_virtual = 0
+        target = None
+        if ESCAPE:
+            if self._trap.update(t, p, self._global.progress) and len(obstacles):
+                trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
+            target = self._trap.backoff_target(p)
+        if target is not None:  # back out of a pocket along the way we came
+            self._local = None
+            d = target - p
+            v_ref = d * (BACKOFF_SPEED * self.cruise / max(float(np.linalg.norm(d)), 1e-9))
+            local = skipped = False
+            trap = max(trap, 1.0)
+        else:
+            if ESCAPE:
+                obstacles, n_virtual = self._with_virtual(obstacles)
+            v_ref, local, skipped = self._reference(t, p, obstacles)
         if SURPRISE > 0.0 and len(obstacles):
             # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
             speed_o = np.sqrt(np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity))
             obstacles = Obstacles(obstacles.ids, obstacles.position, obstacles.velocity,
                                   obstacles.radius + SURPRISE * speed_o, obstacles.covariance)
-        v_safe = self.safe_speed(obstacles)
         if SENSING_LIMIT:
             v_ref = clip_norm(v_ref, v_safe)
+        # obstacles are already limited to the sensing range; virtual spheres may lie beyond
         cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
-                               lim.sensing_range, prm.horizon)
+                               math.inf if n_virtual else lim.sensing_range, prm.horizon)
         av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
                    latency=LATENCY, buffer=BUFFER, spare=SPARE,
                    commit=COMMIT)
@@ -403,6 +476,8 @@ class VoscPlanner(_Base):
             "candidates": float(av.candidates),
             "obstacles": float(len(obstacles)),
             "v_safe": v_safe,
+            "trap": trap,
+            "virtual": float(n_virtual),
         }
         if dropped:
             detail["dropped"] = float(dropped)
@@ -417,5 +492,7 @@ class VoscPlanner(_Base):
                 self._local_deadline = t + 1.5 * self._local.duration + 1.0
         cmd = self._limit(t, av.velocity, v)
         mode = {"free": "track", "speed": "avoid"}.get(av.mode, av.mode)
+        if trap and mode == "track":
+            mode = "avoid"  # backing out of a pocket
         return PlanDecision(cmd, mode=mode, threats=av.threats, replanned=replanned,
                             detail=detail)

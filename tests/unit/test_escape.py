@@ -1,0 +1,71 @@
+"""core.escape: cluster bounding sphere, trap detection and back-off breadcrumbs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vosc_mission.core import escape
+from vosc_mission.core.escape import TrapMonitor, cluster_sphere
+
+
+def test_cluster_sphere_encloses_the_touching_cluster_only():
+    # two spheres touching (gap 0.2 m < TOUCH_GAP) next to the vehicle, a third far away
+    centres = np.array([[5.0, 0, 0], [5.0, 4.2, 0], [30.0, 0, 0]])
+    radii = np.array([2.0, 2.0, 2.0])
+    centre, radius = cluster_sphere(np.array([2.5, 0, 0]), centres, radii, np.zeros((0, 3)))
+    np.testing.assert_allclose(centre, [5.0, 2.1, 0.0])
+    assert radius == pytest.approx(2.1 + 2.0)
+    for c, r in zip(centres[:2], radii[:2], strict=True):
+        assert np.linalg.norm(c - centre) + r <= radius + 1e-9
+    assert np.linalg.norm(centres[2] - centre) - radii[2] > radius
+    # a gap wider than TOUCH_GAP splits the cluster
+    apart = centres.copy()
+    apart[1, 1] = 4.0 + escape.TOUCH_GAP + 0.1
+    centre, radius = cluster_sphere(np.array([2.5, 0, 0]), apart, radii, np.zeros((0, 3)))
+    np.testing.assert_allclose(centre, [5.0, 0, 0])
+    assert radius == pytest.approx(2.0)
+
+
+def test_cluster_sphere_seeds_from_the_route_and_none_without_seed():
+    centres = np.array([[50.0, 0, 0]])
+    radii = np.array([3.0])
+    far = np.array([0.0, 0, 0])
+    assert cluster_sphere(far, centres, radii, np.zeros((0, 3))) is None
+    route = np.array([[x, 0.0, 0.0] for x in range(0, 60, 2)])
+    centre, radius = cluster_sphere(far, centres, radii, route)
+    np.testing.assert_allclose(centre, centres[0])
+    assert radius == pytest.approx(3.0)
+
+
+def test_trap_monitor_needs_stuck_time_without_progress_or_displacement():
+    mon = TrapMonitor(stuck_radius=2.0)
+    p = np.zeros(3)
+    dt = 0.1
+    ticks = int(round(escape.STUCK_TIME / dt))
+    assert not any(mon.update(k * dt, p, 0.0) for k in range(ticks))
+    assert mon.update(ticks * dt, p, 0.0)
+    # moving on (displacement) or progress along the trajectory is not stuck
+    mon = TrapMonitor(stuck_radius=2.0)
+    assert not any(mon.update(k * dt, np.array([k * dt * 5.0, 0, 0]), 0.0)
+                   for k in range(3 * ticks))
+    mon = TrapMonitor(stuck_radius=2.0)
+    assert not any(mon.update(k * dt, p, k * dt) for k in range(3 * ticks))
+
+
+def test_backoff_follows_the_breadcrumbs_until_outside_the_sphere():
+    mon = TrapMonitor(stuck_radius=2.0)
+    t = 0.0
+    for x in np.arange(0.0, 20.0, 0.5):  # flew along x at 2 m/s
+        mon.update(t, np.array([x, 0, 0]), 0.0)
+        t += 0.25
+    p = np.array([19.5, 0, 0])
+    mon.trap(t, p, (np.array([25.0, 0, 0]), 8.0), exit_s=1.0)
+    assert mon.backoff is not None and mon.active() == []  # not an obstacle while inside
+    target = mon.backoff_target(p)
+    assert target is not None and target[0] < p[0] - 1.0 + 1e-9  # behind, >= 1 m away
+    out = np.array([25.0 - 8.0 - escape.BACKOFF_CLEAR - 0.1, 0, 0])
+    assert mon.backoff_target(out) is None and mon.backoff is None
+    assert len(mon.active()) == 1
+    mon.update(t + 1.0, out, progress=1.5)  # progress past the exit: forgotten
+    assert mon.active() == []
