@@ -295,6 +295,18 @@ class _ConeSet:
                                        np.where(far, t_e, np.inf)))
         return hit | near | far, ttc
 
+    def part(self, idx: np.ndarray) -> _ConeSet:
+        """The cones at integer indices idx, for `collide` only."""
+        p = object.__new__(_ConeSet)
+        n = len(self.c)
+        p.c, p.tol_dd, p.horizon, p.ramp = self.c[idx], self.tol_dd[idx], self.horizon, self.ramp
+        k = 3 if self.ramp else 2
+        p._m = self._m[:, np.concatenate([idx + j * n for j in range(k)])]
+        if self.ramp:
+            p.v_now, p.max_accel, p.latency = self.v_now, self.max_accel, self.latency
+            p.ttc_w, p.dw, p.dw2, p.ww = self.ttc_w[idx], self.dw[idx], self.dw2[idx], self.ww[idx]
+        return p
+
     def set_desired(self, v_des: np.ndarray) -> None:
         """Orient the generatrix angle phi of every cone by v_des (3,) m/s (see boundary)."""
         self.v_des = v_des
@@ -312,7 +324,8 @@ class _ConeSet:
         of the candidate's straight ray, see collide), with k overshot by 30 % + 20 ms:
         the fixed-point iteration approaches from below, so this keeps the point outside.
         With `k_fixed` (C,) s the cone is seen from the point reached after exactly that
-        time instead (no estimate): callers sweep k when the estimate is not good enough.
+        time instead (no estimate; NaN rows keep the estimate): callers sweep k when the
+        estimate is not good enough.
         """
         if self.a1 is None:
             self.set_desired(self.v_des)
@@ -321,9 +334,10 @@ class _ConeSet:
         m = np.cos(phi)[:, None] * self.a1[idx] + np.sin(phi)[:, None] * self.a2[idx]
         sgn = 1.0 - 2.0 * np.asarray(root, float)  # root 0: +, root 1: -
         s2 = np.asarray(speed, float) ** 2
-        ok = True
-        if self.ramp and k_fixed is not None:
-            k = np.asarray(k_fixed, float)
+        kf = None if k_fixed is None or not self.ramp else np.asarray(k_fixed, float)
+        some = kf is not None and bool(np.isnan(kf).any())  # NaN rows: estimate k
+        if kf is not None and not some:
+            k = kf
         else:
             e = self.ca[idx][:, None] * self.u[idx] + self.sa[idx][:, None] * m
             ae = (vo * e).sum(axis=1)
@@ -334,6 +348,8 @@ class _ConeSet:
             dv = vo + lam[:, None] * e - self.v_now
             k = (1.3 * self.latency + 0.02
                  + (0.65 / self.max_accel) * np.sqrt((dv * dv).sum(axis=1)))
+            if some:
+                k = np.where(np.isnan(kf), k, kf)
         dp = self.d[idx] - self.w[idx] * k[:, None]
         dist2 = (dp * dp).sum(axis=1)
         ok = dist2 > self.r2[idx]
@@ -448,11 +464,8 @@ def avoid(
     max_generators = int(min(max_generators, max(2, per_batch // 12)))
     samples = int(min(samples, max(6, per_batch // (2 * max_generators))))
     gen = _generators(cs, threats, max_generators)
-    # Least-bad candidate seen so far: largest time to collision, and among nearly equal
-    # ones (an unavoidable contact) the smallest closing speed on the most urgent threat.
-    bad = {"score": -np.inf, "ttc": 0.0, "v": np.zeros(3), "n": 0}
     u0, vo0 = cs.u[gen[0]], cs.v_obs[gen[0]]
-
+    srch = _Search(cs, u0, vo0, max_speed)
     s_now = 0.0 if v_now is None else float(np.linalg.norm(v_now))
 
     def cost_of(v: np.ndarray) -> np.ndarray:
@@ -466,21 +479,12 @@ def avoid(
                                                                      1.0)), 0.5 * np.pi)
         return c
 
-    def pick(v: np.ndarray) -> tuple[int, np.ndarray]:
-        h, t = cs.collide(v)
-        free = ~h.any(axis=1)
-        bad["n"] += len(v)
-        worst = t.min(axis=1)
-        bad["last"], bad["hits"] = worst, h
-        score = np.minimum(worst, 1e3) - 0.1 * ((v - vo0) @ u0)
-        i = int(np.argmax(score))
-        if score[i] > bad["score"]:
-            bad["score"], bad["ttc"], bad["v"] = float(score[i]), float(worst[i]), v[i]
-        cost = np.where(free, cost_of(v), np.inf)
-        return int(np.argmin(cost)), free
-
     def done(v: np.ndarray, mode: str, ttc_v: float) -> Avoidance:
-        return Avoidance(v, mode, n_thr, _angle(v_des, v), True, ttc_v, bad["n"])
+        return Avoidance(v, mode, n_thr, _angle(v_des, v), True, float(ttc_v), srch.n)
+
+    def least_bad() -> Avoidance:
+        v, ttc_v = srch.least_bad()
+        return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, ttc_v, srch.n)
 
     # 0. Contact during the reaction latency is certain under the model: no candidate can
     #    be safe, so only look for the least bad among a few (stop, dodges, slower v_des).
@@ -489,26 +493,31 @@ def avoid(
         if s_des > 1e-6:
             few.append(np.outer(np.array([0.5, 1.0]), v_des))
         cand = np.vstack(few)
-        best, free = pick(cand)
+        free, worst = srch.evaluate(cand)
         if free.any():
-            return done(cand[best], "brake" if not cand[best].any() else "avoid",
-                        float(bad["last"][best]))
-        v = bad["v"]
-        return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, bad["ttc"], bad["n"])
-    # 1. Same speed (paper: one threat -> point B, several -> the union's boundary).
+            best = int(np.argmin(np.where(free, cost_of(cand), np.inf)))
+            return done(cand[best], "brake" if not cand[best].any() else "avoid", worst[best])
+        return least_bad()
+    # 1. One threat: the paper's point B (same speed, near generatrix).
+    if s_des > 1e-6 and n_thr == 1:
+        vb, okb = cs.boundary(threats[:1], np.zeros(1), np.zeros(1, int), s_des)
+        if okb[0]:
+            free, worst = srch.evaluate(vb)
+            if free[0]:
+                return done(vb[0], "avoid", worst[0])
+    # 2. Everything else in one batch, chosen in order of preference (class): same speed
+    #    (1: `samples` generatrices of every generator's exact boundary and the cap-circle
+    #    intersections K, Eq. 27; 2: the same generatrices with a sweep of the
+    #    velocity-change time k), then other speeds (4: samples at 0.75, 0.5, 0.25 of the
+    #    speed and half way to / at max speed, standing still, eight dodges, v_des scaled).
+    rows = _Rows()
     if s_des > 1e-6:
-        if n_thr == 1:
-            vb, okb = cs.boundary(threats[:1], np.zeros(1), np.zeros(1, int), s_des)
-            if okb[0]:
-                best, free = pick(vb)
-                if free[0]:
-                    return done(vb[0], "avoid", float(bad["last"][0]))
-        res = _same_speed(cs, gen, s_des, v_des, samples, max_generators, pick,
-                          lambda i: bad["last"][i], lambda: bad["hits"], cost_of)
-        if res is not None:
-            return done(res[0], "avoid", res[1])
-    # 2. Other speeds, all at once (closest to v_des wins), and standing still.
-    if s_des > 1e-6:
+        g1, p1, r1 = _sample_grid(cs, gen, samples, s_des)
+        rows.add(1, g1, p1, r1, s_des)
+        if cs.ramp:
+            tau_max = (s_des + s_now) / cs.max_accel
+            ks = np.repeat(cs.latency + 0.5 * tau_max * np.array([0.5, 1.0]), len(g1))
+            rows.add(2, np.tile(g1, 2), np.tile(p1, 2), np.tile(r1, 2), s_des, ks)
         speeds = np.concatenate([np.array([0.75, 0.5, 0.25]) * s_des,
                                  s_des + (max_speed - s_des) * np.array([0.5, 1.0])])
     else:
@@ -517,22 +526,200 @@ def avoid(
                               & (np.abs(speeds - s_des) > 1e-6)])
     n_g = int(min(4, len(gen), max(1, per_batch // (len(speeds) * 8 + 1))))
     n_s = int(max(4, min(8, per_batch // max(1, len(speeds) * n_g))))
-    g_idx, phi, root = _sample_grid(cs, gen[:n_g], n_s, float(speeds.max(initial=s_des)))
-    m = len(g_idx)
-    vb, okb = cs.boundary(np.repeat(g_idx, len(speeds)), np.repeat(phi, len(speeds)),
-                          np.repeat(root, len(speeds)), np.tile(speeds, m))
+    g4, p4, r4 = _sample_grid(cs, gen[:n_g], n_s, float(speeds.max(initial=s_des)))
+    rows.add(4, np.repeat(g4, len(speeds)), np.repeat(p4, len(speeds)),
+             np.repeat(r4, len(speeds)), np.tile(speeds, len(g4)))
+    cand, meta = rows.candidates(cs)
     extra = [np.zeros((1, 3)), _evasive(cs, gen[0], max_speed)]
     if s_des > 1e-6:
         extra.append(np.outer(speeds / s_des, v_des))
-    cand = np.vstack([vb[okb]] + extra)
-    best, free = pick(cand)
-    if free.any():
-        v = cand[best]
-        mode = "brake" if float(np.linalg.norm(v)) == 0.0 else "speed"
-        return done(v, mode, float(bad["last"][best]))
-    # 3. Nothing safe: the least bad candidate seen (largest time to collision).
-    v = bad["v"]
-    return Avoidance(v, "brake", n_thr, _angle(v_des, v), False, bad["ttc"], bad["n"])
+        vk = _cap_candidates(cs, gen, s_des, v_des)
+        if len(vk):
+            extra.append(vk)
+    extra = np.vstack(extra)
+    cls_extra = np.full(len(extra), 4)
+    if s_des > 1e-6 and len(vk):
+        cls_extra[-len(vk):] = 1
+    cand = np.vstack([cand, extra])
+    cls = np.concatenate([meta.cls, cls_extra])
+    free, worst = srch.evaluate(cand)
+    cost = np.where(free, cost_of(cand), np.inf) if free.any() else None
+    step = 2.0 * np.pi / samples
+
+    def refine(i: int, kk: float | None) -> Avoidance:
+        """The best sample i on a 9-point finer grid of its generatrix angle."""
+        v_best, ttc_best = cand[i], float(worst[i])
+        c_best = float(cost_of(cand[i : i + 1])[0])
+        kf = None if kk is None else np.full(9, kk)
+        vf, okf = cs.boundary(np.repeat(meta.idx[i], 9), meta.phi[i] + np.linspace(-step, step, 9),
+                              np.repeat(meta.root[i], 9), s_des, k_fixed=kf)
+        vf = vf[okf]
+        if len(vf):
+            ff, wf = srch.evaluate(vf)
+            if ff.any():
+                cf = np.where(ff, cost_of(vf), np.inf)
+                j = int(np.argmin(cf))
+                if cf[j] < c_best:
+                    v_best, ttc_best = vf[j], float(wf[j])
+        return done(v_best, "avoid", ttc_best)
+
+    n_rows = len(meta.cls)
+    for c in (1, 2):
+        if cost is not None and (free & (cls == c)).any():
+            i = int(np.argmin(np.where(cls == c, cost, np.inf)))
+            if i >= n_rows:  # a cap intersection K
+                return done(cand[i], "avoid", worst[i])
+            return refine(i, None if c == 1 else float(meta.k[i]))
+    # 3. Same speed, once more with the cones that block the candidates nearest v_des.
+    if s_des > 1e-6 and len(gen) < max_generators:
+        near = []
+        for c in (1, 2):
+            sel = np.flatnonzero(cls == c)
+            near.append(sel[np.argsort(_norm(cand[sel] - v_des), kind="stable")[:8]])
+        near = np.concatenate(near)
+        new = np.zeros(0, int)
+        if len(near):
+            new = np.setdiff1d(np.flatnonzero(srch.hits(cand[near]).any(axis=0)), gen)
+        if len(new):
+            urgent = new[np.argsort(cs.ttc[new], kind="stable")][: max_generators - len(gen)]
+            g5, p5, r5 = _sample_grid(cs, urgent, samples, s_des)
+            more = _Rows()
+            more.add(1, g5, p5, r5, s_des)
+            c5, m5 = more.candidates(cs)
+            vk = (_cap_candidates(cs, np.concatenate([gen, urgent]), s_des, v_des)
+                  if len(gen) < 5 else np.zeros((0, 3)))
+            c5 = np.vstack([c5, vk])
+            if len(c5):
+                f5, w5 = srch.evaluate(c5)
+                if f5.any():
+                    i = int(np.argmin(np.where(f5, cost_of(c5), np.inf)))
+                    if i >= len(m5.cls):
+                        return done(c5[i], "avoid", w5[i])
+                    cand, worst, meta = c5, w5, m5
+                    return refine(i, None)
+    # 4. Other speeds (closest to v_des wins), standing still, dodges.
+    if cost is not None and (free & (cls == 4)).any():
+        i = int(np.argmin(np.where(cls == 4, cost, np.inf)))
+        mode = "brake" if float(np.linalg.norm(cand[i])) == 0.0 else "speed"
+        return done(cand[i], mode, worst[i])
+    # 5. Nothing safe: the least bad candidate seen (largest time to collision).
+    return least_bad()
+
+
+class _Rows:
+    """Boundary sample rows (cone index, phi, root, speed, fixed k or NaN, class) of one
+    batch, turned into candidates by a single `_ConeSet.boundary` call."""
+
+    def __init__(self) -> None:
+        self.parts: list[tuple] = []
+
+    def add(self, cls: int, idx, phi, root, speed, k=None) -> None:
+        n = len(idx)
+        self.parts.append((np.full(n, cls), idx, phi, root, np.broadcast_to(speed, (n,)),
+                           np.full(n, np.nan) if k is None else k))
+
+    def candidates(self, cs: _ConeSet):
+        """(velocities (C, 3) m/s, meta with idx, phi, root, k, cls per kept row)."""
+        cols = [np.concatenate(c) for c in zip(*self.parts, strict=True)]
+        cls, idx, phi, root, speed, k = cols
+        idx = idx.astype(int)
+        fixed = ~np.isnan(k)
+        v, ok = cs.boundary(idx, phi, root, speed, k_fixed=k if fixed.any() else None)
+        keep = np.flatnonzero(ok)
+        meta = _Meta(idx[keep], phi[keep], root[keep].astype(int), k[keep], cls[keep])
+        return v[keep], meta
+
+
+@dataclass(frozen=True)
+class _Meta:
+    idx: np.ndarray
+    phi: np.ndarray
+    root: np.ndarray
+    k: np.ndarray
+    cls: np.ndarray
+
+
+CASCADE = 12  # cones tested first against every candidate (see _Search)
+
+
+class _Search:
+    """Candidate evaluation for one `avoid` call, and the least-bad candidate seen.
+
+    With many cones the test is cascaded: every candidate first meets the CASCADE cones
+    with the smallest lower bound on their reported time to collision, L = (2/3)(|d| -
+    R~) / max(|w|, s + |v_obs|) (s: the batch's largest candidate speed; no part of the
+    ramp polygon reaches a cone earlier, see collide); only the candidates these leave
+    free meet the rest. A candidate blocked by the first ones is unsafe whatever the rest
+    say, and its time to collision is exact once it is <= L of every other cone; the
+    least-bad choice (largest time to collision) evaluates the rest only for the best
+    bounds until the best is exact (branch and bound), so the answer is the same as with
+    the full test.
+    """
+
+    def __init__(self, cs: _ConeSet, u0: np.ndarray, vo0: np.ndarray, max_speed: float):
+        self.cs, self.u0, self.vo0 = cs, u0, vo0
+        self.n = 0
+        self.pool: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.first = None
+        if len(cs) > 2 * CASCADE:
+            gap = np.sqrt(cs.dd) - np.sqrt(cs.r2)
+            vo = np.sqrt(cs.ob_ob)
+            wsp = np.sqrt(cs.ww) if cs.ramp else np.zeros(len(cs))
+            order = np.argsort(gap / np.maximum(wsp, max_speed + vo), kind="stable")
+            first, rest = order[:CASCADE], order[CASCADE:]
+            self.first, self.rest = cs.part(first), cs.part(rest)
+            self.first_idx, self.rest_idx = first, rest
+            self.gap_r, self.vo_r, self.wsp_r = gap[rest], vo[rest], wsp[rest]
+
+    def hits(self, v: np.ndarray) -> np.ndarray:
+        """(C, T) full collision matrix for a few candidates v (C, 3)."""
+        return self.cs.collide(v)[0]
+
+    def evaluate(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(free (C,), time to collision (C,) s: exact where free) for candidates v (C, 3)."""
+        self.n += len(v)
+        if self.first is None:
+            h, t = self.cs.collide(v)
+            free, worst, exact = ~h.any(axis=1), t.min(axis=1), np.ones(len(v), bool)
+        else:
+            h, t = self.first.collide(v)
+            free, worst = ~h.any(axis=1), t.min(axis=1)
+            s = math.sqrt(float((v * v).sum(axis=1).max(initial=0.0)))
+            bound = (2.0 / 3.0) * float(np.min(self.gap_r / np.maximum(self.wsp_r,
+                                                                        s + self.vo_r)))
+            exact = worst <= bound
+            idx = np.flatnonzero(free)
+            if len(idx):
+                hr, tr = self.rest.collide(v[idx])
+                free[idx] = ~hr.any(axis=1)
+                worst[idx] = np.minimum(worst[idx], tr.min(axis=1))
+                exact[idx] = True
+        self.pool.append((v, worst.copy(), exact, self._score(v, worst)))
+        return free, worst
+
+    def _score(self, v: np.ndarray, worst: np.ndarray) -> np.ndarray:
+        """Largest time to collision, then the smallest closing speed on the most urgent
+        threat (an unavoidable contact)."""
+        return np.minimum(worst, 1e3) - 0.1 * ((v - self.vo0) @ self.u0)
+
+    def least_bad(self) -> tuple[np.ndarray, float]:
+        """(velocity (3,), its time to collision s) of the best score seen (zeros, 0 if none)."""
+        if not self.pool:
+            return np.zeros(3), 0.0
+        v = np.vstack([p[0] for p in self.pool])
+        worst = np.concatenate([p[1] for p in self.pool])
+        exact = np.concatenate([p[2] for p in self.pool])
+        score = np.concatenate([p[3] for p in self.pool])
+        while True:
+            i = int(np.argmax(score))
+            if exact[i]:
+                return v[i], float(worst[i])
+            open_ = np.flatnonzero(~exact)
+            top = open_[np.argsort(-score[open_], kind="stable")[:16]]
+            _, tr = self.rest.collide(v[top])
+            worst[top] = np.minimum(worst[top], tr.min(axis=1))
+            exact[top] = True
+            score[top] = self._score(v[top], worst[top])
 
 
 def _evasive(cs: _ConeSet, i: int, speed: float) -> np.ndarray:
@@ -629,71 +816,6 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     """Cones whose boundaries generate candidates: the threats, most urgent first."""
     order = np.argsort(cs.ttc[threats], kind="stable")
     return threats[order][:limit]
-
-
-def _same_speed(cs, gen, s, v_des, samples, max_generators, pick, pick_ttc, bad_hits,
-                cost_of):
-    """(least-deflection point at speed s on the union's boundary, its ttc) or None.
-
-    Candidates: cap-circle intersections (Eq. 27) of overlapping generator caps and
-    `samples` generatrices of every generator's exact boundary, one batch. If none is
-    free and the velocity-change model is on, the same generatrices again with a sweep
-    of the change time k (see boundary; first round only). If still none, the cones blocking the
-    candidates nearest v_des join the generators once. The best sample is refined on a
-    9-point grid (corner or smooth minimum) around it.
-    """
-    step = 2.0 * np.pi / samples
-
-    def refine(cand, g_idx, phi, root, kk, best, n_samples):
-        ttc_best = float(pick_ttc(best))
-        if best >= n_samples:  # a cap intersection K is best
-            return cand[best], ttc_best
-        v_best, cost = cand[best], float(cost_of(cand[best : best + 1])[0])
-        fine = phi[best] + np.linspace(-step, step, 9)
-        kf = None if kk is None else np.full(9, kk[best])
-        vf, okf = cs.boundary(np.repeat(g_idx[best], 9), fine, np.repeat(root[best], 9), s,
-                              k_fixed=kf)
-        vf = vf[okf]
-        if len(vf):
-            bf, ff = pick(vf)
-            if ff[bf] and float(cost_of(vf[bf : bf + 1])[0]) < cost:
-                v_best, ttc_best = vf[bf], float(pick_ttc(bf))
-        return v_best, ttc_best
-
-    for _round in range(2):
-        g_idx, phi, root = _sample_grid(cs, gen, samples, s)
-        vb, okb = cs.boundary(g_idx, phi, root, s)
-        keep = np.flatnonzero(okb)
-        vk = _cap_candidates(cs, gen, s, v_des)
-        cand = np.vstack([vb[keep], vk]) if len(vk) else vb[keep]
-        if len(cand):
-            best, free = pick(cand)
-            if free.any():
-                return refine(cand, g_idx[keep], phi[keep], root[keep], None, best, len(keep))
-            near = np.argsort(_norm(cand - v_des))[:8]
-            h = bad_hits()[near]
-        else:
-            h = np.zeros((0, len(cs)), bool)
-        if cs.ramp and _round == 0:  # sweep the velocity-change time k (first round)
-            tau_max = (s + float(np.linalg.norm(cs.v_now))) / cs.max_accel
-            ks = np.repeat(cs.latency + 0.5 * tau_max * np.array([0.5, 1.0]), len(g_idx))
-            gi, ph, rt = np.tile(g_idx, 2), np.tile(phi, 2), np.tile(root, 2)
-            vs, oks = cs.boundary(gi, ph, rt, s, k_fixed=ks)
-            keep = np.flatnonzero(oks)
-            if len(keep):
-                best, free = pick(vs[keep])
-                if free.any():
-                    return refine(vs[keep], gi[keep], ph[keep], rt[keep], ks[keep], best,
-                                  len(keep))
-                h = np.vstack([h, bad_hits()[np.argsort(_norm(vs[keep] - v_des))[:8]]])
-        if len(gen) >= max_generators or len(h) == 0:
-            return None
-        new = np.setdiff1d(np.flatnonzero(h.any(axis=0)), gen)  # blockers of the nearest
-        if len(new) == 0:
-            return None
-        urgent = new[np.argsort(cs.ttc[new], kind="stable")]
-        gen = np.concatenate([gen, urgent[: max_generators - len(gen)]])
-    return None
 
 
 def _cap_candidates(cs: _ConeSet, gen: np.ndarray, s: float, v_des: np.ndarray) -> np.ndarray:
