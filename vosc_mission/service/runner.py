@@ -521,6 +521,8 @@ class FlightService:
             cmd = np.zeros(3)
         else:
             cmd = safety.clamp_speed(planner_v, lim.max_speed)
+            if not st.in_air:  # a route starting on the ground: lift off first
+                cmd = safety.liftoff(cmd, lim.max_speed)
             dt = min(now - self._last_send, 2.0 * self.period) if math.isfinite(self._last_send) else self.period
             cmd = safety.clamp_accel(cmd, self._last_cmd, dt, lim.max_accel)
         if self.mission.geofence is not None:

@@ -28,6 +28,17 @@ def clamp_accel(v: np.ndarray, v_prev: np.ndarray, dt: float, max_accel: float) 
     return v_prev + dv * (step / n) if n > step else np.asarray(v, float)
 
 
+LIFTOFF_CLIMB = 0.6  # m/s, climb asked while landed: PX4 takes off only above ~0.3 m/s up
+
+
+def liftoff(v: np.ndarray, max_speed: float) -> np.ndarray:
+    """The setpoint (ENU) while the vehicle is on the ground: PX4 ignores horizontal
+    setpoints there and lifts off only for a clear climb, so ask straight up, at least
+    LIFTOFF_CLIMB (m/s) but never above max_speed, until the vehicle reports in air."""
+    climb = min(max(float(v[2]), LIFTOFF_CLIMB), max_speed)
+    return np.array([0.0, 0.0, climb])
+
+
 GEOFENCE_REACTION_S = 0.2  # s, command-to-response delay assumed before braking starts
 
 
