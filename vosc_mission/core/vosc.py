@@ -243,15 +243,16 @@ class _ConeSet:
     def __len__(self) -> int:
         return len(self.c)
 
-    def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
+    def straight(self, v: np.ndarray, ramp: bool = False):
+        """(C, T) hit and ttc (s) of the exact cone test from the current position alone
+        (the paper's condition; no velocity change) for candidates v (C, 3). A candidate
+        it hits is unsafe, and its ttc bounds the full test's from above."""
         n = len(self.c)
-        vv = (v * v).sum(axis=1)
         va = np.empty((len(v), 5))
         va[:, :3] = v
-        va[:, 3] = vv
+        va[:, 3] = (v * v).sum(axis=1)
         va[:, 4] = 1.0
-        prod = va @ self._m
+        prod = va @ (self._m if ramp else self._m[:, : 2 * n])
         b = prod[:, :n]  # g . d
         a = prod[:, n : 2 * n]  # |g|^2
         c = self.c
@@ -261,8 +262,17 @@ class _ConeSet:
         if self.horizon < np.inf:
             hit &= c <= self.horizon * den
         ttc = np.where(hit, c / np.maximum(den, TINY), np.inf)
+        return hit, ttc, prod
+
+    def collide(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, T) collision within the horizon for candidates v (C, 3) and their ttc (s)."""
+        hit, ttc, prod = self.straight(v, self.ramp)
         if not self.ramp:
             return hit, ttc
+        n = len(self.c)
+        b = prod[:, :n]  # g . d
+        a = prod[:, n : 2 * n]  # |g|^2
+        c = self.c
         vw = prod[:, 2 * n :]  # g . w
         dv = v - self.v_now
         s4 = np.sqrt((dv * dv).sum(axis=1))[:, None] * (0.25 / self.max_accel)  # tau/4, s
@@ -522,8 +532,8 @@ def avoid(
                                  s_des + (max_speed - s_des) * np.array([0.5, 1.0])])
     else:
         speeds = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
-    speeds = np.unique(speeds[(speeds > 1e-3) & (speeds <= max_speed + 1e-12)
-                              & (np.abs(speeds - s_des) > 1e-6)])
+    speeds = np.array(sorted({float(x) for x in speeds if x > 1e-3
+                              and x <= max_speed + 1e-12 and abs(x - s_des) > 1e-6}))
     n_g = int(min(4, len(gen), max(1, per_batch // (len(speeds) * 8 + 1))))
     n_s = int(max(4, min(8, per_batch // max(1, len(speeds) * n_g))))
     g4, p4, r4 = _sample_grid(cs, gen[:n_g], n_s, float(speeds.max(initial=s_des)))
@@ -548,8 +558,7 @@ def avoid(
 
     def refine(i: int, kk: float | None) -> Avoidance:
         """The best sample i on a 9-point finer grid of its generatrix angle."""
-        v_best, ttc_best = cand[i], float(worst[i])
-        c_best = float(cost_of(cand[i : i + 1])[0])
+        v_best, ttc_best, c_best = cand[i], float(worst[i]), float(cost[i])
         kf = None if kk is None else np.full(9, kk)
         vf, okf = cs.boundary(np.repeat(meta.idx[i], 9), meta.phi[i] + np.linspace(-step, step, 9),
                               np.repeat(meta.root[i], 9), s_des, k_fixed=kf)
@@ -592,7 +601,8 @@ def avoid(
             if len(c5):
                 f5, w5 = srch.evaluate(c5)
                 if f5.any():
-                    i = int(np.argmin(np.where(f5, cost_of(c5), np.inf)))
+                    cost = np.where(f5, cost_of(c5), np.inf)
+                    i = int(np.argmin(cost))
                     if i >= len(m5.cls):
                         return done(c5[i], "avoid", w5[i])
                     cand, worst, meta = c5, w5, m5
@@ -722,14 +732,15 @@ class _Search:
             score[top] = self._score(v[top], worst[top])
 
 
+_R = math.sqrt(0.5)
+_DODGE = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0],
+                   [0.0, 0.0, -1.0], [-_R, _R, 0.0], [-_R, -_R, 0.0], [-_R, 0.0, _R]])
+
+
 def _evasive(cs: _ConeSet, i: int, speed: float) -> np.ndarray:
-    """Dodges from cone i at `speed` (8, 3): straight back, sideways (4) and back-sideways."""
-    u = cs.u[i : i + 1]
-    w1, w2 = tangent_basis(u, (cs.v_des - cs.v_obs[i])[None])
-    u, w1, w2 = u[0], w1[0], w2[0]
-    r = math.sqrt(0.5)
-    dirs = np.stack([-u, w1, -w1, w2, -w2, r * (w1 - u), r * (-w1 - u), r * (w2 - u)])
-    return speed * dirs
+    """Dodges from cone i at `speed` (8, 3): straight back, sideways (4) and back-sideways
+    (in the basis u, w1, w2 of cone i, see set_desired)."""
+    return (speed * _DODGE) @ np.stack([cs.u[i], cs.a1[i], cs.a2[i]])
 
 
 def _sample_grid(cs: _ConeSet, gen: np.ndarray, samples: int, speed: float):
@@ -818,21 +829,37 @@ def _generators(cs: _ConeSet, threats: np.ndarray, limit: int) -> np.ndarray:
     return threats[order][:limit]
 
 
+_PAIRS = {n: np.triu_indices(n, 1) for n in range(2, 6)}
+
+
 def _cap_candidates(cs: _ConeSet, gen: np.ndarray, s: float, v_des: np.ndarray) -> np.ndarray:
     """Intersections K (Eq. 27) of the cap circles of overlapping caps of the (at most 5)
-    most urgent generators, (P*2, 3)."""
+    most urgent generators, (P*2, 3). The caps are those of vosc_parameters(v_des, ...,
+    alpha_pad, speed=s), computed from the cone set's bases (set_desired)."""
     gen = gen[:5]
-    if len(gen) < 2:
+    g = len(gen)
+    if g < 2:
         return np.zeros((0, 3))
-    alpha = cs.alpha_pad[gen]
-    caps = vosc_parameters(v_des, cs.v_obs[gen], cs.u[gen], alpha, speed=s)
-    i, j = np.triu_indices(len(gen), 1)
-    good = caps.ok[i] & caps.ok[j]
-    cosg = np.einsum("ij,ij->i", caps.axis[i], caps.axis[j])
-    good &= cosg > np.cos(caps.half_size[i] + caps.half_size[j])  # caps overlap
+    u, w1, vo = cs.u[gen], cs.a1[gen], cs.v_obs[gen]
+    ca, sa = cs.ca[gen][:, None], cs.sa[gen][:, None]
+    e = np.concatenate([ca * u + sa * w1, ca * u - sa * w1])  # near (B), far (C) generatrix
+    vo2 = np.concatenate([vo, vo])
+    ae = (vo2 * e).sum(axis=1)
+    disc = ae * ae - np.concatenate([cs.ob_ob[gen]] * 2) + s * s
+    lam = np.sqrt(np.maximum(disc, 0.0)) - ae
+    ok = (disc >= 0.0) & (lam > 0.0)
+    pts = vo2 + lam[:, None] * e
+    m = 0.5 * (pts[:g] + pts[g:])
+    r = _norm(m)
+    good = ok[:g] & ok[g:] & (r > TINY)
+    axis = m / np.maximum(r, TINY)[:, None]
+    half = np.arccos(np.clip((pts[:g] * axis).sum(axis=1) / max(s, TINY), -1.0, 1.0))
+    i, j = _PAIRS[g]
+    good = good[i] & good[j]
+    cosg = (axis[i] * axis[j]).sum(axis=1)
+    good &= cosg > np.cos(half[i] + half[j])  # caps overlap
     i, j = i[good], j[good]
     if len(i) == 0:
         return np.zeros((0, 3))
-    k, ok = cap_intersections(caps.axis[i], caps.half_size[i], caps.axis[j],
-                              caps.half_size[j], s)
+    k, ok = cap_intersections(axis[i], half[i], axis[j], half[j], s)
     return k[ok].reshape(-1, 3)
