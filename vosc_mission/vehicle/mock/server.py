@@ -116,6 +116,14 @@ class MockVehicle:
         noise = config.track_noise if config.track_noise is not None else noise
         self.track_period = 1.0 / (config.track_rate or track_rate)
         overrides = {"MPC_ACC_HOR": max_accel} if max_accel else {}
+        if self.mission is not None:
+            # A vehicle tuned for the mission: PX4's speed limits no tighter than the
+            # mission's (within the parameters' ranges), so the same flight as in the
+            # simulator; --param still overrides.
+            v = self.mission.vehicle.max_speed
+            overrides.update(MPC_XY_VEL_MAX=min(max(12.0, v), 20.0),
+                             MPC_Z_VEL_MAX_UP=min(max(3.0, v), 8.0),
+                             MPC_Z_VEL_MAX_DN=min(max(1.5, v), 4.0))
         overrides.update(config.params)
         self.params = px4.Params(overrides)
         self.world = world
