@@ -393,3 +393,14 @@ def test_static_pocket_backs_off_and_goes_around(monkeypatch):
     ok, clearance, _, _, path = fly(VoscPlanner(route, lim, PlannerParams()), world, lim,
                                     escape.STUCK_TIME + 20.0)
     assert not ok and clearance > 0.0 and 30.0 < path[-1, 0] < 46.0  # held in the pocket
+
+
+def test_no_trap_while_settling_next_to_an_obstacle_at_the_goal():
+    """A slow final settle beside a static obstacle is not a pocket: no back-off."""
+    lim = VehicleLimits(5.0, 5.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [20.0, 0, 0]])
+    world = World.free(["o0"], [[20.0, 2.4, 0]], np.zeros((1, 3)), [1.5])
+    pl = VoscPlanner(route, lim, PlannerParams(goal_tolerance=1e-4))  # settles for > 4 s
+    ok, clearance, _, decisions, _ = fly(pl, world, lim, 40.0)
+    assert ok and clearance > 0.0
+    assert pl._trap.traps == 0 and not any(d.detail.get("trap") for d in decisions)

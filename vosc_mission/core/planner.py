@@ -442,7 +442,9 @@ class VoscPlanner(_Base):
         n_virtual = 0
         target = None
         if ESCAPE:
-            if self._trap.update(t, p, self._global.progress) and len(obstacles):
+            g = self._global
+            stuck = self._trap.update(t, p, g.progress)
+            if stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME:
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
             target = self._trap.backoff_target(p)
         if target is not None:  # back out of a pocket along the way we came
