@@ -164,8 +164,10 @@ def launch_mock(*, stderr: IO | int | None = None, timeout: float = 15.0,
     opts = {"exit_with_parent": True, **options}
     cmd = [sys.executable, "-m", "vosc_mission.vehicle.mock", *_flags(opts), *(extra_args or [])]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # Own session: a Ctrl-C at the terminal goes to the service alone, which then lands
+    # the mock vehicle; the mock still exits with its parent (exit_with_parent).
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL,
-                            env=env)
+                            env=env, start_new_session=True)
     try:
         ready = _read_ready(proc, timeout)
     except BaseException:
