@@ -78,9 +78,10 @@ def mock_states(vehicle_dir: Path) -> list[str]:
 
 
 def setpoint_figures(vehicle_dir: Path, rate_hz: float) -> dict:
-    """Rate and interval jitter of the setpoints the mock received in mission time."""
+    """Rate and interval jitter of the setpoints the mock received in mission time (kernel
+    receive stamps, so the mock's own scheduling delay is not counted)."""
     with (vehicle_dir / "setpoints.csv").open() as fh:
-        rows = [(float(r["recv_time"]), float(r["t"])) for r in csv.DictReader(fh) if r["t"] not in ("", "nan")]
+        rows = [(float(r["kernel_time"]), float(r["t"])) for r in csv.DictReader(fh) if r["t"] not in ("", "nan")]
     recv = np.array([r for r, t in rows if t > 0.05])
     iv = np.diff(recv)
     jitter = np.abs(iv - 1.0 / rate_hz) * 1e3

@@ -62,7 +62,7 @@ def test_measure_cpu_jitter_and_setpoint_stream(tmp_path: Path) -> None:
 
         busy = asyncio.run(fly())
     rows = list(csv.reader(open(tmp_path / "setpoints.csv")))[1:]
-    recv = np.array([float(r[0]) for r in rows])
+    recv = np.array([float(r[11]) for r in rows])  # kernel_time: kernel receive stamps
     assert len(ts) > 100 and len(recv) > 100
     print(f"\nmeasured: mock CPU idle {100 * idle:.1f} % of a core, flying with 50 Hz "
           f"setpoints {100 * busy:.1f} %")

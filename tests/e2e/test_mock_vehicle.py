@@ -207,8 +207,12 @@ def test_mavsdk_full_flight_and_ground_truth(tmp_path: Path) -> None:
     assert traj[0, 0] < 0 < traj[-1, 0]  # mission time: negative before offboard
     assert np.all(np.diff(traj[:, 0]) > 0)
     assert traj[:, 3].max() == pytest.approx(2.0, abs=0.2)  # ENU z up
+    assert rows["setpoints"][0][-1] == "kernel_time"
     sp = np.array(rows["setpoints"][1:], float)
     assert len(sp) > 20 and set(sp[:, 3].astype(int)) == {0x09C7}
+    # Kernel receive stamps: in order, and before the mock handled the datagram.
+    assert np.all(np.diff(sp[:, -1]) >= 0)
+    assert np.all((sp[:, 0] - sp[:, -1] >= 0) & (sp[:, 0] - sp[:, -1] < 1.0))
     # The vehicle flew north (ENU +y) and west (ENU -x) while in offboard.
     off = traj[(traj[:, 0] > 1.2) & (traj[:, 0] < 2.0)]
     assert np.all(off[:, 5] > 0.5) and np.all(off[:, 4] < -0.3)
@@ -548,6 +552,43 @@ def test_in_process_vehicle_in_a_thread(tmp_path: Path) -> None:
         vehicle.close()
     assert not thread.is_alive()
     assert "cmd=400 result=0" in (tmp_path / "events.csv").read_text()
+
+
+def test_setpoints_carry_the_kernel_receive_time(tmp_path: Path) -> None:
+    """setpoints.csv kernel_time is when the datagram arrived, not when the mock got to it:
+    setpoints sent 20 ms apart and read 0.2 s later keep their 20 ms spacing (Linux)."""
+    from vosc_mission.vehicle.mock import server
+    from vosc_mission.vehicle.mock.config import MockConfig
+
+    vehicle = server.MockVehicle(MockConfig(health_delay=0.0, log_dir=tmp_path))
+    port, _ = vehicle.open()
+    g = Gcs(port)
+    sent = []
+    try:
+        for i in range(5):
+            sent.append(time.time())
+            g.send(g.mav.set_position_target_local_ned_encode(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.1 * i, 0, 0,
+                0, 0, 0, 0, 0))
+            time.sleep(0.02)
+        time.sleep(0.2)  # the mock is "busy": the datagrams wait in the socket
+        vehicle._drain_mavlink(time.monotonic())
+    finally:
+        g.close()
+        vehicle.close()
+    with (tmp_path / "setpoints.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["vx"]) for r in rows] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    kernel = np.array([float(r["kernel_time"]) for r in rows])
+    handled = np.array([float(r["recv_time"]) for r in rows])
+    assert np.all(np.diff(kernel) > 0)
+    assert np.all(handled >= kernel)
+    if server.SO_TIMESTAMPNS is not None:  # Linux: the kernel's stamp, within 50 ms of the send
+        assert np.all(np.abs(kernel - np.array(sent)) < 0.05), kernel - np.array(sent)
+        assert np.all(handled - kernel > 0.15)
+        assert np.diff(kernel) == pytest.approx(np.diff(sent), abs=0.01)
+    else:  # elsewhere: the time the mock read the datagram
+        assert np.all(kernel - np.array(sent) > 0.15)
 
 
 def test_hostile_datagrams_do_not_stop_the_vehicle() -> None:

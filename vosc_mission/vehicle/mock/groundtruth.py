@@ -15,7 +15,7 @@ import numpy as np
 
 TRAJECTORY_HEADER = "t,x,y,z,vx,vy,vz"
 OBSTACLES_HEADER = "t,id,x,y,z,radius"
-SETPOINTS_HEADER = "recv_time,t,frame,type_mask,x,y,z,vx,vy,vz,yaw"
+SETPOINTS_HEADER = "recv_time,t,frame,type_mask,x,y,z,vx,vy,vz,yaw,kernel_time"
 EVENTS_HEADER = "recv_time,t,event,detail"
 PENDING_MAX = 200_000  # entries per file kept before the mission clock starts (oldest dropped)
 STILL_PERIOD = 1.0  # s between obstacle snapshots before the clock starts (they are still)
@@ -75,9 +75,13 @@ class GroundTruthLog:
         self._row("obstacles", mono, lambda t: "".join(f"{t:.4f},{r}" for r in rows))
 
     def setpoint(self, unix: float, mono: float, frame: int, type_mask: int,
-                 pos: np.ndarray, vel: np.ndarray, yaw: float | None) -> None:
+                 pos: np.ndarray, vel: np.ndarray, yaw: float | None,
+                 kernel_unix: float | None = None) -> None:
+        """One setpoint: handled at UNIX `unix`, received by the kernel at `kernel_unix`."""
         vals = ",".join(_f(float(x)) for x in (*pos, *vel, math.nan if yaw is None else yaw))
-        self._row("setpoints", mono, lambda t: f"{unix:.6f},{t:.4f},{frame},{type_mask},{vals}\n")
+        k = unix if kernel_unix is None else kernel_unix
+        self._row("setpoints", mono,
+                  lambda t: f"{unix:.6f},{t:.4f},{frame},{type_mask},{vals},{k:.6f}\n")
 
     def event(self, unix: float, mono: float, event: str, detail: str = "") -> None:
         detail = detail.replace('"', "'")

@@ -14,6 +14,8 @@ import math
 import os
 import select
 import socket
+import struct
+import sys
 import time
 from collections import OrderedDict
 from pathlib import Path
@@ -37,6 +39,10 @@ FIRMWARE_VERSION = (1 << 24) | (15 << 16) | (4 << 8) | 0xFF  # "v1.15.4 release"
 MAX_PEERS = 8
 MAX_DATAGRAMS_PER_TICK = 256
 CONTROL_MAX = 65_507  # bytes
+# Kernel receive stamps (Linux): SO_TIMESTAMPNS puts a struct timespec (CLOCK_REALTIME) in
+# the ancillary data of every datagram, so a stamp does not include the mock's own delay.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_TIMESPEC = struct.Struct("@ll")
 
 # Streamed messages and their default intervals (s); SET_MESSAGE_INTERVAL changes them.
 M = mavlink
@@ -84,6 +90,27 @@ def _udp(addr: tuple[str, int]) -> socket.socket:
     sock.bind(addr)
     sock.setblocking(False)
     return sock
+
+
+def enable_kernel_stamps(sock: socket.socket) -> int:
+    """Ask for kernel receive stamps on `sock`; the ancillary buffer size to pass to
+    recvmsg (0: not available on this OS, stamps fall back to time.time())."""
+    if SO_TIMESTAMPNS is None:
+        return 0
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return 0
+    return socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def kernel_stamp(ancdata: list) -> float | None:
+    """The SO_TIMESTAMPNS receive time (UNIX s) in recvmsg ancillary data, or None."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
 
 
 class MockVehicle:
@@ -157,6 +184,7 @@ class MockVehicle:
         self.next_due = {mid: self.boot for mid in self.intervals}
         self.pending_acks: list[tuple[float, mavlink.MAVLink_message]] = []
         self.sock: socket.socket | None = None
+        self._anc_size = 0  # recvmsg ancillary buffer for kernel stamps (0 = none)
         self.control: socket.socket | None = None
         self.track_sock: socket.socket | None = None
         self.gt: GroundTruthLog | None = None
@@ -172,6 +200,7 @@ class MockVehicle:
     def open(self) -> tuple[int, int]:
         """Bind the sockets; returns (mavlink_port, control_port). OSError if a bind fails."""
         self.sock = _udp(self.cfg.bind)
+        self._anc_size = enable_kernel_stamps(self.sock)
         self.control = _udp(self.cfg.control_bind)
         if self.cfg.tracks_to:
             v6 = any(":" in host for host, _ in self.cfg.tracks_to)
@@ -321,11 +350,13 @@ class MockVehicle:
     def _drain_mavlink(self, now: float) -> None:
         for _ in range(MAX_DATAGRAMS_PER_TICK):
             try:
-                data, addr = self.sock.recvfrom(65_535)
+                data, anc, _, addr = self.sock.recvmsg(65_535, self._anc_size)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # ICMP port unreachable reported on a later recv
                 continue
+            stamp = kernel_stamp(anc) if anc else None
+            rx_unix = time.time() if stamp is None else stamp
             if self.faults.link_down(now):
                 self._link_was_down = True
                 continue
@@ -358,17 +389,18 @@ class MockVehicle:
             _reset_parser(parser)
             for msg in msgs:
                 try:
-                    self._handle(msg, now)
+                    self._handle(msg, now, rx_unix)
                 except Exception:  # noqa: BLE001
                     log.exception("error handling %s", msg.get_type())
 
-    def _handle(self, msg, now: float) -> None:
+    def _handle(self, msg, now: float, rx_unix: float | None = None) -> None:
+        """One MAVLink message received at monotonic `now` (kernel stamp `rx_unix`, UNIX s)."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.counters["bad_datagrams"] += 1
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system in (0, SYSID):
-                self._setpoint(msg, now)
+                self._setpoint(msg, now, rx_unix)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system in (0, SYSID) and msg.target_component in (0, COMPID):
                 self._command(msg, now)
@@ -390,7 +422,7 @@ class MockVehicle:
                     self._statustext(ev, now)
 
     # -------------------------------------------------------------- setpoints
-    def _setpoint(self, msg, now: float) -> None:
+    def _setpoint(self, msg, now: float, rx_unix: float | None = None) -> None:
         mask = int(msg.type_mask)
         frame = int(msg.coordinate_frame)
         self.counters["setpoints"] += 1
@@ -409,7 +441,9 @@ class MockVehicle:
         yaw_rate = (None if mask & flight.IGNORE_YAW_RATE or not math.isfinite(msg.yaw_rate)
                     else float(msg.yaw_rate))
         if self.gt is not None:
-            self.gt.setpoint(time.time(), now, frame, mask, pos, vel, yaw)
+            unix = time.time()
+            self.gt.setpoint(unix, now, frame, mask, pos, vel, yaw,
+                             unix if rx_unix is None else rx_unix)
         if frame not in flight.SETPOINT_FRAMES:
             return  # not a frame PX4's local offboard accepts
         m = self.model
