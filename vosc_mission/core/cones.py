@@ -40,7 +40,7 @@ def inflated_radius(
     if covariance is None or z <= 0.0 or len(radius) == 0:
         return radius
     s = np.asarray(covariance, float).reshape(-1, 3, 3)
-    var = np.einsum("ni,nij,nj->n", u, s, u)
+    var = (np.matmul(s, u[:, :, None])[:, :, 0] * u).sum(axis=1)  # u^T S u
     var = np.where(np.isfinite(var) & (var > 0.0), var, 0.0)
     return radius + z * np.sqrt(var)
 
@@ -118,32 +118,35 @@ def relative_cones(
     p = np.asarray(position, float).reshape(3)
     v = np.asarray(velocity, float).reshape(3)
     d = obstacles.position - p
-    dd = np.einsum("ij,ij->i", d, d)
+    dd = (d * d).sum(axis=1)
     dist = np.sqrt(dd)
     on_top = dist <= TINY
-    u = d / np.where(on_top, 1.0, dist)[:, None]
     if on_top.any():
+        u = d / np.where(on_top, 1.0, dist)[:, None]
         u[on_top] = -_UP
-    radius = np.maximum(np.asarray(obstacles.radius, float), 0.0) + body_radius + margin
+    else:
+        u = d / dist[:, None]
+    radius = np.maximum(np.asarray(obstacles.radius, float), 0.0) + (body_radius + margin)
     radius = inflated_radius(radius, u, obstacles.covariance, z)
     v_obs = obstacles.velocity
     v_rel = v - v_obs
-    a = np.einsum("ij,ij->i", v_rel, v_rel)
+    a = (v_rel * v_rel).sum(axis=1)
     speed_rel = np.sqrt(a)
     moving = speed_rel > TINY
-    cos_b = np.einsum("ij,ij->i", v_rel, u) / np.where(moving, speed_rel, 1.0)
+    vu = (v_rel * u).sum(axis=1)
+    cos_b = vu / np.where(moving, speed_rel, 1.0)
     beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
     inside = dist <= radius
     alpha = np.where(inside, 0.5 * np.pi,
                      np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
     # exact time to collision (same as time_to_collision, sharing the dot products)
-    b = np.einsum("ij,ij->i", d, v_rel)
+    b = (d * v_rel).sum(axis=1)
     c = dd - radius * radius
     disc = b * b - a * c
     hit = (b > 0.0) & (disc >= 0.0) & moving
     ttc = np.where(hit, np.maximum(c, 0.0) / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)),
                                                      1.0), np.inf)
-    ttc = np.where(c <= 0.0, 0.0, ttc)
+    ttc[c <= 0.0] = 0.0
     in_range = dist <= sensing_range
     approaching = moving & (cos_b > 0.0)
     threat = in_range & ~inside & approaching & (beta < alpha) & (ttc <= horizon)

@@ -588,7 +588,9 @@ def avoid(
         near = np.concatenate(near)
         new = np.zeros(0, int)
         if len(near):
-            new = np.setdiff1d(np.flatnonzero(srch.hits(cand[near]).any(axis=0)), gen)
+            blockers = srch.hits(cand[near]).any(axis=0)
+            blockers[gen] = False
+            new = np.flatnonzero(blockers)
         if len(new):
             urgent = new[np.argsort(cs.ttc[new], kind="stable")][: max_generators - len(gen)]
             g5, p5, r5 = _sample_grid(cs, urgent, samples, s_des)
@@ -649,7 +651,7 @@ class _Meta:
     cls: np.ndarray
 
 
-CASCADE = 12  # cones tested first against every candidate (see _Search)
+CASCADE = 8  # cones tested first against every candidate (see _Search)
 
 
 class _Search:
