@@ -40,7 +40,8 @@ def simulate(
     mission: Path = typer.Argument(..., help="Mission YAML file"),
     planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
     out: Optional[Path] = typer.Option(
-        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json"
+        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json "
+        "(an earlier simulation there is overwritten; a directory holding a flight log is refused)"
     ),
     seed: Optional[int] = typer.Option(
         None, "--seed", help="Overrides random_obstacles.seed; also seeds perception noise"
@@ -51,6 +52,10 @@ def simulate(
     """Fly a mission in the lock-step simulator (exit 0 goal without contact, 3 failed, 2 bad input)."""
     from vosc_mission.sim.commands import simulate_cmd
 
+    if out is not None and (out / "events.jsonl").exists():  # a flight log: never overwrite it
+        typer.echo(f"vosc simulate: --out: {out} holds a flight log (events.jsonl); "
+                   "give another directory (nothing was overwritten)", err=True)
+        raise typer.Exit(2)
     raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
 
 
@@ -73,7 +78,8 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command("paper")
 def bench_paper(
-    out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md, PNGs)"),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md, PNGs, one directory per run; "
+                     "an earlier benchmark there is overwritten)"),
     seeds: Optional[int] = typer.Option(
         None, "--seeds", help="Seeds per random family and count (default 10, --quick 1)"
     ),
@@ -124,7 +130,8 @@ def fly_mission(
     tracks: Optional[str] = typer.Option(
         None, "--tracks", help="Track listener udp://HOST:PORT (default udp://127.0.0.1:14640; mock: a free port)"
     ),
-    log: Optional[Path] = typer.Option(None, "--log", help="Flight log directory (default flight-logs/fly-<UTC>)"),
+    log: Optional[Path] = typer.Option(None, "--log", help="Flight log directory (default flight-logs/fly-<UTC>); "
+                                      "one that already holds a flight log is refused (exit 2)"),
     rate: float = typer.Option(50.0, "--rate", help="Setpoint rate (Hz)"),
     on_exit: str = typer.Option("land", "--on-exit", help="At the goal and on SIGINT/SIGTERM: land | hold"),
     planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),

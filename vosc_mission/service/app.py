@@ -17,7 +17,7 @@ from pathlib import Path
 
 from vosc_mission.mission import Mission, load_mission
 from vosc_mission.service.config import DEFAULT_TRACKS_URL, ServiceConfig
-from vosc_mission.service.flightlog import FlightLog
+from vosc_mission.service.flightlog import FlightLog, existing_flight_log
 from vosc_mission.service.receiver import TrackReceiver, parse_udp_url
 from vosc_mission.service.runner import FlightResult, FlightService
 
@@ -90,6 +90,10 @@ def fly_mission(
     if connect is None and not tracks:
         host, port = "127.0.0.1", 0  # built-in mock: a free port of our own
     log_dir = Path(log_dir) if log_dir is not None else default_log_dir()
+    found = existing_flight_log(log_dir)
+    if found is not None:
+        raise ServiceInputError(f"--log: {log_dir} already holds a flight log ({found}); "
+                                "give a new directory (nothing was overwritten)")
     from vosc_mission.planners import make_planner
 
     try:

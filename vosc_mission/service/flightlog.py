@@ -11,6 +11,7 @@ A crash loses at most the rows of the current cycle.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import threading
@@ -28,6 +29,15 @@ TRAJECTORY_HEADER = (
 OBSTACLES_HEADER = "t,id,x,y,z,radius,vx,vy,vz,sigma"
 TRACKS_HEADER = "t,arrival_unix,stamp,id,x,y,z,radius,vx,vy,vz,has_cov"
 TRACK_ROWS_PER_S = 2000  # cap of tracks.csv rows per second
+LOG_FILES = ("trajectory.csv", "obstacles.csv", "tracks.csv", "events.jsonl", "summary.json")
+
+
+def existing_flight_log(directory: Path) -> str | None:
+    """The name of a flight-log file already in `directory`, or None (so none is overwritten)."""
+    for name in LOG_FILES:
+        if (Path(directory) / name).exists():
+            return name
+    return None
 
 
 def _f(x: float, nd: int = 4) -> str:
@@ -44,10 +54,14 @@ class FlightLog:
     def __init__(self, directory: Path) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
-        self._traj = (self.dir / "trajectory.csv").open("w", buffering=1 << 16)
-        self._obs = (self.dir / "obstacles.csv").open("w", buffering=1 << 16)
-        self._tracks = (self.dir / "tracks.csv").open("w", buffering=1 << 16)
-        self._events = (self.dir / "events.jsonl").open("w", buffering=1 << 16)
+        found = existing_flight_log(self.dir)
+        if found is not None:
+            raise FileExistsError(errno.EEXIST, "already holds a flight log", str(self.dir / found))
+        # Mode "x": an existing flight log is never overwritten (FileExistsError instead).
+        self._events = (self.dir / "events.jsonl").open("x", buffering=1 << 16)
+        self._traj = (self.dir / "trajectory.csv").open("x", buffering=1 << 16)
+        self._obs = (self.dir / "obstacles.csv").open("x", buffering=1 << 16)
+        self._tracks = (self.dir / "tracks.csv").open("x", buffering=1 << 16)
         self._traj.write(TRAJECTORY_HEADER + "\n")
         self._obs.write(OBSTACLES_HEADER + "\n")
         self._tracks.write(TRACKS_HEADER + "\n")
