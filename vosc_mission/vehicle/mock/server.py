@@ -8,6 +8,7 @@ HEARTBEAT at once. This module is the only MAVLink-speaking code of the project.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import math
@@ -82,6 +83,13 @@ def _reset_parser(parser: mavlink.MAVLink) -> None:
     parser.buf_index = 0
     parser.expected_length = mavlink.HEADER_LEN_V1 + 2
     parser.have_prefix_error = False
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
 
 
 def _udp(addr: tuple[str, int]) -> socket.socket:
@@ -207,6 +215,11 @@ class MockVehicle:
             self.track_sock = socket.socket(socket.AF_INET6 if v6 else socket.AF_INET,
                                             socket.SOCK_DGRAM)
             self.track_sock.setblocking(False)
+            hosts = [host for host, _ in self.cfg.tracks_to]
+            if all(map(_is_loopback, hosts)) and (not v6 or all(":" in h for h in hosts)):
+                # else the first sendto binds it to every interface (a receive queue
+                # reachable from the network, though never read)
+                self.track_sock.bind(("::1" if v6 else "127.0.0.1", 0))
         if self.cfg.log_dir is not None:
             self.gt = GroundTruthLog(Path(self.cfg.log_dir))
             self.gt.event(time.time(), time.monotonic(), "start",
