@@ -588,7 +588,7 @@ def avoid(
         near = np.concatenate(near)
         new = np.zeros(0, int)
         if len(near):
-            blockers = srch.hits(cand[near]).any(axis=0)
+            blockers = srch.hits(near).any(axis=0)
             blockers[gen] = False
             new = np.flatnonzero(blockers)
         if len(new):
@@ -673,6 +673,7 @@ class _Search:
         self.n = 0
         self.pool: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.first = None
+        self._last_v, self._last_h = np.zeros((0, 3)), None
         if len(cs) > 2 * CASCADE:
             gap = np.sqrt(cs.dd) - np.sqrt(cs.r2)
             vo = np.sqrt(cs.ob_ob)
@@ -683,16 +684,20 @@ class _Search:
             self.first_idx, self.rest_idx = first, rest
             self.gap_r, self.vo_r, self.wsp_r = gap[rest], vo[rest], wsp[rest]
 
-    def hits(self, v: np.ndarray) -> np.ndarray:
-        """(C, T) full collision matrix for a few candidates v (C, 3)."""
-        return self.cs.collide(v)[0]
+    def hits(self, rows: np.ndarray) -> np.ndarray:
+        """(R, T) full collision matrix of rows `rows` of the last evaluated batch."""
+        if self._last_h is not None:
+            return self._last_h[rows]
+        return self.cs.collide(self._last_v[rows])[0]
 
     def evaluate(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(free (C,), time to collision (C,) s: exact where free) for candidates v (C, 3)."""
         self.n += len(v)
+        self._last_v, self._last_h = v, None
         if self.first is None:
             h, t = self.cs.collide(v)
             free, worst, exact = ~h.any(axis=1), t.min(axis=1), np.ones(len(v), bool)
+            self._last_h = h
         else:
             h, t = self.first.collide(v)
             free, worst = ~h.any(axis=1), t.min(axis=1)
