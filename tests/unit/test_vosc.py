@@ -275,3 +275,33 @@ def test_fully_blocked_sphere_changes_speed_or_brakes():
     res = avoid(np.array([3.0, 0, 0]), cones, max_speed=3.0)
     assert res.mode == "brake" and np.all(np.isfinite(res.velocity))
     assert np.linalg.norm(res.velocity) <= 3.0 + 1e-9
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(17, 120), dense=st.booleans())
+def test_cascaded_search_gives_the_full_tests_answer(seed, n, dense):
+    """With many cones the search tests the nearest-in-time ones first and completes the
+    least-bad choice by branch and bound: same answer as the full test on every candidate
+    (dense: obstacles converging on the vehicle, where mostly nothing is safe)."""
+    import vosc_mission.core.vosc as vosc_mod
+
+    rng = np.random.default_rng(seed)
+    pos, vel, rad = random_scene(rng, n, static=False)
+    if dense:
+        pos = pos * 0.6
+        vel = -0.3 * pos + rng.normal(0, 0.5, (n, 3))
+    v_des = rng.normal(0, 3, 3)
+    v_now = v_des + rng.normal(0, 1.0, 3)
+    cones = make(pos, vel, rad, v=v_des)
+    assume(not (cones.inside & cones.in_range).any())
+    kw = {"v_now": v_now, "max_accel": 5.0, "latency": 0.1, "spare": 0.2, "commit": 0.3}
+    fast = avoid(v_des, cones, 6.0, 10.0, **kw)
+    saved = vosc_mod.CASCADE
+    vosc_mod.CASCADE = 10**9  # no cascade: the full test for every candidate
+    try:
+        full = avoid(v_des, cones, 6.0, 10.0, **kw)
+    finally:
+        vosc_mod.CASCADE = saved
+    assert (fast.mode, fast.feasible) == (full.mode, full.feasible)
+    assert np.allclose(fast.velocity, full.velocity, atol=1e-9)
+    assert fast.min_ttc == pytest.approx(full.min_ttc, rel=1e-9, abs=1e-12)
