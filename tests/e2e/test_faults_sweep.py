@@ -29,6 +29,7 @@ from tests.e2e.test_fly_mission import (
     run,
 )
 from vosc_mission.mission import load_mission
+from vosc_mission.service.runner import MAX_LATE_DECISIONS
 from vosc_mission.sim.metrics import judge_run
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # 10-25 s of flight each
@@ -90,18 +91,20 @@ def test_planner_overrunning_its_period_brakes_those_cycles_and_flies_on(tmp_pat
     assert verdict.reached_goal and not verdict.contact, verdict
 
 
-def test_planner_always_late_brakes_until_the_mission_time_out(tmp_path: Path) -> None:
-    """A planner that never makes its period: the vehicle stays braked, then Hold at the
-    mission time-out (--timeout 6 s), exit 3."""
-    proc, log = _slow_planner_fly(tmp_path, 1.0, 1e6, 0.03, "--timeout", "6")
+def test_planner_always_late_brakes_then_ends_the_mission_saying_so(tmp_path: Path) -> None:
+    """A planner that never makes its period (from t = 1 s every decision 30 ms over): the
+    vehicle stays braked, and after MAX_LATE_DECISIONS in a row the mission ends in Hold,
+    exit 3, "planner too slow" (--timeout 20 s is only a backstop)."""
+    proc, log = _slow_planner_fly(tmp_path, 1.0, 1e6, 0.03, "--timeout", "20")
     assert proc.returncode == 3, proc.stdout + proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert "planner too slow" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     got = assert_log_readable(log, summary=True)
     after = [r for r in got["trajectory"] if float(r["t"]) > 1.1]
     assert after and all(r["mode"].startswith("brake") for r in after), {r["mode"] for r in after}
+    assert float(got["trajectory"][-1]["t"]) < 1.0 + MAX_LATE_DECISIONS * 0.06 + 1.0
+    assert "planner too slow" in got["summary"]["reason"]
     states = mock_states(log / "vehicle")
     assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
-    print("\nalways-late planner:", proc.stderr.strip().splitlines()[-1])
 
 
 def test_sigterm_with_on_exit_land_lands_disarms_and_keeps_the_log(tmp_path: Path) -> None:

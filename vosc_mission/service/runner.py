@@ -15,6 +15,7 @@ import contextlib
 import gc
 import logging
 import math
+import select
 import signal
 import time
 from collections import Counter, deque
@@ -53,9 +54,15 @@ from vosc_mission.vehicle.link import (
 
 log = logging.getLogger(__name__)
 
-SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
+# Waits: asyncio's epoll timer rounds its timeout up to whole ms and wakes 0.7-0.9 ms late
+# typically (2-3 ms at p99 under load), so it is only used until FINE_S before a deadline;
+# the rest is a blocking select() on the track socket (microsecond timeout, returns at once
+# when a datagram arrives) and a busy-wait of the last SPIN_S.
+FINE_S = 0.002  # s before a deadline where the precise wait takes over (loop blocked at most this)
+SPIN_S = 0.0003  # s, busy-wait this close to a send time (select wakes ~0.1 ms late)
 MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
+MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)
 
 
@@ -141,6 +148,7 @@ class FlightService:
         self._last_send = -math.inf
         self._last_yaw = 0.0
         self._planner_failures = 0
+        self._late_decisions = 0
         self._feed_warned = False
         # Statistics over the last STATS_WINDOW samples: memory stays bounded on long flights
         # and under floods of valid tracks (one latency sample per answered datagram).
@@ -190,22 +198,52 @@ class FlightService:
             self._waiter.set_result(False)
 
     async def _sleep_until(self, when: float, wake_on_tracks: bool) -> bool:
-        """Sleep until loop time `when`; True if woken early by a track datagram."""
+        """Sleep until loop time `when`; True if woken early by a track datagram.
+
+        On the event loop's timer until FINE_S before `when`, then precisely (_wait_fine).
+        """
         loop = asyncio.get_running_loop()
         if when <= loop.time():
             return False
         if wake_on_tracks and self.intake.waiting():
             await asyncio.sleep(0)  # let the reader and telemetry callbacks run
             return True
-        fut = loop.create_future()
-        handle = loop.call_at(when, lambda: fut.done() or fut.set_result(False))
-        if wake_on_tracks:
-            self._waiter = fut
-        try:
-            return bool(await fut)
-        finally:
-            handle.cancel()
-            self._waiter = None
+        coarse = when - FINE_S
+        if coarse > loop.time():
+            fut = loop.create_future()
+            handle = loop.call_at(coarse, lambda: fut.done() or fut.set_result(False))
+            if wake_on_tracks:
+                self._waiter = fut
+            try:
+                if await fut:
+                    return True
+            finally:
+                handle.cancel()
+                self._waiter = None
+        return self._wait_fine(when, wake_on_tracks)
+
+    def _wait_fine(self, when: float, wake_on_tracks: bool) -> bool:
+        """Block (< FINE_S) until loop time `when`: select() on the track socket with a
+        microsecond timeout, then a busy-wait of the last SPIN_S. True (at once) if a track
+        datagram came first: it is read into the queue here."""
+        loop = asyncio.get_running_loop()
+        fd = self.receiver.fileno() if wake_on_tracks else None
+        while (left := when - loop.time() - SPIN_S) > 0:
+            if fd is None:
+                time.sleep(left)
+                break
+            try:
+                readable, _, _ = select.select([fd], [], [], left)
+            except (OSError, ValueError):  # socket closed under us
+                fd = None
+                continue
+            if readable:
+                self.receiver.read_now()
+                if self.intake.waiting():
+                    return True
+        while loop.time() < when:
+            pass
+        return False
 
     async def _guard(self, coro: Any) -> Any:
         """Await coro unless a stop signal comes first (then raise Abort INTERRUPTED)."""
@@ -396,15 +434,13 @@ class FlightService:
             target = earliest if intake.has_unanswered() else deadline
             cmd = self._compute()
             # Until the send time: tracks arriving now get a fresh plan if there is time.
-            while loop.time() < target - SPIN_S:
-                if not await self._sleep_until(target - SPIN_S, wake_on_tracks=True):
+            while loop.time() < target:
+                if not await self._sleep_until(target, wake_on_tracks=True):
                     break
                 intake.process(budget)
                 if intake.has_unanswered() and loop.time() + self._lead() <= deadline:
                     target = max(earliest, loop.time())
                     cmd = self._compute()
-            while loop.time() < target:
-                pass
             late = loop.time() - deadline
             if target < deadline:
                 self._pulled += 1
@@ -513,8 +549,14 @@ class FlightService:
             elif plan_s > self.period:
                 brake, mode = True, "brake_late"
                 self._count("late_decision", t, plan_ms=round(plan_s * 1e3, 2))
+                self._late_decisions += 1
+                if self._late_decisions >= MAX_LATE_DECISIONS:
+                    raise Abort(ExitCode.FAILED, f"planner too slow: {self._late_decisions} decisions "
+                                f"in a row over the {self.period * 1e3:.0f} ms period "
+                                f"(last {plan_s * 1e3:.0f} ms)")
             else:
                 mode = decision.mode
+                self._late_decisions = 0
         planner_v = (np.asarray(decision.velocity, float).reshape(3)
                      if decision is not None else np.zeros(3))
         if brake:
