@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.e2e.logcheck import assert_log_readable
 from tests.e2e.test_fly_mission import (
     _wait_rows,
     fly_args,
@@ -43,10 +44,10 @@ def _fly_with(tmp_path: Path, *mock_args: str, fly_extra: tuple[str, ...] = ("--
     return proc, log
 
 
-def _assert_log_intact(log: Path) -> None:
+def _assert_log_intact(log: Path, **kw) -> None:
     traj = read_trajectory(log / "trajectory.csv")
     assert traj.t.size > 10 and np.all(np.diff(traj.t) > 0)
-    _events(log)  # every line is JSON
+    assert_log_readable(log, **kw)  # every line of every CSV/JSONL file parses
 
 
 def test_link_dropped_mid_avoidance_ends_in_hold(tmp_path: Path) -> None:
@@ -69,6 +70,8 @@ def test_telemetry_frozen_brakes_then_holds(tmp_path: Path) -> None:
     assert "brake_stale" in modes
     assert "mode=HOLD" in mock_states(log / "vehicle")[-1]
     assert traj.t[-1] < 4.0  # ended within the freeze, not after it
+    assert "no position" in proc.stderr or "telemetry" in proc.stderr, proc.stderr
+    _assert_log_intact(log, summary=True)
 
 
 def test_tracks_stopped_mid_flight_ends_the_mission_in_hold(tmp_path: Path) -> None:
@@ -91,6 +94,7 @@ def test_corrupt_and_dropped_tracks_still_fly(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tracks = json.loads((log / "summary.json").read_text())["tracks"]
     assert tracks["dropped"] > 0 and tracks["tracks_ok"] > 0
+    _assert_log_intact(log, summary=True)
 
 
 def test_sigkill_mid_flight_holds_the_log_survives_and_a_restart_keeps_off(tmp_path: Path) -> None:
@@ -115,5 +119,4 @@ def test_sigkill_mid_flight_holds_the_log_survives_and_a_restart_keeps_off(tmp_p
     assert again.returncode == 9, again.stdout + again.stderr
     assert "already armed" in again.stderr
     assert mock_states(log / "vehicle")[len(states):] == []  # no arm, no offboard, no mode change
-    _assert_log_intact(log)
-    assert not (log / "summary.json").exists()
+    _assert_log_intact(log, summary=False)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.e2e.logcheck import assert_log_readable
 from vosc_mission.mission import load_mission
 from vosc_mission.sim.metrics import judge_run, read_obstacles, read_trajectory
 
@@ -146,6 +147,8 @@ def test_offboard_refused_exits_8_and_holds(tmp_path: Path) -> None:
     states = mock_states(log / "vehicle")
     assert "mode=OFFBOARD" not in " ".join(states)
     assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
+    got = assert_log_readable(log, summary=True, min_rows=0)
+    assert got["summary"]["exit_code"] == 8
 
 
 def test_connect_timeout_exits_4(tmp_path: Path) -> None:
@@ -220,6 +223,7 @@ def test_sigterm_mid_flight_holds_and_keeps_the_log(tmp_path: Path) -> None:
     traj = read_trajectory(log / "trajectory.csv")
     assert traj.t.size >= 50 and np.all(np.diff(traj.t) > 0)
     assert json.loads((log / "summary.json").read_text())["outcome"] == "interrupted"
+    assert_log_readable(log, summary=True, min_rows=50)  # every line of every file parses
 
 
 def _rss_kib(pid: int) -> int:
@@ -298,6 +302,13 @@ def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None
     assert verdict.reached_goal and not verdict.contact, verdict
     assert tracks["drop_table_full"] > 0  # id churn far away: refused, the real track kept
     assert max(rss) - rss[0] < 64 * 1024, rss  # memory bounded: < 64 MiB growth under the flood
+    # bad messages are logged too, not only counted: track_counters events carry the reasons
+    got = assert_log_readable(log, summary=True)
+    counters = [e for e in got["events"] if e["event"] == "track_counters"]
+    assert counters, "no track_counters event in events.jsonl"
+    logged = json.dumps(counters[-1])
+    for reason in ("drop_json", "drop_non_finite", "oversize"):
+        assert reason in logged, (reason, counters[-1])
     figures = {"flood_datagrams": sent[0] if sent else 0, "flood_s": round(flood_s, 2),
                "rss_kib": [rss[0], max(rss)],
                **setpoint_figures(log / "vehicle", 50.0), "tracks": tracks,
