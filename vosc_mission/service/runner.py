@@ -19,6 +19,7 @@ import select
 import signal
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,6 +65,27 @@ MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts a
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
 MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)
+
+
+def wait_precise(clock: Callable[[], float], when: float, fd: int | None,
+                 read: Callable[[], bool]) -> bool:
+    """Block until clock() >= `when` (s): select() on `fd` with a microsecond timeout, then a
+    busy-wait of the last SPIN_S. When `fd` turns readable, `read()` takes the data in and
+    returns whether there is something to act on: then True at once. `fd` None: just wait."""
+    while (left := when - clock() - SPIN_S) > 0:
+        if fd is None:
+            time.sleep(left)
+            break
+        try:
+            readable, _, _ = select.select([fd], [], [], left)
+        except (OSError, ValueError):  # the socket was closed under us
+            fd = None
+            continue
+        if readable and read():
+            return True
+    while clock() < when:
+        pass
+    return False
 
 
 class Abort(Exception):
@@ -223,27 +245,14 @@ class FlightService:
         return self._wait_fine(when, wake_on_tracks)
 
     def _wait_fine(self, when: float, wake_on_tracks: bool) -> bool:
-        """Block (< FINE_S) until loop time `when`: select() on the track socket with a
-        microsecond timeout, then a busy-wait of the last SPIN_S. True (at once) if a track
-        datagram came first: it is read into the queue here."""
-        loop = asyncio.get_running_loop()
+        """Block (< FINE_S) until loop time `when`, or until a track datagram came (True)."""
         fd = self.receiver.fileno() if wake_on_tracks else None
-        while (left := when - loop.time() - SPIN_S) > 0:
-            if fd is None:
-                time.sleep(left)
-                break
-            try:
-                readable, _, _ = select.select([fd], [], [], left)
-            except (OSError, ValueError):  # socket closed under us
-                fd = None
-                continue
-            if readable:
-                self.receiver.read_now()
-                if self.intake.waiting():
-                    return True
-        while loop.time() < when:
-            pass
-        return False
+
+        def read() -> bool:
+            self.receiver.read_now()
+            return bool(self.intake.waiting())
+
+        return wait_precise(asyncio.get_running_loop().time, when, fd, read)
 
     async def _guard(self, coro: Any) -> Any:
         """Await coro unless a stop signal comes first (then raise Abort INTERRUPTED)."""
