@@ -170,3 +170,40 @@ def test_acks_delayed_log_is_readable_and_says_why(tmp_path: Path) -> None:
     assert got["summary"]["exit_code"] == 6
     assert "TIMEOUT" in json.dumps(got["summary"]) + json.dumps(got["events"])
     assert mock_states(log / "vehicle")[-1].startswith("armed=False")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def test_fly_mission_with_the_builtin_mock_listens_only_on_loopback(tmp_path: Path) -> None:
+    """The README demo: every socket of the service (track listener, MAVSDK's) and of the
+    mock it starts (MAVLink, control, track sender) is bound to 127.0.0.1 mid-flight."""
+    from tests.unit.test_exposure import _is_loopback, _process_sockets
+
+    log = tmp_path / "log"
+    proc = subprocess.Popen([sys.executable, "-m", "vosc_mission.cli", "fly-mission", str(MISSION),
+                             "--log", str(log), "--on-exit", "hold"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(log / "trajectory.csv", 50, timeout=60)
+        mocks = _children(proc.pid)
+        assert len(mocks) == 1, mocks
+        service, mock = _process_sockets(proc.pid), _process_sockets(mocks[0])
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out + err
+    assert len(service) >= 2 and len(mock) >= 3, (service, mock)
+    exposed = [s for s in service + mock if not _is_loopback(s[1])]
+    assert exposed == [], f"bound beyond loopback: {exposed} (service {service}, mock {mock})"

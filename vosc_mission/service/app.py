@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -42,14 +43,20 @@ def _vehicle(mission_path: Path, connect: str | None, tracks_port: int, log_dir:
     from vosc_mission.vehicle.mock.process import start_mock
 
     log_dir.mkdir(parents=True, exist_ok=True)
+    # MAVSDK listens on loopback (udpin://127.0.0.1:P) and the mock sends there: with
+    # udpout MAVSDK would bind its socket on every interface and take MAVLink from anyone.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        sdk_port = int(probe.getsockname()[1])
     with (log_dir / "mock.log").open("w") as mock_log, start_mock(
         mission=str(mission_path),
         tracks_to=f"127.0.0.1:{tracks_port}",
+        connect_to=[f"127.0.0.1:{sdk_port}"],
         log=str(log_dir / "vehicle"),
         stderr=mock_log,
         extra_args=list(mock_args),
     ) as mock:
-        yield mock.mavsdk_url, mock
+        yield f"udpin://127.0.0.1:{sdk_port}", mock
 
 
 def fly_mission(
