@@ -252,7 +252,8 @@ class TrackIntake:
         self.on_track = on_track
         self.counters = receiver.counters  # one Counter for the whole intake
         self._pending: deque[float] = deque(maxlen=max_pending)
-        self.last_ok: float | None = None  # UNIX arrival of the last valid message (heartbeats too)
+        self.last_ok: float | None = None  # UNIX arrival of the last current message (heartbeats too)
+        self.last_heard: float | None = None  # UNIX arrival of the last decodable message
 
     def waiting(self) -> int:
         return len(self.receiver.queue)
@@ -284,12 +285,15 @@ class TrackIntake:
                 continue
             now = now_unix()
             n_ok = 0
+            n_clock = 0  # tracks refused for their time stamp
             for tr in tracks:
                 if tr.stamp > now + self.max_future:
                     c["drop_future"] += 1
+                    n_clock += 1
                     continue
                 if now - tr.stamp > self.max_age:
                     c["drop_stale"] += 1
+                    n_clock += 1
                     continue
                 outcome = self.table.ingest(tr)
                 if outcome == tracking.OUT_OF_ORDER:
@@ -305,7 +309,11 @@ class TrackIntake:
                     self.on_track(tr, arrival)
             c["messages_ok"] += 1
             c["tracks_ok"] += n_ok
-            self.last_ok = arrival if self.last_ok is None else max(self.last_ok, arrival)
+            self.last_heard = arrival if self.last_heard is None else max(self.last_heard, arrival)
+            if not tracks or n_clock < len(tracks):
+                # a message whose every track is stale or from the future (a replay, a
+                # sender's clock off) does not count as a live feed: the service would fly blind
+                self.last_ok = arrival if self.last_ok is None else max(self.last_ok, arrival)
             accepted += n_ok
             if n_ok:
                 self._pending.append(arrival)

@@ -609,6 +609,9 @@ class FlightService:
         if limit <= 0:
             return
         last = self.intake.last_ok
+        if last is None and self.intake.last_heard is not None and t > limit:
+            raise Abort(ExitCode.FAILED, f"no current track in {t:.1f} s of mission: the feed arrives "
+                        "but every track is stale or from the future (sender's clock?)")
         if last is None:
             if t > limit and not self._feed_warned:
                 self._feed_warned = True
@@ -617,6 +620,10 @@ class FlightService:
                 self.log.event("no_track_feed", t)
             return
         if now_unix - last > limit:
+            heard = self.intake.last_heard
+            if heard is not None and now_unix - heard <= limit:
+                raise Abort(ExitCode.FAILED, f"no current track for {now_unix - last:.1f} s: the feed "
+                            "arrives but every track is stale or from the future (sender's clock?)")
             raise Abort(ExitCode.FAILED, f"track feed silent for {now_unix - last:.1f} s: perception lost")
 
     def _send(self, c: _Cmd, late: float) -> None:
