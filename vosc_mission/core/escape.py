@@ -3,7 +3,7 @@
 A closed pocket of touching static obstacles around the route holds a purely reactive
 planner: every velocity that makes progress enters a cone, so it brakes and waits for
 ever. `TrapMonitor` notices that (no progress along the global trajectory and no
-displacement for STUCK_TIME s), replaces the static cluster that holds the vehicle by ONE
+displacement for STUCK_TIME s, and slow now), replaces the static cluster that holds the vehicle by ONE
 virtual sphere enclosing it (`cluster_sphere`), backs the vehicle out along the way it
 came (breadcrumbs of its own path, which was flyable) until it is outside that sphere,
 and then hands the sphere to the planner as an extra static obstacle, so that the skip
@@ -23,7 +23,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-STUCK_TIME = 4.0  # s without progress or displacement: trapped
+STUCK_TIME = 6.0  # s without progress or displacement: trapped
 STUCK_PROGRESS = 0.5  # s of global trajectory that count as progress
 STATIC_SPEED = 0.2  # m/s, obstacles slower than this may form a pocket
 SEED_GAP = 3.0  # m, static obstacles whose inflated surface is this close seed the cluster
@@ -79,11 +79,13 @@ def cluster_sphere(p: np.ndarray, centres: np.ndarray, radii: np.ndarray,
 class TrapMonitor:
     """Trap detection, back-off and virtual spheres for one planner (see module doc).
 
-    stuck_radius (m): moving farther than this from the last mark counts as displacement.
+    stuck_radius (m): moving farther than this from the last mark counts as displacement;
+    stuck_speed (m/s): a vehicle faster than this is getting out by itself.
     """
 
-    def __init__(self, stuck_radius: float) -> None:
+    def __init__(self, stuck_radius: float, stuck_speed: float = np.inf) -> None:
         self.stuck_radius = float(stuck_radius)
+        self.stuck_speed = float(stuck_speed)
         self.spheres: list[Sphere] = []
         self.backoff: Sphere | None = None  # sphere being backed out of
         self.traps = 0
@@ -91,8 +93,9 @@ class TrapMonitor:
         self._crumb_t = -np.inf
         self._mark: tuple[float, float, np.ndarray] | None = None
 
-    def update(self, t: float, p: np.ndarray, progress: float) -> bool:
-        """Record the state; True when the vehicle has been stuck for STUCK_TIME s."""
+    def update(self, t: float, p: np.ndarray, progress: float, speed: float = 0.0) -> bool:
+        """Record the state; True when the vehicle has been stuck for STUCK_TIME s and is
+        slower than stuck_speed (m/s) now."""
         if t >= self._crumb_t + CRUMB_DT and self.backoff is None:
             self._crumbs.append(p.copy())
             self._crumb_t = t
@@ -103,7 +106,7 @@ class TrapMonitor:
                 or float(np.linalg.norm(p - m[2])) > self.stuck_radius):
             self._mark = (t, progress, p.copy())
             return False
-        return t - m[0] >= STUCK_TIME and self.backoff is None
+        return t - m[0] >= STUCK_TIME and self.backoff is None and speed < self.stuck_speed
 
     def trap(self, t: float, p: np.ndarray, sphere: tuple[np.ndarray, float],
              exit_s: float) -> None:

@@ -164,7 +164,8 @@ class VoscPlanner(_Base):
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
-        self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise))
+        self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise),
+                                 stuck_speed=0.25 * self.cruise)
 
     # -- static pockets -------------------------------------------------------------------
 
@@ -443,7 +444,7 @@ class VoscPlanner(_Base):
         target = None
         if ESCAPE:
             g = self._global
-            stuck = self._trap.update(t, p, g.progress)
+            stuck = self._trap.update(t, p, g.progress, float(np.linalg.norm(v)))
             if stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME:
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
             target = self._trap.backoff_target(p)
