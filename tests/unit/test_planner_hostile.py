@@ -9,11 +9,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.unit.test_mission_hostile import plausible_missions
 from vosc_mission.core.planner import VoscPlanner
 from vosc_mission.core.types import Obstacles, PlannerParams, VehicleLimits
+from vosc_mission.mission import parse_mission
+from vosc_mission.planners import make_planner
 
 DT = 0.02  # s
 MODES = {"track", "avoid", "brake", "escape", "done"}
@@ -95,3 +99,23 @@ def test_any_geometry_gives_a_finite_command_within_limits(scene) -> None:
         # the vehicle follows the command exactly (the worst case for the rate limit)
         p = p + u * DT
         v = u
+
+
+@settings(max_examples=25, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(doc=plausible_missions())
+def test_every_mission_the_loader_accepts_plans_finite_commands(doc) -> None:
+    """No NaN further down: a mission that loads gives a planner (the service's own
+    constructor) whose first steps from the start, among the mission's obstacles, are finite
+    and within the mission's limits."""
+    mission = parse_mission(yaml.safe_dump(doc), "gen.yaml")
+    planner = make_planner("vosc", mission)
+    world = mission.world()
+    lim = mission.vehicle
+    p, v = np.array(mission.start, float), np.zeros(3)
+    for k in range(3):
+        t = k * DT
+        d = planner.plan(t, p, v, world.at(t).within(p, lim.sensing_range))
+        u = np.asarray(d.velocity, float)
+        assert np.all(np.isfinite(u)) and np.linalg.norm(u) <= lim.max_speed + 1e-9, (u, d.mode)
+        p, v = p + u * DT, u
