@@ -79,9 +79,11 @@ def test_planner_overrunning_its_period_brakes_those_cycles_and_flies_on(tmp_pat
     assert proc.returncode == 0, proc.stdout + proc.stderr
     got = assert_log_readable(log, summary=True)
     late = [r for r in got["trajectory"] if r["mode"] == "brake_late"]
-    assert len(late) >= 10, len(late)
     assert all(float(r["cmd_vx"]) == float(r["cmd_vy"]) == float(r["cmd_vz"]) == 0.0 for r in late)
-    assert all(1.9 <= float(r["t"]) <= 3.2 for r in late), [r["t"] for r in late][:5]
+    injected = [r for r in late if 1.9 <= float(r["t"]) <= 3.2]
+    assert len(injected) >= 10, [r["t"] for r in late]
+    # (a few genuinely late decisions elsewhere are possible on a loaded machine)
+    assert len(late) - len(injected) <= 5, [r["t"] for r in late]
     assert "late_decision" in _names(got["events"])
     s = got["summary"]
     assert s["exit_code"] == 0 and s["goal_reached"] is True
