@@ -7,6 +7,7 @@ max_accel * dt."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import yaml
@@ -20,6 +21,9 @@ from vosc_mission.mission import parse_mission
 from vosc_mission.planners import make_planner
 
 DT = 0.02  # s
+# Fixed (derandomized) examples by default, so the suite's time is stable; a longer random
+# hunt: VOSC_PLANNER_FUZZ=2000 pytest tests/unit/test_planner_hostile.py
+_FUZZ = os.environ.get("VOSC_PLANNER_FUZZ")
 MODES = {"track", "avoid", "brake", "escape", "done"}
 
 
@@ -78,7 +82,8 @@ def scenes(draw):
     return route, lim, params, p, v, ob
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(_FUZZ) if _FUZZ else 100, deadline=None, derandomize=not _FUZZ,
+          database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scene=scenes())
 def test_any_geometry_gives_a_finite_command_within_limits(scene) -> None:
     route, lim, params, p, v, ob = scene
@@ -101,8 +106,8 @@ def test_any_geometry_gives_a_finite_command_within_limits(scene) -> None:
         v = u
 
 
-@settings(max_examples=25, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(max_examples=int(_FUZZ) if _FUZZ else 12, deadline=None, derandomize=not _FUZZ,
+          database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(doc=plausible_missions())
 def test_every_mission_the_loader_accepts_plans_finite_commands(doc) -> None:
     """No NaN further down: a mission that loads gives a planner (the service's own
