@@ -181,14 +181,6 @@ class TrackReceiver:
             self._sock.close()
             self._sock = None
 
-    def fileno(self) -> int | None:
-        """The socket's file descriptor (None when not bound), for a precise blocking wait."""
-        return self._sock.fileno() if self._sock is not None else None
-
-    def read_now(self) -> None:
-        """Read what the socket holds now (the loop's reader callback, called directly)."""
-        self._on_readable()
-
     def push(self, data: bytes, arrival: float, sender: Any = None) -> None:
         """Queue one datagram as if it had been received (also used by tests)."""
         dropped = self.queue.push(sender, data, arrival)

@@ -15,11 +15,9 @@ import contextlib
 import gc
 import logging
 import math
-import select
 import signal
 import time
 from collections import Counter, deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,37 +53,11 @@ from vosc_mission.vehicle.link import (
 
 log = logging.getLogger(__name__)
 
-# Waits: asyncio's epoll timer rounds its timeout up to whole ms and wakes 0.7-0.9 ms late
-# typically (2-3 ms at p99 under load), so it is only used until FINE_S before a deadline;
-# the rest is a blocking select() on the track socket (microsecond timeout, returns at once
-# when a datagram arrives) and a busy-wait of the last SPIN_S.
-FINE_S = 0.002  # s before a deadline where the precise wait takes over (loop blocked at most this)
-SPIN_S = 0.0003  # s, busy-wait this close to a send time (select wakes ~0.1 ms late)
+SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
 MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
 MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)
-
-
-def wait_precise(clock: Callable[[], float], when: float, fd: int | None,
-                 read: Callable[[], bool]) -> bool:
-    """Block until clock() >= `when` (s): select() on `fd` with a microsecond timeout, then a
-    busy-wait of the last SPIN_S. When `fd` turns readable, `read()` takes the data in and
-    returns whether there is something to act on: then True at once. `fd` None: just wait."""
-    while (left := when - clock() - SPIN_S) > 0:
-        if fd is None:
-            time.sleep(left)
-            break
-        try:
-            readable, _, _ = select.select([fd], [], [], left)
-        except (OSError, ValueError):  # the socket was closed under us
-            fd = None
-            continue
-        if readable and read():
-            return True
-    while clock() < when:
-        pass
-    return False
 
 
 class Abort(Exception):
@@ -220,39 +192,22 @@ class FlightService:
             self._waiter.set_result(False)
 
     async def _sleep_until(self, when: float, wake_on_tracks: bool) -> bool:
-        """Sleep until loop time `when`; True if woken early by a track datagram.
-
-        On the event loop's timer until FINE_S before `when`, then precisely (_wait_fine).
-        """
+        """Sleep until loop time `when`; True if woken early by a track datagram."""
         loop = asyncio.get_running_loop()
         if when <= loop.time():
             return False
         if wake_on_tracks and self.intake.waiting():
             await asyncio.sleep(0)  # let the reader and telemetry callbacks run
             return True
-        coarse = when - FINE_S
-        if coarse > loop.time():
-            fut = loop.create_future()
-            handle = loop.call_at(coarse, lambda: fut.done() or fut.set_result(False))
-            if wake_on_tracks:
-                self._waiter = fut
-            try:
-                if await fut:
-                    return True
-            finally:
-                handle.cancel()
-                self._waiter = None
-        return self._wait_fine(when, wake_on_tracks)
-
-    def _wait_fine(self, when: float, wake_on_tracks: bool) -> bool:
-        """Block (< FINE_S) until loop time `when`, or until a track datagram came (True)."""
-        fd = self.receiver.fileno() if wake_on_tracks else None
-
-        def read() -> bool:
-            self.receiver.read_now()
-            return bool(self.intake.waiting())
-
-        return wait_precise(asyncio.get_running_loop().time, when, fd, read)
+        fut = loop.create_future()
+        handle = loop.call_at(when, lambda: fut.done() or fut.set_result(False))
+        if wake_on_tracks:
+            self._waiter = fut
+        try:
+            return bool(await fut)
+        finally:
+            handle.cancel()
+            self._waiter = None
 
     async def _guard(self, coro: Any) -> Any:
         """Await coro unless a stop signal comes first (then raise Abort INTERRUPTED)."""
@@ -443,13 +398,15 @@ class FlightService:
             target = earliest if intake.has_unanswered() else deadline
             cmd = self._compute()
             # Until the send time: tracks arriving now get a fresh plan if there is time.
-            while loop.time() < target:
-                if not await self._sleep_until(target, wake_on_tracks=True):
+            while loop.time() < target - SPIN_S:
+                if not await self._sleep_until(target - SPIN_S, wake_on_tracks=True):
                     break
                 intake.process(budget)
                 if intake.has_unanswered() and loop.time() + self._lead() <= deadline:
                     target = max(earliest, loop.time())
                     cmd = self._compute()
+            while loop.time() < target:
+                pass
             late = loop.time() - deadline
             if target < deadline:
                 self._pulled += 1
