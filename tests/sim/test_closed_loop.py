@@ -126,3 +126,54 @@ def test_every_planner_honours_the_contract(planner: str, name: str) -> None:
         v = np.asarray(d.velocity, float)
         assert v.shape == (3,) and np.isfinite(v).all(), (planner, d)
         assert np.linalg.norm(v) <= mission.vehicle.max_speed * (1 + 1e-6), (planner, d)
+
+
+def _forest_run(seed: int, count: int, escape: bool) -> tuple[bool, float]:
+    """A 100 m route at 5 m/s through `count` random static spheres (r 1-3.5 m) in
+    70 x 24 x 20 m; (goal reached within 90 s, min clearance m). Core loop, 50 Hz."""
+    import math
+
+    from vosc_mission.core import planner as planner_mod
+    from vosc_mission.core.plant import point_mass_step
+    from vosc_mission.core.types import PlannerParams, VehicleLimits
+    from vosc_mission.core.world import World
+
+    rng = np.random.default_rng(seed)
+    lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
+    route = np.array([[0.0, 0, 10], [100.0, 0, 10]])
+    pos = np.column_stack([rng.uniform(15, 85, count), rng.uniform(-12, 12, count),
+                           rng.uniform(0, 20, count)])
+    rad = rng.uniform(1.0, 3.5, count)
+    keep = ((np.linalg.norm(pos - route[0], axis=1) > rad + 3)
+            & (np.linalg.norm(pos - route[1], axis=1) > rad + 3))
+    world = World.free([f"o{i}" for i in range(int(keep.sum()))], pos[keep],
+                       np.zeros((int(keep.sum()), 3)), rad[keep])
+    saved = planner_mod.ESCAPE
+    planner_mod.ESCAPE = escape
+    try:
+        pl = planner_mod.VoscPlanner(route, lim, PlannerParams())
+        p, v, t, clearance = route[0].copy(), np.zeros(3), 0.0, math.inf
+        while t < 90.0:
+            truth = world.at(t)
+            gap = np.linalg.norm(truth.position - p, axis=1) - truth.radius - lim.body_radius
+            clearance = min(clearance, float(gap.min()))
+            d = pl.plan(t, p, v, truth.within(p, lim.sensing_range))
+            if d.goal_reached:
+                return True, clearance
+            p, v, _ = point_mass_step(p, v, d.velocity, 0.02, lim.max_accel, 0.1)
+            t += 0.02
+        return False, clearance
+    finally:
+        planner_mod.ESCAPE = saved
+
+
+@pytest.mark.slow
+def test_pocket_escape_in_dense_static_forests() -> None:
+    """350 random static spheres (touching clusters form pockets), 20 seeds: no contact
+    either way; the escape (back-off + virtual sphere) reaches the goal in clearly more
+    runs than the bare filter (measured: 29/30 against 17/30 over seeds 0..29)."""
+    with_escape = [_forest_run(s, 350, True) for s in range(20)]
+    without = [_forest_run(s, 350, False) for s in range(20)]
+    assert all(c > 0.0 for _, c in with_escape + without)
+    ok_e, ok_n = sum(r for r, _ in with_escape), sum(r for r, _ in without)
+    assert ok_e >= 18 and ok_e >= ok_n + 5, (ok_e, ok_n)

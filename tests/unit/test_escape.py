@@ -62,10 +62,21 @@ def test_backoff_follows_the_breadcrumbs_until_outside_the_sphere():
     p = np.array([19.5, 0, 0])
     mon.trap(t, p, (np.array([25.0, 0, 0]), 8.0), exit_s=1.0)
     assert mon.backoff is not None and mon.active() == []  # not an obstacle while inside
-    target = mon.backoff_target(p)
+    target = mon.backoff_target(t, p)
     assert target is not None and target[0] < p[0] - 1.0 + 1e-9  # behind, >= 1 m away
     out = np.array([25.0 - 8.0 - escape.BACKOFF_CLEAR - 0.1, 0, 0])
-    assert mon.backoff_target(out) is None and mon.backoff is None
+    assert mon.backoff_target(t, out) is None and mon.backoff is None
     assert len(mon.active()) == 1
     mon.update(t + 1.0, out, progress=1.5)  # progress past the exit: forgotten
     assert mon.active() == []
+
+
+def test_backoff_that_reaches_no_breadcrumb_is_given_up_with_its_sphere():
+    mon = TrapMonitor(stuck_radius=2.0)
+    for k, x in enumerate(np.arange(0.0, 10.0, 0.5)):
+        mon.update(0.25 * k, np.array([x, 0, 0]), 0.0)
+    p, t = np.array([9.5, 0, 0]), 10.0
+    mon.trap(t, p, (np.array([12.0, 0, 0]), 6.0), exit_s=5.0)
+    assert mon.backoff_target(t + 1.0, p) is not None  # held in place: no crumb reached
+    assert mon.backoff_target(t + 1.0 + escape.BACKOFF_STALL + 0.1, p) is None
+    assert mon.backoff is None and mon.spheres == []

@@ -9,7 +9,8 @@ came (breadcrumbs of its own path, which was flyable) until it is outside that s
 and then hands the sphere to the planner as an extra static obstacle, so that the skip
 past blocked route stretches and the VOSC filter go around the whole cluster. The
 sphere is dropped once the global progress passes the point where the route leaves it,
-or after VIRTUAL_TTL s.
+or after VIRTUAL_TTL s; a back-off that reaches no breadcrumb for BACKOFF_STALL s is given
+up together with its sphere.
 
 Pure: time is an argument. ENU, m, s, m/s.
 """
@@ -32,6 +33,7 @@ BACKOFF_CLEAR = 1.0  # m, back-off ends this far outside the virtual sphere
 CRUMB_DT = 0.25  # s between breadcrumbs of the vehicle's own path
 CRUMBS = 480  # breadcrumbs kept (2 min)
 VIRTUAL_TTL = 60.0  # s, a virtual sphere is forgotten after this
+BACKOFF_STALL = 3.0  # s without reaching a breadcrumb: the back-off (and its sphere) is given up
 MAX_VIRTUAL = 4  # virtual spheres kept at once (oldest dropped)
 
 
@@ -92,6 +94,7 @@ class TrapMonitor:
         self._crumbs: deque[np.ndarray] = deque(maxlen=CRUMBS)
         self._crumb_t = -np.inf
         self._mark: tuple[float, float, np.ndarray] | None = None
+        self._crumb_reached = -np.inf
 
     def update(self, t: float, p: np.ndarray, progress: float, speed: float = 0.0) -> bool:
         """Record the state; True when the vehicle has been stuck for STUCK_TIME s and is
@@ -117,8 +120,9 @@ class TrapMonitor:
         self._mark = None
         if float(np.linalg.norm(p - s.centre)) < s.radius + BACKOFF_CLEAR:
             self.backoff = s
+            self._crumb_reached = float(t)
 
-    def backoff_target(self, p: np.ndarray) -> np.ndarray | None:
+    def backoff_target(self, t: float, p: np.ndarray) -> np.ndarray | None:
         """Next breadcrumb to fly back to (m), or None when the back-off is over."""
         s = self.backoff
         if s is None:
@@ -127,8 +131,14 @@ class TrapMonitor:
             self.backoff = None
             self._mark = None
             return None
+        if t - self._crumb_reached > BACKOFF_STALL:  # cannot get back: give up this escape
+            self.spheres = [x for x in self.spheres if x is not s]
+            self.backoff = None
+            self._mark = None
+            return None
         while self._crumbs and float(np.linalg.norm(self._crumbs[-1] - p)) < 1.0:
             self._crumbs.pop()
+            self._crumb_reached = float(t)
         if not self._crumbs:  # back at the oldest breadcrumb: go around from here
             self.backoff = None
             self._mark = None

@@ -447,7 +447,7 @@ class VoscPlanner(_Base):
             stuck = self._trap.update(t, p, g.progress, float(np.linalg.norm(v)))
             if stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME:
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
-            target = self._trap.backoff_target(p)
+            target = self._trap.backoff_target(t, p)
         if target is not None:  # back out of a pocket along the way we came
             self._local = None
             d = target - p
