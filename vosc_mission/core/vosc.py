@@ -664,8 +664,10 @@ class _Search:
     free meet the rest. A candidate blocked by the first ones is unsafe whatever the rest
     say, and its time to collision is exact once it is <= L of every other cone; the
     least-bad choice (largest time to collision) evaluates the rest only for the best
-    bounds until the best is exact (branch and bound), so the answer is the same as with
-    the full test.
+    bounds until the best is exact (branch and bound), and only against the cones whose
+    L is below the largest of those bounds (the others cannot lower any of them; in the
+    benchmark's blocked scenes ~22 of 248 cones at 256 obstacles, ~5 of 56 at 64), so
+    the answer is the same as with the full test.
     """
 
     def __init__(self, cs: _ConeSet, u0: np.ndarray, vo0: np.ndarray, max_speed: float):
@@ -680,9 +682,17 @@ class _Search:
             wsp = np.sqrt(cs.ww) if cs.ramp else np.zeros(len(cs))
             order = np.argsort(gap / np.maximum(wsp, max_speed + vo), kind="stable")
             first, rest = order[:CASCADE], order[CASCADE:]
-            self.first, self.rest = cs.part(first), cs.part(rest)
-            self.first_idx, self.rest_idx = first, rest
+            self.first, self._rest = cs.part(first), None
+            self.rest_idx = rest
             self.gap_r, self.vo_r, self.wsp_r = gap[rest], vo[rest], wsp[rest]
+
+    @property
+    def rest(self) -> _ConeSet:
+        """The cones after the first CASCADE (built on first use: blocked batches may
+        never need all of them)."""
+        if self._rest is None:
+            self._rest = self.cs.part(self.rest_idx)
+        return self._rest
 
     def hits(self, rows: np.ndarray) -> np.ndarray:
         """(R, T) full collision matrix of rows `rows` of the last evaluated batch."""
@@ -714,6 +724,20 @@ class _Search:
         self.pool.append((v, worst.copy(), exact, self._score(v, worst)))
         return free, worst
 
+    def _complete(self, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Exact time to collision (C,) s of candidates v (C, 3) blocked by the first cones
+        with times w (C,) s there: only the other cones whose lower bound L (see above)
+        is below max(w) can lower any of them."""
+        s = math.sqrt(float((v * v).sum(axis=1).max(initial=0.0)))
+        low = (2.0 / 3.0) * self.gap_r / np.maximum(self.wsp_r, s + self.vo_r)
+        sel = np.flatnonzero(low < w.max())
+        if len(sel) == len(low):
+            return np.minimum(w, self.rest.collide(v)[1].min(axis=1))
+        if len(sel):
+            part = self.cs.part(self.rest_idx[sel]) if self._rest is None else self._rest.part(sel)
+            return np.minimum(w, part.collide(v)[1].min(axis=1))
+        return w
+
     def _score(self, v: np.ndarray, worst: np.ndarray) -> np.ndarray:
         """Largest time to collision, then the smallest closing speed on the most urgent
         threat (an unavoidable contact)."""
@@ -733,8 +757,7 @@ class _Search:
                 return v[i], float(worst[i])
             open_ = np.flatnonzero(~exact)
             top = open_[np.argsort(-score[open_], kind="stable")[:16]]
-            _, tr = self.rest.collide(v[top])
-            worst[top] = np.minimum(worst[top], tr.min(axis=1))
+            worst[top] = self._complete(v[top], worst[top])
             exact[top] = True
             score[top] = self._score(v[top], worst[top])
 
