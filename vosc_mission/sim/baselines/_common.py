@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from vosc_mission.core.types import PlannerParams, VehicleLimits
+from vosc_mission.core.types import PlanDecision, PlannerParams, VehicleLimits
 
 
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -138,6 +138,29 @@ class RouteGuide:
             if n < 1e-9:
                 return np.zeros(3)
         return d / n * speed
+
+
+def step_start(
+    limiter: CommandLimiter, guide: RouteGuide, goal_tolerance: float,
+    t: float, position: np.ndarray, velocity: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, PlanDecision | None]:
+    """The opening of every baseline step: sanitise the state (ENU m, m/s), the time step
+    dt (s) and the limiter's reference velocity; brake on a non-finite position, stop at
+    the goal. Returns (p, v, dt, ref, decision); decision is set when the step ends here."""
+    p = np.asarray(position, float).reshape(3)
+    v = np.asarray(velocity, float).reshape(3)
+    if not np.all(np.isfinite(v)):
+        v = np.zeros(3)
+    dt = limiter.dt(t)
+    ref = limiter.reference(v)
+    early = None
+    if not np.all(np.isfinite(p)):
+        early = PlanDecision(limiter.limit(np.zeros(3), ref, dt), mode="brake")
+    elif guide.distance_to_goal(p) <= goal_tolerance:
+        early = PlanDecision(limiter.limit(np.zeros(3), ref, dt), mode="done", goal_reached=True)
+    if early is not None:
+        limiter.commit(t, early.velocity)
+    return p, v, dt, ref, early
 
 
 def _sampled_path(route, cruise, max_accel, spacing, resolution):

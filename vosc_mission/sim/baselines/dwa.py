@@ -17,7 +17,12 @@ import math
 import numpy as np
 
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
-from vosc_mission.sim.baselines._common import CommandLimiter, RouteGuide, clip_norms
+from vosc_mission.sim.baselines._common import (
+    CommandLimiter,
+    RouteGuide,
+    clip_norms,
+    step_start,
+)
 
 
 def _unit_ball_samples(n_dirs: int, shells: tuple[float, ...]) -> np.ndarray:
@@ -65,21 +70,11 @@ class DwaPlanner:
         self, t: float, position: np.ndarray, velocity: np.ndarray, obstacles: Obstacles
     ) -> PlanDecision:
         """Velocity command (ENU m/s) for time t (s); see the module docstring."""
-        p = np.asarray(position, float).reshape(3)
-        v = np.asarray(velocity, float).reshape(3)
-        if not np.all(np.isfinite(v)):
-            v = np.zeros(3)
         lim = self._limiter
-        dt = lim.dt(t)
-        ref = lim.reference(v)
-        if not np.all(np.isfinite(p)):
-            cmd = lim.limit(np.zeros(3), ref, dt)
-            lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="brake")
-        if self._guide.distance_to_goal(p) <= self.params.goal_tolerance:
-            cmd = lim.limit(np.zeros(3), ref, dt)
-            lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="done", goal_reached=True)
+        p, v, dt, ref, early = step_start(lim, self._guide, self.params.goal_tolerance,
+                                          t, position, velocity)
+        if early is not None:
+            return early
 
         pref = self._guide.preferred(p)
         a_max, v_max = self.limits.max_accel, self.limits.max_speed

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
-from vosc_mission.sim.baselines._common import CommandLimiter, RouteGuide
+from vosc_mission.sim.baselines._common import CommandLimiter, RouteGuide, step_start
 
 _PARK = 1.0e5  # m, where unused obstacle agents wait, far beyond any neighbour distance
 
@@ -109,21 +109,11 @@ class OrcaPlanner:
         Returns (decision, None) when no ORCA step is needed (goal, bad input), else
         (None, context for finish()). Split so the bench can time doStep alone.
         """
-        p = np.asarray(position, float).reshape(3)
-        v = np.asarray(velocity, float).reshape(3)
-        if not np.all(np.isfinite(v)):
-            v = np.zeros(3)
         lim = self._limiter
-        dt = lim.dt(t)
-        ref = lim.reference(v)
-        if not np.all(np.isfinite(p)):
-            cmd = lim.limit(np.zeros(3), ref, dt)
-            lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="brake"), ()
-        if self._guide.distance_to_goal(p) <= self.params.goal_tolerance:
-            cmd = lim.limit(np.zeros(3), ref, dt)
-            lim.commit(t, cmd)
-            return PlanDecision(cmd, mode="done", goal_reached=True), ()
+        p, v, dt, ref, early = step_start(lim, self._guide, self.params.goal_tolerance,
+                                          t, position, velocity)
+        if early is not None:
+            return early, ()
 
         pref = self._guide.preferred(p)
         sim = self._sim
