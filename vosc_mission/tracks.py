@@ -181,11 +181,19 @@ def _stamp(value, what: str) -> float:
     return x
 
 
-def decode_message(data: bytes, max_bytes: int = MAX_DATAGRAM) -> list[Track]:
+class TrackList(list):
+    """The tracks of one message (a plain list) plus the message's own `stamp` (UNIX s),
+    so that the time of an empty heartbeat can be checked too."""
+
+    stamp: float = math.nan
+
+
+def decode_message(data: bytes, max_bytes: int = MAX_DATAGRAM) -> TrackList:
     """Parse one datagram into ENU tracks. Raises TrackError on anything malformed.
 
     The whole message is refused if any track in it is malformed (no partial reads).
     Time plausibility (future or stale stamps) needs a clock and is the caller's job.
+    Returns a list of Track with the message stamp as `.stamp`.
     """
     if len(data) > max_bytes:
         raise TrackError(f"datagram of {len(data)} bytes exceeds {max_bytes}", "oversize")
@@ -210,7 +218,8 @@ def decode_message(data: bytes, max_bytes: int = MAX_DATAGRAM) -> list[Track]:
     if len(items) > MAX_TRACKS:
         raise TrackError(f"tracks: {len(items)} tracks exceeds {MAX_TRACKS}", "too_many")
     to_enu = (lambda v: v) if frame == "local_enu" else ned_to_enu
-    out: list[Track] = []
+    out = TrackList()
+    out.stamp = stamp
     for k, item in enumerate(items):
         where = f"tracks[{k}]"
         if not isinstance(item, dict):

@@ -114,3 +114,22 @@ def test_a_feed_with_a_wrong_clock_ends_the_mission_saying_why(tmp_path: Path) -
     assert link.mode == "HOLD"
     events = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "track_counters" and e.get("drop_stale") for e in events)
+
+
+@pytest.mark.parametrize(("offset", "counter"), [(-5.0, "heartbeat_stale"), (-1.7e9, "heartbeat_stale"),
+                                                 (30.0, "heartbeat_future")])
+def test_a_heartbeat_off_the_clock_does_not_keep_the_feed_alive(offset: float, counter: str) -> None:
+    intake = _intake()
+    now = time.time()
+    intake.receiver.push(encode_message([], now + offset), now)
+    intake.process(1.0)
+    assert intake.counters[counter] == 1
+    assert intake.last_ok is None and intake.last_heard == now
+
+
+def test_decode_keeps_the_message_stamp() -> None:
+    from vosc_mission.tracks import decode_message
+
+    assert decode_message(encode_message([], 1234.5)).stamp == 1234.5
+    got = decode_message(_msg([1.0], 2.0))
+    assert isinstance(got, list) and len(got) == 1 and got.stamp == 2.0  # still a list

@@ -302,9 +302,18 @@ class TrackIntake:
             c["messages_ok"] += 1
             c["tracks_ok"] += n_ok
             self.last_heard = arrival if self.last_heard is None else max(self.last_heard, arrival)
-            if not tracks or n_clock < len(tracks):
-                # a message whose every track is stale or from the future (a replay, a
-                # sender's clock off) does not count as a live feed: the service would fly blind
+            if not tracks:  # a heartbeat: its own stamp must be current
+                stamp = getattr(tracks, "stamp", now)
+                if stamp > now + self.max_future:
+                    c["heartbeat_future"] += 1
+                    n_clock = 1
+                elif now - stamp > self.max_age:
+                    c["heartbeat_stale"] += 1
+                    n_clock = 1
+            if n_clock < max(len(tracks), 1):
+                # a message whose every track (or whose heartbeat stamp) is stale or from the
+                # future (a replay, a sender's clock off) does not count as a live feed: the
+                # service would fly blind
                 self.last_ok = arrival if self.last_ok is None else max(self.last_ok, arrival)
             accepted += n_ok
             if n_ok:
