@@ -24,7 +24,9 @@ name: paper-multi-dynamic
 frame: local_enu
 vehicle:
   max_speed: 10.0     # m/s (paper)
-  max_accel: 5.0      # m/s^2: not stated for experiment 2; the same as experiment 1
+  max_accel: 5.0      # m/s^2: not stated for experiment 2; the paper's 5 m/s^2 of experiment 1 taken as a
+                      # norm bound here (experiment 1 reads it per axis, 8.66: see that file; at
+                      # 5 m/s^2 this mission still flies without contact, so the stricter reading stays)
   body_radius: 0.0    # m: point mass, as in experiment 1
   sensing_range: 15.0 # m (paper)
 route:
