@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from vosc_mission.preflight import PARAMS, REQUIRED_HEALTH
+from vosc_mission.vehicle.mock.process import start_mock
 
 pytestmark = pytest.mark.e2e
 
@@ -21,27 +22,10 @@ VOSC = [sys.executable, "-m", "vosc_mission.cli"]
 
 @contextmanager
 def mock_vehicle(*args: str) -> Iterator[int]:
-    """The mock as a subprocess on a free loopback port; yields its MAVLink port."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vosc_mission.vehicle.mock", "--bind", "127.0.0.1:0", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line, f"mock exited with {proc.wait(5)} before its ready line"
-        ready = json.loads(line)
-        assert ready["event"] == "ready"
-        yield int(ready["mavlink_port"])
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """The mock as a subprocess on a free loopback port (the project's own launcher, no
+    orphan left behind); yields its MAVLink port."""
+    with start_mock(extra_args=["--bind", "127.0.0.1:0", *args]) as mock:
+        yield int(mock.mavlink_port)
 
 
 def vosc_check(*args: str, timeout: float = 60) -> tuple[int, dict | None, str]:
