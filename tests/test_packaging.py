@@ -351,10 +351,13 @@ def test_wheel_installs_without_extras_and_flies_a_simulation(
         [str(vosc), "check", "--json", "--mission", str(mission)],
         cwd=tmp_path, env=clean, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert check.returncode == 3, check.stdout + check.stderr  # 2 m/s > MPC_Z_VEL_MAX_DN 1.5
+    # The built-in mock is tuned to the mission (PX4 speed limits no tighter than its
+    # 2 m/s), so the mission can fly: ready, exit 0, no failed finding.
+    assert check.returncode == 0, check.stdout + check.stderr
     report = json.loads(check.stdout)
     assert report["vehicle"]["firmware"]
-    assert {f["item"] for f in report["findings"] if f["level"] == "fail"} == {"MPC_Z_VEL_MAX_DN"}
+    assert report["vehicle"]["params"]["MPC_Z_VEL_MAX_DN"] >= 2.0
+    assert [f for f in report["findings"] if f["level"] == "fail"] == []
 
 
 @pytest.mark.slow
