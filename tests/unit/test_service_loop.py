@@ -56,12 +56,25 @@ class FakeLink:
         self.thread_brakes = 0
         self.thread_holds = 0
         self._task: asyncio.Task | None = None
+        self._scripts: list = []  # coroutine functions run once offboard starts
+        self._script_tasks: list[asyncio.Task] = []
+
+    def after_offboard(self, script) -> None:
+        """Run the coroutine function `script()` in the flight's event loop once the
+        vehicle is in offboard (a test's fault or event, scripted on the mission clock)."""
+        self._scripts.append(script)
+
+    async def _run_after_offboard(self, script) -> None:
+        await self.in_offboard.wait()
+        await script()
 
     async def connect(self, url: str, timeout_s: float) -> None:
         if not self.connect_ok:
             raise ConnectTimeout(f"no autopilot heard on {url} within {timeout_s:g} s")
         self.in_offboard = asyncio.Event()
-        self._task = asyncio.get_running_loop().create_task(self._physics())
+        loop = asyncio.get_running_loop()
+        self._task = loop.create_task(self._physics())
+        self._script_tasks = [loop.create_task(self._run_after_offboard(f)) for f in self._scripts]
 
     async def _physics(self) -> None:
         dt = 0.01
@@ -144,6 +157,8 @@ class FakeLink:
     async def close(self) -> None:
         if self._task is not None:
             self._task.cancel()
+        for task in self._script_tasks:  # scripts that outlive the flight (endless senders)
+            task.cancel()
 
 
 class GoalPlanner:
@@ -253,19 +268,12 @@ def test_brief_telemetry_freeze_brakes_and_resumes(tmp_path: Path) -> None:
     link = FakeLink()
     planner = GoalPlanner([4, 0, 1], speed=2.0)
 
-    original_connect = link.connect
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def freezer():
+        await asyncio.sleep(0.3)
+        link.frozen_until = time.monotonic() + 0.6
 
-        async def freezer():
-            await link.in_offboard.wait()
-            await asyncio.sleep(0.3)
-            link.frozen_until = time.monotonic() + 0.6
-
-        link._freezer = asyncio.get_running_loop().create_task(freezer())
-
-    link.connect = connect
+    link.after_offboard(freezer)
     result, events = fly(tmp_path, link, planner)
     assert result.code == ExitCode.OK, result.reason
     assert "telemetry_stale" in "\n".join(events)
@@ -273,19 +281,12 @@ def test_brief_telemetry_freeze_brakes_and_resumes(tmp_path: Path) -> None:
 
 def test_lost_telemetry_holds_and_aborts(tmp_path: Path) -> None:
     link = FakeLink()
-    original_connect = link.connect
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def freezer():
+        await asyncio.sleep(0.5)
+        link.frozen_until = math.inf
 
-        async def freezer():
-            await link.in_offboard.wait()
-            await asyncio.sleep(0.5)
-            link.frozen_until = math.inf
-
-        link._freezer = asyncio.get_running_loop().create_task(freezer())
-
-    link.connect = connect
+    link.after_offboard(freezer)
     result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), link_wait=0.5)
     assert result.code == ExitCode.FAILED and "no position" in result.reason
     assert "link_not_back" in "\n".join(events)
@@ -296,19 +297,12 @@ def test_lost_telemetry_holds_and_aborts(tmp_path: Path) -> None:
 
 def test_vehicle_leaving_offboard_is_not_fought(tmp_path: Path) -> None:
     link = FakeLink()
-    original_connect = link.connect
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def pilot():
+        await asyncio.sleep(1.5)
+        link.mode = "POSCTL"  # the pilot took over
 
-        async def pilot():
-            await link.in_offboard.wait()
-            await asyncio.sleep(1.5)
-            link.mode = "POSCTL"  # the pilot took over
-
-        link._pilot = asyncio.get_running_loop().create_task(pilot())
-
-    link.connect = connect
+    link.after_offboard(pilot)
     result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), on_exit="land")
     assert result.code == ExitCode.FAILED and "left offboard" in result.reason
     assert link.commands == ["arm", "takeoff", "offboard_start"]  # no stop, land or hold
@@ -335,19 +329,12 @@ def test_refusals_have_distinct_exit_codes_and_leave_the_vehicle_safe(tmp_path, 
 @pytest.mark.slow  # covered end to end by tests/e2e/test_fly_mission.py
 def test_sigterm_stops_offboard_and_lands(tmp_path: Path) -> None:
     link = FakeLink()
-    original_connect = link.connect
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def killer():
+        await asyncio.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
 
-        async def killer():
-            await link.in_offboard.wait()
-            await asyncio.sleep(0.5)
-            os.kill(os.getpid(), signal.SIGTERM)
-
-        link._killer = asyncio.get_running_loop().create_task(killer())
-
-    link.connect = connect
+    link.after_offboard(killer)
     result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1], speed=0.5), on_exit="land")
     assert result.code == ExitCode.INTERRUPTED
     assert link.commands[-2:] == ["offboard_stop", "land"]
@@ -368,26 +355,19 @@ def test_track_datagrams_reach_the_planner_as_obstacles(tmp_path: Path) -> None:
             return super().plan(t, position, velocity, obstacles)
 
     link = FakeLink()
-    original_connect = link.connect
     port_holder: dict = {}
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def sender():
+        import socket
 
-        async def sender():
-            import socket
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _ in range(20):
+                tr = Track("o", time.time(), np.array([3.0, 2.0, 1.0]), 0.5)
+                s.sendto(encode_message([tr], time.time()), ("127.0.0.1", port_holder["port"]))
+                s.sendto(b"garbage", ("127.0.0.1", port_holder["port"]))
+                await asyncio.sleep(0.02)
 
-            await link.in_offboard.wait()
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                for _ in range(20):
-                    tr = Track("o", time.time(), np.array([3.0, 2.0, 1.0]), 0.5)
-                    s.sendto(encode_message([tr], time.time()), ("127.0.0.1", port_holder["port"]))
-                    s.sendto(b"garbage", ("127.0.0.1", port_holder["port"]))
-                    await asyncio.sleep(0.02)
-
-        link._sender = asyncio.get_running_loop().create_task(sender())
-
-    link.connect = connect
+    link.after_offboard(sender)
     mpath = tmp_path / "m.yaml"
     mpath.write_text(MISSION_YAML)
     receiver = TrackReceiver("127.0.0.1", 0)

@@ -74,23 +74,16 @@ def test_a_feed_with_a_wrong_clock_ends_the_mission_saying_why(tmp_path: Path) -
     """The perception stack's clock is 10 s behind: every track is stale. The service
     must not fly on as if nothing were there."""
     link = FakeLink()
-    original_connect = link.connect
     port: dict = {}
 
-    async def connect(url, timeout_s):
-        await original_connect(url, timeout_s)
+    async def sender():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while True:
+                old = time.time() - 10.0
+                s.sendto(_msg([old], old), ("127.0.0.1", port["port"]))
+                await asyncio.sleep(0.05)
 
-        async def sender():
-            await link.in_offboard.wait()
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                while True:
-                    old = time.time() - 10.0
-                    s.sendto(_msg([old], old), ("127.0.0.1", port["port"]))
-                    await asyncio.sleep(0.05)
-
-        link._sender = asyncio.get_running_loop().create_task(sender())
-
-    link.connect = connect
+    link.after_offboard(sender)
     mpath = tmp_path / "m.yaml"
     mpath.write_text(MISSION_YAML)
     receiver = TrackReceiver("127.0.0.1", 0)
@@ -104,7 +97,6 @@ def test_a_feed_with_a_wrong_clock_ends_the_mission_saying_why(tmp_path: Path) -
         try:
             return await service.run()
         finally:
-            link._sender.cancel()
             await link.close()
 
     result = asyncio.run(main())
