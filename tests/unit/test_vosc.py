@@ -283,8 +283,6 @@ def test_cascaded_search_gives_the_full_tests_answer(seed, n, dense):
     """With many cones the search tests the nearest-in-time ones first and completes the
     least-bad choice by branch and bound: same answer as the full test on every candidate
     (dense: obstacles converging on the vehicle, where mostly nothing is safe)."""
-    import vosc_mission.core.vosc as vosc_mod
-
     rng = np.random.default_rng(seed)
     pos, vel, rad = random_scene(rng, n, static=False)
     if dense:
@@ -296,12 +294,7 @@ def test_cascaded_search_gives_the_full_tests_answer(seed, n, dense):
     assume(not (cones.inside & cones.in_range).any())
     kw = {"v_now": v_now, "max_accel": 5.0, "latency": 0.1, "spare": 0.2, "commit": 0.3}
     fast = avoid(v_des, cones, 6.0, 10.0, **kw)
-    saved = vosc_mod.CASCADE
-    vosc_mod.CASCADE = 10**9  # no cascade: the full test for every candidate
-    try:
-        full = avoid(v_des, cones, 6.0, 10.0, **kw)
-    finally:
-        vosc_mod.CASCADE = saved
+    full = avoid(v_des, cones, 6.0, 10.0, cascade=10**9, **kw)  # full test everywhere
     assert (fast.mode, fast.feasible) == (full.mode, full.feasible)
     assert np.allclose(fast.velocity, full.velocity, atol=1e-9)
     assert fast.min_ttc == pytest.approx(full.min_ttc, rel=1e-9, abs=1e-12)

@@ -1,0 +1,963 @@
+"""Compiled kernel of the VOSC avoidance search (`core.vosc.avoid`), numba.
+
+One call of `avoid_kernel` is one whole decision: escape / push-out / free tests, the
+candidate generation of the VOSC boundaries (near generatrix, cap-circle intersections,
+sampled boundary of the union, other speeds, dodges), the exact collision test with the
+velocity-change model, and the least-bad choice. `core.vosc` documents the method; this
+module holds the same steps as scalar loops over (candidate, cone) pairs, compiled once
+per machine (cached on disk), so a decision costs microseconds instead of the hundreds of
+~1 us numpy calls of a vectorised version. Velocity space ENU, m/s; distances m; times s;
+angles rad.
+
+The relevant cones are packed into one (T, NCOL) array `cs` (columns below) and the
+scalars into `prm` (P_*): every helper takes (cs, prm). Cone subsets are index arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TINY = 1e-12  # same as core.cones.TINY
+INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): this close counts as outside
+BATCH_BUDGET = 12_000  # candidates x cones per batch
+CASCADE = 8  # cones tested first against every candidate (see evaluate)
+HALF_PI = 0.5 * math.pi
+
+# cone columns of cs
+D0, VO0, U0, W0, A10, A20 = 0, 3, 6, 9, 12, 15  # d, v_obs, u, w = v_now - v_obs, a1, a2
+DD, R2, C, TOL, OO, RG2, APAD, TTC = 18, 19, 20, 21, 22, 23, 24, 25
+DW, DW2, WW, TTCW, CA, SA, MVD, MVW, RAD, DIST = 26, 27, 28, 29, 30, 31, 32, 33, 34, 35
+NCOL = 36
+# scalar slots of prm
+P_PAD, P_HOR, P_RAMP, P_VN, P_AMAX, P_LAT = 0, 1, 2, 3, 6, 7
+NPRM = 8
+
+# modes returned by avoid_kernel
+FREE, AVOID, SPEED, BRAKE, ESCAPE = 0, 1, 2, 3, 4
+
+_R = math.sqrt(0.5)
+DODGE = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0],
+                  [0.0, 0.0, -1.0], [-_R, _R, 0.0], [-_R, -_R, 0.0], [-_R, 0.0, _R]])
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _dot3(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@_jit
+def _norm3(a) -> float:
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@_jit
+def _row_norms(v):
+    n = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        n[i] = math.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+    return n
+
+
+@_jit
+def tangent_basis_k(u, v_rel):
+    """(w1, w2) (N, 3) unit, perpendicular to the unit axes u (N, 3); see
+    core.vosc.tangent_basis (tie-break: climb, or east when u is vertical)."""
+    n = u.shape[0]
+    w1 = np.empty((n, 3))
+    w2 = np.empty((n, 3))
+    for i in range(n):
+        ux, uy, uz = u[i, 0], u[i, 1], u[i, 2]
+        vx, vy, vz = v_rel[i, 0], v_rel[i, 1], v_rel[i, 2]
+        p = vx * ux + vy * uy + vz * uz
+        cx, cy, cz = vx - p * ux, vy - p * uy, vz - p * uz
+        n_cross = math.sqrt(cx * cx + cy * cy + cz * cz)
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if n_cross <= 1e-9 * max(speed, TINY) + TINY:
+            upx, upy, upz = -uz * ux, -uz * uy, 1.0 - uz * uz
+            if math.sqrt(upx * upx + upy * upy + upz * upz) < 1e-6:
+                cx, cy, cz = 1.0 - ux * ux, -ux * uy, -ux * uz
+            else:
+                cx, cy, cz = upx, upy, upz
+        nn = max(math.sqrt(cx * cx + cy * cy + cz * cz), TINY)
+        cx, cy, cz = cx / nn, cy / nn, cz / nn
+        w1[i, 0], w1[i, 1], w1[i, 2] = cx, cy, cz
+        w2[i, 0] = uy * cz - uz * cy
+        w2[i, 1] = uz * cx - ux * cz
+        w2[i, 2] = ux * cy - uy * cx
+    return w1, w2
+
+
+@_jit
+def cap_intersections_k(m1, b1, m2, b2, speed):
+    """Both intersections K (P, 2, 3) m/s of cap circles (axes m, angular radii b) on
+    |v| = speed, and ok (P,); see core.vosc.cap_intersections (Eq. 27)."""
+    p = m1.shape[0]
+    k = np.zeros((p, 2, 3))
+    ok = np.zeros(p, np.bool_)
+    for i in range(p):
+        g = min(max(_dot3(m1[i], m2[i]), -1.0), 1.0)
+        sin2 = 1.0 - g * g
+        good = sin2 > 1e-12
+        if not good:
+            sin2 = 1.0
+        cb1, cb2 = math.cos(b1[i]), math.cos(b2[i])
+        c1 = (cb1 - cb2 * g) / sin2
+        c2 = (cb2 - cb1 * g) / sin2
+        h2 = (1.0 - c1 * cb1 - c2 * cb2) / sin2
+        good = good and h2 >= 0.0
+        h = math.sqrt(h2) if good else 0.0
+        a, b = m1[i], m2[i]
+        nx = a[1] * b[2] - a[2] * b[1]
+        ny = a[2] * b[0] - a[0] * b[2]
+        nz = a[0] * b[1] - a[1] * b[0]
+        for q in range(3):
+            base = c1 * a[q] + c2 * b[q]
+            nq = (nx, ny, nz)[q]
+            k[i, 0, q] = speed * (base + h * nq)
+            k[i, 1, q] = speed * (base - h * nq)
+        ok[i] = good
+    return k, ok
+
+
+# -- cone set -------------------------------------------------------------------------------
+
+
+@_jit
+def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_accel,
+               latency, spare):
+    """(cs (T, NCOL), prm (NPRM,)) for the relevant cones; see core.vosc for the model."""
+    n = d.shape[0]
+    cs = np.zeros((n, NCOL))
+    prm = np.zeros(NPRM)
+    prm[P_PAD], prm[P_HOR], prm[P_RAMP] = pad, horizon, 1.0 if ramp else 0.0
+    prm[P_VN:P_VN + 3] = v_now
+    prm[P_AMAX], prm[P_LAT] = max_accel, latency
+    for j in range(n):
+        for q in range(3):
+            cs[j, D0 + q] = d[j, q]
+            cs[j, VO0 + q] = v_obs[j, q]
+            cs[j, U0 + q] = u[j, q]
+        dd = dist[j] * dist[j]
+        r2 = radius[j] * radius[j]
+        cs[j, DD], cs[j, R2], cs[j, C] = dd, r2, dd - r2
+        cs[j, TOL] = INSIDE_TOL * dd
+        cs[j, OO] = (v_obs[j, 0] * v_obs[j, 0] + v_obs[j, 1] * v_obs[j, 1]
+                     + v_obs[j, 2] * v_obs[j, 2])
+        r_gen = radius[j] + spare if dist[j] > radius[j] + 2.0 * spare else radius[j]
+        cs[j, RG2] = r_gen * r_gen
+        a_gen = math.asin(min(max(r_gen / max(dist[j], TINY), 0.0), 1.0))
+        cs[j, APAD] = min(a_gen + pad, HALF_PI - 1e-9)
+        cs[j, TTC], cs[j, RAD], cs[j, DIST] = ttc[j], radius[j], dist[j]
+        cs[j, MVD] = -_dot3(v_obs[j], d[j])
+        if ramp:
+            wx, wy, wz = v_now[0] - v_obs[j, 0], v_now[1] - v_obs[j, 1], v_now[2] - v_obs[j, 2]
+            cs[j, W0], cs[j, W0 + 1], cs[j, W0 + 2] = wx, wy, wz
+            dw = d[j, 0] * wx + d[j, 1] * wy + d[j, 2] * wz
+            ww = wx * wx + wy * wy + wz * wz
+            cs[j, DW], cs[j, DW2], cs[j, WW] = dw, 2.0 * dw, ww
+            cs[j, MVW] = -(v_obs[j, 0] * wx + v_obs[j, 1] * wy + v_obs[j, 2] * wz)
+            # exact time to collision of w (core.cones.time_to_collision)
+            c = _dot3(d[j], d[j]) - r2
+            disc = dw * dw - ww * c
+            if dw > 0.0 and disc >= 0.0 and ww > TINY * TINY:
+                t = max(c, 0.0) / (dw + math.sqrt(disc))
+            else:
+                t = np.inf
+            cs[j, TTCW] = 0.0 if c <= 0.0 else t
+    return cs, prm
+
+
+@_jit
+def set_desired(cs, v_des) -> None:
+    """Orient every cone's generatrix angle phi by v_des (3,) m/s: basis a1, a2 and the
+    cos/sin of the padded half angle."""
+    n = cs.shape[0]
+    u = np.ascontiguousarray(cs[:, U0:U0 + 3])
+    rel = np.empty((n, 3))
+    for j in range(n):
+        for q in range(3):
+            rel[j, q] = v_des[q] - cs[j, VO0 + q]
+    a1, a2 = tangent_basis_k(u, rel)
+    for j in range(n):
+        for q in range(3):
+            cs[j, A10 + q] = a1[j, q]
+            cs[j, A20 + q] = a2[j, q]
+        cs[j, CA] = math.cos(cs[j, APAD])
+        cs[j, SA] = math.sin(cs[j, APAD])
+
+
+@_jit
+def _pair(cs, prm, j, vx, vy, vz, vv, s4):
+    """(hit, ttc s) of candidate v against cone j: the exact cone from the current
+    position, then (velocity-change model) the split ramp polygon and the ray after it;
+    see core.vosc for the geometry. vv = |v|^2, s4 = tau/4."""
+    b = vx * cs[j, D0] + vy * cs[j, D0 + 1] + vz * cs[j, D0 + 2] + cs[j, MVD]
+    a = (vx * (-2.0 * cs[j, VO0]) + vy * (-2.0 * cs[j, VO0 + 1])
+         + vz * (-2.0 * cs[j, VO0 + 2]) + vv + cs[j, OO])
+    c = cs[j, C]
+    tol = cs[j, TOL]
+    horizon = prm[P_HOR]
+    disc = b * b - a * c
+    den = b + math.sqrt(max(disc, 0.0))
+    hit = b > 0.0 and disc > tol * a
+    if hit and horizon < np.inf:
+        hit = c <= horizon * den
+    ttc = c / max(den, TINY) if hit else np.inf
+    if prm[P_RAMP] == 0.0:
+        return hit, ttc
+    vw = vx * cs[j, W0] + vy * cs[j, W0 + 1] + vz * cs[j, W0 + 2] + cs[j, MVW]
+    al = prm[P_LAT] + s4
+    k = al + s4
+    ttc_w = cs[j, TTCW]
+    ww = cs[j, WW]
+    near = ttc_w < al
+    q = (cs[j, DW] + b) - al * (ww + vw)
+    e2 = (ww + a) + 2.0 * vw
+    c1 = c - al * (cs[j, DW2] - al * ww)
+    h = min(max(q, 0.0) / max(e2, TINY), s4)
+    q2 = q + q
+    if c1 - h * (q2 - h * e2) < 0.0:
+        near = True
+    c_e = c1 - s4 * (q2 - s4 * e2)
+    b_e = (b - al * vw) - s4 * (vw + a)
+    disc_e = b_e * b_e - a * c_e
+    t_e = k + max(c_e, 0.0) / max(b_e + math.sqrt(max(disc_e, 0.0)), TINY)
+    far = (b_e > 0.0 and disc_e > tol * a and t_e <= horizon) or c_e <= 0.0
+    if near:
+        ttc = min(ttc, min(ttc_w, k))
+    elif far:
+        ttc = min(ttc, t_e)
+    return hit or near or far, ttc
+
+
+@_jit
+def _cand_terms(prm, v, i):
+    """(|v_i|^2, tau_i / 4) of candidate row i."""
+    vv = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+    s4 = 0.0
+    if prm[P_RAMP] != 0.0:
+        dx = v[i, 0] - prm[P_VN]
+        dy = v[i, 1] - prm[P_VN + 1]
+        dz = v[i, 2] - prm[P_VN + 2]
+        s4 = math.sqrt(dx * dx + dy * dy + dz * dz) * (0.25 / prm[P_AMAX])
+    return vv, s4
+
+
+@_jit
+def collide(cs, prm, v, cones):
+    """(free (C,), min ttc (C,) s) of candidates v (C, 3) over the cones at `cones`."""
+    nc = v.shape[0]
+    free = np.ones(nc, np.bool_)
+    worst = np.full(nc, np.inf)
+    for i in range(nc):
+        vv, s4 = _cand_terms(prm, v, i)
+        vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
+        for j in cones:
+            h, t = _pair(cs, prm, j, vx, vy, vz, vv, s4)
+            if h:
+                free[i] = False
+            if t < worst[i]:
+                worst[i] = t
+    return free, worst
+
+
+@_jit
+def hit_matrix(cs, prm, v):
+    """(C, T) collision matrix of candidates v (C, 3) against every cone."""
+    nc, nt = v.shape[0], cs.shape[0]
+    out = np.zeros((nc, nt), np.bool_)
+    for i in range(nc):
+        vv, s4 = _cand_terms(prm, v, i)
+        for j in range(nt):
+            out[i, j] = _pair(cs, prm, j, v[i, 0], v[i, 1], v[i, 2], vv, s4)[0]
+    return out
+
+
+@_jit
+def boundary(cs, prm, idx, phi, root, speed, kfix):
+    """Points (C, 3) where generatrix phi of padded cone idx meets |v| = speed, and ok.
+
+    root 0: the paper's lambda, 1: the smaller one. With the velocity-change model the cone
+    is re-seen from the point reached after k s at v_now: kfix (C,) when not NaN, else the
+    estimate latency + tau/2 overshot by 30 % + 20 ms (see core.vosc)."""
+    nr = idx.shape[0]
+    out = np.zeros((nr, 3))
+    ok = np.zeros(nr, np.bool_)
+    ramp = prm[P_RAMP] != 0.0
+    lat, amax, pad = prm[P_LAT], prm[P_AMAX], prm[P_PAD]
+    for r in range(nr):
+        j = idx[r]
+        cp, sp = math.cos(phi[r]), math.sin(phi[r])
+        mx = cp * cs[j, A10] + sp * cs[j, A20]
+        my = cp * cs[j, A10 + 1] + sp * cs[j, A20 + 1]
+        mz = cp * cs[j, A10 + 2] + sp * cs[j, A20 + 2]
+        sgn = 1.0 - 2.0 * root[r]
+        s2 = speed[r] * speed[r]
+        vox, voy, voz, vo2 = cs[j, VO0], cs[j, VO0 + 1], cs[j, VO0 + 2], cs[j, OO]
+        fixed = ramp and not math.isnan(kfix[r])
+        k = kfix[r]
+        if not fixed:
+            ca, sa = cs[j, CA], cs[j, SA]
+            ex = ca * cs[j, U0] + sa * mx
+            ey = ca * cs[j, U0 + 1] + sa * my
+            ez = ca * cs[j, U0 + 2] + sa * mz
+            ae = vox * ex + voy * ey + voz * ez
+            disc = ae * ae - vo2 + s2
+            lam = sgn * math.sqrt(max(disc, 0.0)) - ae
+            px, py, pz = vox + lam * ex, voy + lam * ey, voz + lam * ez
+            if not ramp:
+                out[r, 0], out[r, 1], out[r, 2] = px, py, pz
+                ok[r] = disc >= 0.0 and lam > 0.0
+                continue
+            dx, dy, dz = px - prm[P_VN], py - prm[P_VN + 1], pz - prm[P_VN + 2]
+            k = 1.3 * lat + 0.02 + (0.65 / amax) * math.sqrt(dx * dx + dy * dy + dz * dz)
+        dpx = cs[j, D0] - cs[j, W0] * k
+        dpy = cs[j, D0 + 1] - cs[j, W0 + 1] * k
+        dpz = cs[j, D0 + 2] - cs[j, W0 + 2] * k
+        dist2 = dpx * dpx + dpy * dpy + dpz * dpz
+        good = dist2 > cs[j, R2]
+        dist2 = max(dist2, TINY)
+        sd = math.sqrt(dist2)
+        ux, uy, uz = dpx / sd, dpy / sd, dpz / sd
+        alpha = min(math.asin(math.sqrt(min(cs[j, RG2] / dist2, 1.0))) + pad, HALF_PI - 1e-9)
+        mu = mx * ux + my * uy + mz * uz
+        nx, ny, nz = mx - mu * ux, my - mu * uy, mz - mu * uz
+        n_n = math.sqrt(nx * nx + ny * ny + nz * nz)
+        ca, sa = math.cos(alpha), math.sin(alpha) / max(n_n, TINY)
+        ex, ey, ez = ca * ux + sa * nx, ca * uy + sa * ny, ca * uz + sa * nz
+        ae = vox * ex + voy * ey + voz * ez
+        disc = ae * ae - vo2 + s2
+        lam = sgn * math.sqrt(max(disc, 0.0)) - ae
+        out[r, 0], out[r, 1], out[r, 2] = vox + lam * ex, voy + lam * ey, voz + lam * ez
+        ok[r] = good and disc >= 0.0 and lam > 0.0
+    return out, ok
+
+
+# -- search state ---------------------------------------------------------------------------
+
+
+@_jit
+def _max_speed_of(v) -> float:
+    m = 0.0
+    for i in range(v.shape[0]):
+        m = max(m, v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+    return math.sqrt(m)
+
+
+@_jit
+def _low_bounds(rest_gap, rest_vo, rest_wsp, s):
+    """Lower bounds L (s) on the reported ttc of the rest cones for candidate speed s."""
+    out = np.empty(rest_gap.shape[0])
+    for q in range(rest_gap.shape[0]):
+        out[q] = (2.0 / 3.0) * rest_gap[q] / max(rest_wsp[q], s + rest_vo[q])
+    return out
+
+
+@_jit
+def _score(v, worst, u0, vo0):
+    """Largest time to collision first, then the smallest closing speed on the most urgent
+    threat (an unavoidable contact)."""
+    out = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        closing = ((v[i, 0] - vo0[0]) * u0[0] + (v[i, 1] - vo0[1]) * u0[1]
+                   + (v[i, 2] - vo0[2]) * u0[2])
+        out[i] = min(worst[i], 1e3) - 0.1 * closing
+    return out
+
+
+@_jit
+def evaluate(cs, prm, v, first, rest, rest_gap, rest_vo, rest_wsp, cascade):
+    """(free (C,), worst ttc (C,) s: exact where free, exact flags) for candidates v."""
+    if not cascade:
+        free, worst = collide(cs, prm, v, first)
+        return free, worst, np.ones(v.shape[0], np.bool_)
+    free, worst = collide(cs, prm, v, first)
+    s = _max_speed_of(v)
+    bound = np.inf
+    for q in range(rest_gap.shape[0]):
+        bound = min(bound, rest_gap[q] / max(rest_wsp[q], s + rest_vo[q]))
+    bound *= 2.0 / 3.0
+    exact = worst <= bound
+    idx = np.flatnonzero(free)
+    if idx.shape[0]:
+        vf = v[idx]
+        fr, wr = collide(cs, prm, vf, rest)
+        for q in range(idx.shape[0]):
+            i = idx[q]
+            free[i] = fr[q]
+            worst[i] = min(worst[i], wr[q])
+            exact[i] = True
+    return free, worst, exact
+
+
+@_jit
+def _complete(cs, prm, v, w, rest, rest_gap, rest_vo, rest_wsp):
+    """Exact ttc (C,) s of candidates v blocked by the first cones with times w there:
+    only the rest cones whose lower bound is below max(w) can lower any of them."""
+    low = _low_bounds(rest_gap, rest_vo, rest_wsp, _max_speed_of(v))
+    sel = rest[low < w.max()]
+    if sel.shape[0] == 0:
+        return w
+    _, t = collide(cs, prm, v, sel)
+    return np.minimum(w, t)
+
+
+@_jit
+def least_bad(cs, prm, pv, pw, px, ps, rest, rest_gap, rest_vo, rest_wsp, u0, vo0):
+    """(velocity (3,), its ttc s) of the best least-bad score (branch and bound)."""
+    if pv.shape[0] == 0:
+        return np.zeros(3), 0.0
+    while True:
+        i = int(np.argmax(ps))
+        if px[i]:
+            return pv[i].copy(), pw[i]
+        open_ = np.flatnonzero(~px)
+        order = np.argsort(-ps[open_], kind="mergesort")[:16]
+        top = open_[order]
+        vt = np.ascontiguousarray(pv[top])
+        wt = _complete(cs, prm, vt, pw[top].copy(), rest, rest_gap, rest_vo, rest_wsp)
+        st = _score(vt, wt, u0, vo0)
+        for q in range(top.shape[0]):
+            pw[top[q]] = wt[q]
+            px[top[q]] = True
+            ps[top[q]] = st[q]
+
+
+# -- candidates ---------------------------------------------------------------------------
+
+
+@_jit
+def _cost(v, v_des, s_des, commit, v_now, s_now):
+    """Deflection (rad) from v_des plus half the relative speed change, plus `commit` x
+    the turn away from v_now (see core.vosc)."""
+    n = _row_norms(v)
+    out = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        if s_des <= 1e-6:
+            out[i] = n[i]
+            continue
+        cosang = _dot3(v[i], v_des) / max(n[i] * s_des, TINY)
+        ang = math.acos(min(max(cosang, -1.0), 1.0)) if n[i] > 1e-9 else HALF_PI
+        out[i] = ang + 0.5 * abs(n[i] - s_des) / s_des
+    if commit > 0.0 and s_now > 0.2:
+        for i in range(v.shape[0]):
+            cosn = _dot3(v[i], v_now) / max(n[i] * s_now, TINY)
+            turn = math.acos(min(max(cosn, -1.0), 1.0)) if n[i] > 1e-9 else HALF_PI
+            out[i] += commit * turn
+    return out
+
+
+@_jit
+def evasive(cs, i, speed):
+    """Dodges from cone i at `speed` (8, 3): back, sideways (4), back-sideways."""
+    out = np.zeros((8, 3))
+    for r in range(8):
+        for q in range(3):
+            out[r, q] = (speed * DODGE[r, 0] * cs[i, U0 + q] + speed * DODGE[r, 1] * cs[i, A10 + q]
+                         + speed * DODGE[r, 2] * cs[i, A20 + q])
+    return out
+
+
+@_jit
+def sample_grid(cs, gen, samples, speed):
+    """(cone index, phi, root) rows: `samples` generatrices per generator; the second root
+    only for cones whose apex lies outside the speed sphere (|v_obs| > speed)."""
+    step = 2.0 * math.pi / samples
+    n_fast = 0
+    for g in gen:
+        if cs[g, OO] > speed * speed:
+            n_fast += 1
+    n = (gen.shape[0] + n_fast) * samples
+    idx = np.empty(n, np.int64)
+    phi = np.empty(n)
+    root = np.zeros(n, np.int64)
+    r = 0
+    for g in gen:
+        for s in range(samples):
+            idx[r], phi[r] = g, s * step
+            r += 1
+    for g in gen:
+        if cs[g, OO] > speed * speed:
+            for s in range(samples):
+                idx[r], phi[r], root[r] = g, s * step, 1
+                r += 1
+    return idx, phi, root
+
+
+@_jit
+def cap_candidates(cs, gen, s):
+    """Intersections K (Eq. 27) of the cap circles of overlapping caps of the (at most 5)
+    most urgent generators, (P*2, 3) m/s, caps on |v| = s from the padded cones."""
+    g = min(gen.shape[0], 5)
+    if g < 2:
+        return np.zeros((0, 3))
+    axis = np.zeros((g, 3))
+    half = np.zeros(g)
+    good = np.zeros(g, np.bool_)
+    for a in range(g):
+        j = gen[a]
+        ca, sa = cs[j, CA], cs[j, SA]
+        pts = np.zeros((2, 3))
+        okp = True
+        for side in range(2):
+            sg = 1.0 if side == 0 else -1.0
+            ex = ca * cs[j, U0] + sg * sa * cs[j, A10]
+            ey = ca * cs[j, U0 + 1] + sg * sa * cs[j, A10 + 1]
+            ez = ca * cs[j, U0 + 2] + sg * sa * cs[j, A10 + 2]
+            ae = cs[j, VO0] * ex + cs[j, VO0 + 1] * ey + cs[j, VO0 + 2] * ez
+            disc = ae * ae - cs[j, OO] + s * s
+            lam = math.sqrt(max(disc, 0.0)) - ae
+            okp = okp and disc >= 0.0 and lam > 0.0
+            pts[side, 0] = cs[j, VO0] + lam * ex
+            pts[side, 1] = cs[j, VO0 + 1] + lam * ey
+            pts[side, 2] = cs[j, VO0 + 2] + lam * ez
+        m = 0.5 * (pts[0] + pts[1])
+        r = _norm3(m)
+        good[a] = okp and r > TINY
+        axis[a] = m / max(r, TINY)
+        half[a] = math.acos(min(max(_dot3(pts[0], axis[a]) / max(s, TINY), -1.0), 1.0))
+    n_pairs = 0
+    pi = np.zeros(g * g, np.int64)
+    pj = np.zeros(g * g, np.int64)
+    for a in range(g):
+        for b in range(a + 1, g):
+            if good[a] and good[b] and _dot3(axis[a], axis[b]) > math.cos(half[a] + half[b]):
+                pi[n_pairs], pj[n_pairs] = a, b
+                n_pairs += 1
+    if n_pairs == 0:
+        return np.zeros((0, 3))
+    pi, pj = pi[:n_pairs], pj[:n_pairs]
+    k, ok = cap_intersections_k(axis[pi], half[pi], axis[pj], half[pj], s)
+    n_ok = 0
+    for q in range(n_pairs):
+        n_ok += ok[q]
+    out = np.zeros((2 * n_ok, 3))
+    r = 0
+    for q in range(n_pairs):
+        if ok[q]:
+            out[r] = k[q, 0]
+            out[r + 1] = k[q, 1]
+            r += 2
+    return out
+
+
+# -- the decision ---------------------------------------------------------------------------
+
+
+@_jit
+def _angle(a, b) -> float:
+    na, nb = _norm3(a), _norm3(b)
+    if na <= TINY or nb <= TINY:
+        return 0.0
+    return math.acos(min(max(_dot3(a, b) / (na * nb), -1.0), 1.0))
+
+
+@_jit
+def _escape(u, radius, dist, inside, max_speed):
+    """Escape at max_speed along the summed contact normals weighted by penetration."""
+    s = np.zeros(3)
+    for j in range(u.shape[0]):
+        if inside[j]:
+            s += ((radius[j] - dist[j]) + 1e-3) * u[j]
+    n = -s
+    nn = _norm3(n)
+    if nn <= 1e-9:  # symmetric pinch: deterministic tie-break, climb
+        n[:] = 0.0
+        n[2] = 1.0
+        nn = 1.0
+    return n * (max_speed / nn)
+
+
+@_jit
+def _weighted_sum(w, u):
+    """sum_q w[q] u[q] (3,)."""
+    out = np.zeros(3)
+    for q in range(u.shape[0]):
+        out += w[q] * u[q]
+    return out
+
+
+@_jit
+def _push_out(v_des, u_all, vo_all, radius_all, dist_all, near, buffer, gain, max_speed):
+    """v_des slid onto the tangent planes of near obstacles plus an outward push (m/s)."""
+    sel = np.flatnonzero(near)
+    u = u_all[sel]
+    vo = vo_all[sel]
+    speed = _norm3(v_des)
+    closing = np.empty(sel.shape[0])
+    for q in range(sel.shape[0]):
+        closing[q] = _dot3(v_des - vo[q], u[q])
+    v = v_des - _weighted_sum(np.maximum(closing, 0.0), u)
+    if speed > 1e-6 and (closing > 0.0).any():
+        n = _norm3(v)
+        if n < 0.2 * speed:
+            q0 = np.flatnonzero(closing > 0.0)[0]
+            w1, _ = tangent_basis_k(u[q0:q0 + 1], (v_des - vo[q0]).reshape(1, 3))
+            v = v + 0.2 * speed * w1[0]
+            n = _norm3(v)
+        v = v * (speed / max(n, 1e-9))
+        back = np.empty(sel.shape[0])
+        for q in range(sel.shape[0]):
+            back[q] = _dot3(v - vo[q], u[q])
+        v = v - _weighted_sum(np.maximum(back, 0.0), u)
+    push = np.empty(sel.shape[0])
+    for q in range(sel.shape[0]):
+        push[q] = gain * (radius_all[sel[q]] + buffer - dist_all[sel[q]])
+    v = v - _weighted_sum(np.maximum(push, 0.0), u)
+    n = _norm3(v)
+    return v * (max_speed / n) if n > max_speed else v
+
+
+@_jit
+def _clearly_free(v_des, d, dist, radius, v_obs, v_now, ramp, max_accel, latency) -> bool:
+    """Cheap sufficient test that v_des passes every collision test (see core.vosc)."""
+    k = 0.0
+    if ramp:
+        dvx, dvy, dvz = v_des[0] - v_now[0], v_des[1] - v_now[1], v_des[2] - v_now[2]
+        k = latency + 0.5 * math.sqrt(dvx * dvx + dvy * dvy + dvz * dvz) / max_accel
+    for j in range(d.shape[0]):
+        vr = v_des - v_obs[j]
+        b = _dot3(vr, d[j])
+        a = _dot3(vr, vr)
+        dd = dist[j] * dist[j]
+        d_ca2 = dd - b * b / max(a, TINY) if b > 0.0 else dd
+        reach = radius[j]
+        if ramp:
+            w = v_now - v_obs[j]
+            reach = radius[j] + k * _norm3(w)
+        if not d_ca2 > reach * reach:
+            return False
+    return True
+
+
+@_jit
+def _column(cs, rows, col):
+    out = np.empty(rows.shape[0])
+    for q in range(rows.shape[0]):
+        out[q] = cs[rows[q], col]
+    return out
+
+
+@_jit
+def _stable_order(x):
+    return np.argsort(x, kind="mergesort")
+
+
+@_jit
+def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
+                 max_speed, horizon, samples, pad, max_generators, ramp, v_now, max_accel,
+                 latency, buffer, push_gain, spare, commit, cascade_n, s_now):
+    """One VOSC decision; returns (velocity (3,), mode, threats, deflection rad,
+    feasible, min_ttc s, candidates evaluated). v_des is finite and within max_speed.
+    Steps and preference order: see core.vosc.avoid."""
+    v_des = v_des.copy()
+    s_des = _norm3(v_des)
+    n_all = d.shape[0]
+    inside = inside_all & in_range
+    if inside.any():
+        v = _escape(u, radius, dist, inside, max_speed)
+        return v, ESCAPE, int(inside.sum()), _angle(v_des, v), False, 0.0, 0
+    near = in_range & (dist < radius + buffer)
+    if near.any():
+        v_des = _push_out(v_des, u, v_obs, radius, dist, near, buffer, push_gain, max_speed)
+        s_des = _norm3(v_des)
+    # free test (cheap, sufficient) over every cone, as the reference does
+    if n_all == 0 or _clearly_free(v_des, d, dist, radius, v_obs, v_now, ramp, max_accel,
+                                   latency):
+        return v_des, FREE, 0, 0.0, True, np.inf, 0
+    keep = np.zeros(n_all, np.bool_)
+    for j in range(n_all):
+        vo = math.sqrt(_dot3(v_obs[j], v_obs[j]))
+        keep[j] = in_range[j] and (dist[j] - radius[j]) <= horizon * (max_speed + vo)
+    sel = np.flatnonzero(keep)
+    if sel.shape[0] == 0:
+        return v_des, FREE, 0, 0.0, True, np.inf, 0
+    cs, prm = pack_cones(d[sel], dist[sel], u[sel], radius[sel], v_obs[sel], ttc[sel], pad,
+                         horizon, ramp, v_now, max_accel, latency, spare)
+    n_t = cs.shape[0]
+    all_idx = np.arange(n_t)
+    vd = v_des.reshape(1, 3)
+    threats = np.flatnonzero(hit_matrix(cs, prm, vd)[0])
+    if threats.shape[0] == 0:
+        _, w0 = collide(cs, prm, vd, all_idx)
+        return v_des, FREE, 0, 0.0, True, w0[0], 0
+    n_thr = threats.shape[0]
+    set_desired(cs, v_des)
+    per_batch = max(48, BATCH_BUDGET // max(n_t, 1))
+    max_generators = int(min(max_generators, max(2, per_batch // 12)))
+    samples = int(min(samples, max(6, per_batch // (2 * max_generators))))
+    order = _stable_order(_column(cs, threats, TTC))
+    gen = threats[order][:max_generators]
+    u0 = cs[gen[0], U0:U0 + 3].copy()
+    vo0 = cs[gen[0], VO0:VO0 + 3].copy()
+    # search state: cascade order, pool of evaluated candidates
+    cascade = n_t > 2 * cascade_n
+    if cascade:
+        gap = np.empty(n_t)
+        key = np.empty(n_t)
+        vo_s = np.empty(n_t)
+        wsp = np.zeros(n_t)
+        for j in range(n_t):
+            gap[j] = math.sqrt(cs[j, DD]) - math.sqrt(cs[j, R2])
+            vo_s[j] = math.sqrt(cs[j, OO])
+            if ramp:
+                wsp[j] = math.sqrt(cs[j, WW])
+            key[j] = gap[j] / max(wsp[j], max_speed + vo_s[j])
+        order = _stable_order(key)
+        first, rest = order[:cascade_n], order[cascade_n:]
+        rest_gap, rest_vo, rest_wsp = gap[rest], vo_s[rest], wsp[rest]
+    else:
+        first, rest = all_idx, all_idx[:0]
+        rest_gap = rest_vo = rest_wsp = np.zeros(0)
+    pv = np.zeros((0, 3))
+    pw = np.zeros(0)
+    px = np.zeros(0, np.bool_)
+    ps = np.zeros(0)
+    n_eval = 0
+
+    # 0. Contact during the reaction latency is certain: only the least bad of a few.
+    certain = False
+    if ramp:
+        for t in threats:
+            if cs[t, TTCW] < latency:
+                certain = True
+    if certain:
+        few = 9 + (2 if s_des > 1e-6 else 0)
+        cand = np.zeros((few, 3))
+        cand[1:9] = evasive(cs, gen[0], max_speed)
+        if s_des > 1e-6:
+            cand[9] = 0.5 * v_des
+            cand[10] = 1.0 * v_des
+        free, worst, exact = evaluate(cs, prm, cand, first, rest, rest_gap, rest_vo, rest_wsp,
+                                      cascade)
+        n_eval += few
+        if free.any():
+            cost = _cost(cand, v_des, s_des, commit, v_now, s_now)
+            best, c_best = -1, np.inf
+            for i in range(few):
+                if free[i] and (best < 0 or cost[i] < c_best):
+                    best, c_best = i, cost[i]
+            v = cand[best].copy()
+            mode = BRAKE if not (v != 0.0).any() else AVOID
+            return v, mode, n_thr, _angle(v_des, v), True, worst[best], n_eval
+        v, t = least_bad(cs, prm, cand, worst, exact,
+                         _score(cand, worst, u0, vo0), rest, rest_gap, rest_vo, rest_wsp,
+                         u0, vo0)
+        return v, BRAKE, n_thr, _angle(v_des, v), False, t, n_eval
+    # 1. One threat: the paper's point B (same speed, near generatrix).
+    if s_des > 1e-6 and n_thr == 1:
+        vb, okb = boundary(cs, prm, threats[:1], np.zeros(1), np.zeros(1, np.int64),
+                           np.array([s_des]), np.full(1, np.nan))
+        if okb[0]:
+            free, worst, exact = evaluate(cs, prm, vb, first, rest, rest_gap, rest_vo,
+                                          rest_wsp, cascade)
+            n_eval += 1
+            pv, pw, px = vb, worst, exact
+            ps = _score(vb, worst, u0, vo0)
+            if free[0]:
+                return vb[0].copy(), AVOID, n_thr, _angle(v_des, vb[0]), True, worst[0], n_eval
+    # 2. Everything else in one batch, by class: 1 same speed (boundary samples; cap
+    #    intersections K), 2 same speed with a sweep of the velocity-change time k,
+    #    4 other speeds, standing still, dodges, v_des scaled.
+    has_speed = s_des > 1e-6
+    if has_speed:
+        g1, p1, r1 = sample_grid(cs, gen, samples, s_des)
+        sp_list = np.array([0.75 * s_des, 0.5 * s_des, 0.25 * s_des,
+                            s_des + (max_speed - s_des) * 0.5,
+                            s_des + (max_speed - s_des) * 1.0])
+    else:
+        g1 = np.zeros(0, np.int64)
+        p1 = np.zeros(0)
+        r1 = np.zeros(0, np.int64)
+        sp_list = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
+    sp_ok = np.zeros(sp_list.shape[0], np.bool_)
+    for q in range(sp_list.shape[0]):
+        x = sp_list[q]
+        sp_ok[q] = x > 1e-3 and x <= max_speed + 1e-12 and abs(x - s_des) > 1e-6
+    speeds = np.unique(sp_list[sp_ok])
+    n_sp = speeds.shape[0]
+    speed_top = max(speeds.max(), s_des) if n_sp else s_des
+    n_g = int(min(4, gen.shape[0], max(1, per_batch // (n_sp * 8 + 1))))
+    n_s = int(max(4, min(8, per_batch // max(1, n_sp * n_g))))
+    g4, p4, r4 = sample_grid(cs, gen[:n_g], n_s, speed_top)
+    n1 = g1.shape[0]
+    n2 = 2 * n1 if (has_speed and ramp) else 0
+    n4 = g4.shape[0] * n_sp
+    nr = n1 + n2 + n4
+    r_cls = np.empty(nr, np.int64)
+    r_idx = np.empty(nr, np.int64)
+    r_phi = np.empty(nr)
+    r_root = np.empty(nr, np.int64)
+    r_speed = np.empty(nr)
+    r_k = np.full(nr, np.nan)
+    r_cls[:n1], r_idx[:n1], r_phi[:n1], r_root[:n1], r_speed[:n1] = 1, g1, p1, r1, s_des
+    if n2:
+        tau_max = (s_des + s_now) / max_accel
+        for h in range(2):
+            lo = n1 + h * n1
+            r_cls[lo:lo + n1], r_idx[lo:lo + n1] = 2, g1
+            r_phi[lo:lo + n1], r_root[lo:lo + n1], r_speed[lo:lo + n1] = p1, r1, s_des
+            r_k[lo:lo + n1] = latency + 0.5 * tau_max * (0.5 if h == 0 else 1.0)
+    r = n1 + n2
+    for a in range(g4.shape[0]):
+        for q in range(n_sp):
+            r_cls[r], r_idx[r], r_phi[r], r_root[r] = 4, g4[a], p4[a], r4[a]
+            r_speed[r] = speeds[q]
+            r += 1
+    vr, okr = boundary(cs, prm, r_idx, r_phi, r_root, r_speed, r_k)
+    keep_r = np.flatnonzero(okr)
+    m_idx, m_phi, m_root = r_idx[keep_r], r_phi[keep_r], r_root[keep_r]
+    m_k, m_cls = r_k[keep_r], r_cls[keep_r]
+    n_rows = keep_r.shape[0]
+    vk = cap_candidates(cs, gen, s_des) if has_speed else np.zeros((0, 3))
+    n_extra = 9 + (n_sp + vk.shape[0] if has_speed else 0)
+    cand = np.zeros((n_rows + n_extra, 3))
+    cand[:n_rows] = vr[keep_r]
+    cand[n_rows + 1:n_rows + 9] = evasive(cs, gen[0], max_speed)
+    cls = np.full(n_rows + n_extra, 4, np.int64)
+    cls[:n_rows] = m_cls
+    if has_speed:
+        for q in range(n_sp):
+            cand[n_rows + 9 + q] = (speeds[q] / s_des) * v_des
+        lo = n_rows + 9 + n_sp
+        cand[lo:] = vk
+        cls[lo:] = 1
+    free, worst, exact = evaluate(cs, prm, cand, first, rest, rest_gap, rest_vo, rest_wsp,
+                                  cascade)
+    n_eval += cand.shape[0]
+    pv = np.concatenate((pv, cand))
+    pw = np.concatenate((pw, worst))
+    px = np.concatenate((px, exact))
+    ps = np.concatenate((ps, _score(cand, worst, u0, vo0)))
+    any_free = free.any()
+    cost = np.full(cand.shape[0], np.inf)
+    if any_free:
+        c_all = _cost(cand, v_des, s_des, commit, v_now, s_now)
+        for i in range(cand.shape[0]):
+            if free[i]:
+                cost[i] = c_all[i]
+    step = 2.0 * math.pi / samples
+    for c in (1, 2):
+        best, c_best = -1, np.inf
+        found = False
+        for i in range(cand.shape[0]):
+            if cls[i] == c and free[i]:
+                found = True
+                if cost[i] < c_best:
+                    best, c_best = i, cost[i]
+        if not (any_free and found):
+            continue
+        if best < 0:
+            best = int(np.argmin(np.where(cls == c, cost, np.inf)))
+        if best >= n_rows:  # a cap intersection K
+            v = cand[best].copy()
+            return v, AVOID, n_thr, _angle(v_des, v), True, worst[best], n_eval
+        kk = np.nan if c == 1 else m_k[best]
+        v, t, n_add, pv, pw, px, ps = _refine(
+            cs, prm, cand[best], worst[best], cost[best], m_idx[best], m_phi[best],
+            m_root[best], kk, step, s_des, v_des, commit, v_now, s_now, first, rest,
+            rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0, vo0)
+        return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
+    # 3. Same speed, once more with the cones that block the candidates nearest v_des.
+    if has_speed and gen.shape[0] < max_generators:
+        near_rows = np.zeros(0, np.int64)
+        for c in (1, 2):
+            selc = np.flatnonzero(cls == c)
+            dist_c = np.empty(selc.shape[0])
+            for q in range(selc.shape[0]):
+                dv = cand[selc[q]] - v_des
+                dist_c[q] = _norm3(dv)
+            near_rows = np.concatenate((near_rows, selc[_stable_order(dist_c)[:8]]))
+        new = np.zeros(0, np.int64)
+        if near_rows.shape[0]:
+            hm = hit_matrix(cs, prm, np.ascontiguousarray(cand[near_rows]))
+            blockers = np.zeros(n_t, np.bool_)
+            for q in range(hm.shape[0]):
+                blockers |= hm[q]
+            blockers[gen] = False
+            new = np.flatnonzero(blockers)
+        if new.shape[0]:
+            urgent = new[_stable_order(_column(cs, new, TTC))][:max_generators - gen.shape[0]]
+            g5, p5, r5 = sample_grid(cs, urgent, samples, s_des)
+            v5, ok5 = boundary(cs, prm, g5, p5, r5, np.full(g5.shape[0], s_des),
+                               np.full(g5.shape[0], np.nan))
+            keep5 = np.flatnonzero(ok5)
+            if gen.shape[0] < 5:
+                vk5 = cap_candidates(cs, np.concatenate((gen, urgent)), s_des)
+            else:
+                vk5 = np.zeros((0, 3))
+            n5 = keep5.shape[0]
+            c5 = np.zeros((n5 + vk5.shape[0], 3))
+            c5[:n5] = v5[keep5]
+            c5[n5:] = vk5
+            if c5.shape[0]:
+                f5, w5, x5 = evaluate(cs, prm, c5, first, rest, rest_gap, rest_vo, rest_wsp,
+                                      cascade)
+                n_eval += c5.shape[0]
+                pv = np.concatenate((pv, c5))
+                pw = np.concatenate((pw, w5))
+                px = np.concatenate((px, x5))
+                ps = np.concatenate((ps, _score(c5, w5, u0, vo0)))
+                if f5.any():
+                    c_all = _cost(c5, v_des, s_des, commit, v_now, s_now)
+                    best, c_best = 0, np.inf
+                    for i in range(c5.shape[0]):
+                        ci = c_all[i] if f5[i] else np.inf
+                        if ci < c_best:
+                            best, c_best = i, ci
+                    if best >= n5:
+                        v = c5[best].copy()
+                        return v, AVOID, n_thr, _angle(v_des, v), True, w5[best], n_eval
+                    row = keep5[best]
+                    v, t, n_add, pv, pw, px, ps = _refine(
+                        cs, prm, c5[best], w5[best], c_best, g5[row], p5[row], r5[row],
+                        np.nan, step, s_des, v_des, commit, v_now, s_now, first, rest,
+                        rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0, vo0)
+                    return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
+    # 4. Other speeds (closest to v_des wins), standing still, dodges.
+    if any_free:
+        best, c_best = -1, np.inf
+        for i in range(cand.shape[0]):
+            if cls[i] == 4 and free[i] and cost[i] < c_best:
+                best, c_best = i, cost[i]
+        if best >= 0:
+            v = cand[best].copy()
+            mode = BRAKE if _norm3(v) == 0.0 else SPEED
+            return v, mode, n_thr, _angle(v_des, v), True, worst[best], n_eval
+    # 5. Nothing safe: the least bad candidate seen (largest time to collision).
+    v, t = least_bad(cs, prm, pv, pw, px, ps, rest, rest_gap, rest_vo, rest_wsp, u0, vo0)
+    return v, BRAKE, n_thr, _angle(v_des, v), False, t, n_eval
+
+
+@_jit
+def _refine(cs, prm, v0, w0, c0, idx, phi, root, kk, step, s_des, v_des, commit, v_now,
+            s_now, first, rest, rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0,
+            vo0):
+    """The best of a 9-point finer grid of generatrix angle around sample (idx, phi, root)
+    with cost c0; returns (v, ttc, candidates evaluated, pool arrays)."""
+    v_best, t_best = v0.copy(), w0
+    vf, okf = boundary(cs, prm, np.full(9, idx), phi + np.linspace(-step, step, 9),
+                       np.full(9, root), np.full(9, s_des), np.full(9, kk))
+    keep = np.flatnonzero(okf)
+    if keep.shape[0] == 0:
+        return v_best, t_best, 0, pv, pw, px, ps
+    vf = np.ascontiguousarray(vf[keep])
+    ff, wf, xf = evaluate(cs, prm, vf, first, rest, rest_gap, rest_vo, rest_wsp, cascade)
+    pv = np.concatenate((pv, vf))
+    pw = np.concatenate((pw, wf))
+    px = np.concatenate((px, xf))
+    ps = np.concatenate((ps, _score(vf, wf, u0, vo0)))
+    if ff.any():
+        cf = _cost(vf, v_des, s_des, commit, v_now, s_now)
+        j, c_j = -1, np.inf
+        for i in range(vf.shape[0]):
+            if ff[i] and cf[i] < c_j:
+                j, c_j = i, cf[i]
+        if j >= 0 and c_j < c0:
+            v_best, t_best = vf[j].copy(), wf[j]
+    return v_best, t_best, vf.shape[0], pv, pw, px, ps
