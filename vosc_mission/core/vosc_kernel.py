@@ -26,10 +26,11 @@ BATCH_BUDGET = 12_000  # candidates x cones per batch
 CASCADE = 8  # cones tested first against every candidate (see evaluate)
 HALF_PI = 0.5 * math.pi
 
-# cone columns of cs
-D0, VO0, U0, W0, A10, A20 = 0, 3, 6, 9, 12, 15  # d, v_obs, u, w = v_now - v_obs, a1, a2
-DD, R2, C, TOL, OO, RG2, APAD, TTC = 18, 19, 20, 21, 22, 23, 24, 25
-DW, DW2, WW, TTCW, CA, SA, MVD, MVW, RAD, DIST = 26, 27, 28, 29, 30, 31, 32, 33, 34, 35
+# cone columns of cs; the ones the collision test reads come first (2-3 cache lines)
+D0, MVD, VO0, OO, C, TOL = 0, 3, 4, 7, 8, 9  # d, -(v_obs.d), v_obs, |v_obs|^2, |d|^2-R~^2
+W0, MVW, TTCW, WW, DW, DW2 = 10, 13, 14, 15, 16, 17  # w = v_now - v_obs and its terms
+U0, A10, A20 = 18, 21, 24  # cone axis u, generatrix basis a1, a2 (set_desired)
+DD, R2, RG2, APAD, TTC, CA, SA, RAD, DIST = 27, 28, 29, 30, 31, 32, 33, 34, 35
 NCOL = 36
 # scalar slots of prm
 P_PAD, P_HOR, P_RAMP, P_VN, P_AMAX, P_LAT = 0, 1, 2, 3, 6, 7
@@ -192,47 +193,51 @@ def set_desired(cs, v_des) -> None:
 
 
 @_jit
-def _pair(cs, prm, j, vx, vy, vz, vv, s4):
-    """(hit, ttc s) of candidate v against cone j: the exact cone from the current
-    position, then (velocity-change model) the split ramp polygon and the ray after it;
-    see core.vosc for the geometry. vv = |v|^2, s4 = tau/4."""
+def _straight(cs, prm, j, vx, vy, vz, vv):
+    """(hit, ttc s, g.d, |g|^2) of the exact cone test of candidate v (g = v - v_obs) from
+    the current position alone (the paper's condition, no velocity change); vv = |v|^2."""
     b = vx * cs[j, D0] + vy * cs[j, D0 + 1] + vz * cs[j, D0 + 2] + cs[j, MVD]
     a = (vx * (-2.0 * cs[j, VO0]) + vy * (-2.0 * cs[j, VO0 + 1])
          + vz * (-2.0 * cs[j, VO0 + 2]) + vv + cs[j, OO])
     c = cs[j, C]
-    tol = cs[j, TOL]
     horizon = prm[P_HOR]
     disc = b * b - a * c
     den = b + math.sqrt(max(disc, 0.0))
-    hit = b > 0.0 and disc > tol * a
-    if hit and horizon < np.inf:
-        hit = c <= horizon * den
+    hit = (b > 0.0) & (disc > cs[j, TOL] * a) & ((horizon == np.inf) | (c <= horizon * den))
     ttc = c / max(den, TINY) if hit else np.inf
+    return hit, ttc, b, a
+
+
+@_jit
+def _pair(cs, prm, j, vx, vy, vz, vv, s4, want_ttc):
+    """(hit, ttc s) of candidate v against cone j: the exact cone from the current
+    position, then (velocity-change model) the split ramp polygon and the ray after it;
+    see core.vosc for the geometry. vv = |v|^2, s4 = tau/4. (want_ttc: unused, the time
+    is always exact.)"""
+    hit, ttc, b, a = _straight(cs, prm, j, vx, vy, vz, vv)
     if prm[P_RAMP] == 0.0:
         return hit, ttc
+    c = cs[j, C]
+    tol = cs[j, TOL]
+    horizon = prm[P_HOR]
     vw = vx * cs[j, W0] + vy * cs[j, W0 + 1] + vz * cs[j, W0 + 2] + cs[j, MVW]
     al = prm[P_LAT] + s4
     k = al + s4
     ttc_w = cs[j, TTCW]
     ww = cs[j, WW]
-    near = ttc_w < al
     q = (cs[j, DW] + b) - al * (ww + vw)
     e2 = (ww + a) + 2.0 * vw
     c1 = c - al * (cs[j, DW2] - al * ww)
     h = min(max(q, 0.0) / max(e2, TINY), s4)
     q2 = q + q
-    if c1 - h * (q2 - h * e2) < 0.0:
-        near = True
+    near = (ttc_w < al) | (c1 - h * (q2 - h * e2) < 0.0)
     c_e = c1 - s4 * (q2 - s4 * e2)
     b_e = (b - al * vw) - s4 * (vw + a)
     disc_e = b_e * b_e - a * c_e
     t_e = k + max(c_e, 0.0) / max(b_e + math.sqrt(max(disc_e, 0.0)), TINY)
-    far = (b_e > 0.0 and disc_e > tol * a and t_e <= horizon) or c_e <= 0.0
-    if near:
-        ttc = min(ttc, min(ttc_w, k))
-    elif far:
-        ttc = min(ttc, t_e)
-    return hit or near or far, ttc
+    far = ((b_e > 0.0) & (disc_e > tol * a) & (t_e <= horizon)) | (c_e <= 0.0)
+    r = min(ttc_w, k) if near else (t_e if far else np.inf)
+    return hit | near | far, min(ttc, r)
 
 
 @_jit
@@ -249,21 +254,21 @@ def _cand_terms(prm, v, i):
 
 
 @_jit
-def collide(cs, prm, v, cones):
-    """(free (C,), min ttc (C,) s) of candidates v (C, 3) over the cones at `cones`."""
-    nc = v.shape[0]
-    free = np.ones(nc, np.bool_)
-    worst = np.full(nc, np.inf)
-    for i in range(nc):
-        vv, s4 = _cand_terms(prm, v, i)
-        vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
-        for j in cones:
-            h, t = _pair(cs, prm, j, vx, vy, vz, vv, s4)
-            if h:
-                free[i] = False
-            if t < worst[i]:
-                worst[i] = t
-    return free, worst
+def scan(cs, prm, v):
+    """(hit (T,), min ttc s) of one velocity v (3,) against every cone."""
+    nt = cs.shape[0]
+    hits = np.zeros(nt, np.bool_)
+    worst = np.inf
+    vv = _dot3(v, v)
+    s4 = 0.0
+    if prm[P_RAMP] != 0.0:
+        s4 = math.sqrt((v[0] - prm[P_VN]) ** 2 + (v[1] - prm[P_VN + 1]) ** 2
+                       + (v[2] - prm[P_VN + 2]) ** 2) * (0.25 / prm[P_AMAX])
+    for j in range(nt):
+        h, t = _pair(cs, prm, j, v[0], v[1], v[2], vv, s4, True)
+        hits[j] = h
+        worst = min(worst, t)
+    return hits, worst
 
 
 @_jit
@@ -274,8 +279,27 @@ def hit_matrix(cs, prm, v):
     for i in range(nc):
         vv, s4 = _cand_terms(prm, v, i)
         for j in range(nt):
-            out[i, j] = _pair(cs, prm, j, v[i, 0], v[i, 1], v[i, 2], vv, s4)[0]
+            out[i, j] = _pair(cs, prm, j, v[i, 0], v[i, 1], v[i, 2], vv, s4, False)[0]
     return out
+
+
+@_jit
+def free_of(cs, prm, v, order):
+    """(free (C,), ub (C,) s) for candidates v (C, 3): no cone blocks them; cones tried in
+    `order` (likely blockers first), each candidate stops at its first hit, whose time
+    bounds its time to collision from above (ub; inf where free)."""
+    nc = v.shape[0]
+    free = np.ones(nc, np.bool_)
+    ub = np.full(nc, np.inf)
+    for i in range(nc):
+        vv, s4 = _cand_terms(prm, v, i)
+        for j in order:
+            h, t = _pair(cs, prm, j, v[i, 0], v[i, 1], v[i, 2], vv, s4, False)
+            if h:
+                free[i] = False
+                ub[i] = t
+                break
+    return free, ub
 
 
 @_jit
@@ -342,90 +366,56 @@ def boundary(cs, prm, idx, phi, root, speed, kfix):
 
 
 @_jit
-def _max_speed_of(v) -> float:
-    m = 0.0
-    for i in range(v.shape[0]):
-        m = max(m, v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
-    return math.sqrt(m)
-
-
-@_jit
-def _low_bounds(rest_gap, rest_vo, rest_wsp, s):
-    """Lower bounds L (s) on the reported ttc of the rest cones for candidate speed s."""
-    out = np.empty(rest_gap.shape[0])
-    for q in range(rest_gap.shape[0]):
-        out[q] = (2.0 / 3.0) * rest_gap[q] / max(rest_wsp[q], s + rest_vo[q])
-    return out
-
-
-@_jit
-def _score(v, worst, u0, vo0):
-    """Largest time to collision first, then the smallest closing speed on the most urgent
+def _score1(v, worst, u0, vo0) -> float:
+    """Least-bad score of one candidate v (3,) with time to collision `worst` (s): the
+    largest time to collision first, then the smallest closing speed on the most urgent
     threat (an unavoidable contact)."""
-    out = np.empty(v.shape[0])
-    for i in range(v.shape[0]):
-        closing = ((v[i, 0] - vo0[0]) * u0[0] + (v[i, 1] - vo0[1]) * u0[1]
-                   + (v[i, 2] - vo0[2]) * u0[2])
-        out[i] = min(worst[i], 1e3) - 0.1 * closing
-    return out
+    closing = (v[0] - vo0[0]) * u0[0] + (v[1] - vo0[1]) * u0[1] + (v[2] - vo0[2]) * u0[2]
+    return min(worst, 1e3) - 0.1 * closing
 
 
 @_jit
-def evaluate(cs, prm, v, first, rest, rest_gap, rest_vo, rest_wsp, cascade):
-    """(free (C,), worst ttc (C,) s: exact where free, exact flags) for candidates v."""
-    if not cascade:
-        free, worst = collide(cs, prm, v, first)
-        return free, worst, np.ones(v.shape[0], np.bool_)
-    free, worst = collide(cs, prm, v, first)
-    s = _max_speed_of(v)
-    bound = np.inf
-    for q in range(rest_gap.shape[0]):
-        bound = min(bound, rest_gap[q] / max(rest_wsp[q], s + rest_vo[q]))
-    bound *= 2.0 / 3.0
-    exact = worst <= bound
-    idx = np.flatnonzero(free)
-    if idx.shape[0]:
-        vf = v[idx]
-        fr, wr = collide(cs, prm, vf, rest)
-        for q in range(idx.shape[0]):
-            i = idx[q]
-            free[i] = fr[q]
-            worst[i] = min(worst[i], wr[q])
-            exact[i] = True
-    return free, worst, exact
+def exact_ttc(cs, prm, v, i, first, rest, rest_gap, rest_vo, rest_wsp) -> float:
+    """Exact time to collision (s) of candidate row i of v over all cones.
+
+    The `first` cones are always tested; a `rest` cone only while its lower bound on the
+    reported time, L = (2/3)(|d| - R~) / max(|w|, |v| + |v_obs|), is below the minimum
+    so far (no part of the ramp polygon reaches the cone earlier), so the answer is the
+    full minimum."""
+    vv, s4 = _cand_terms(prm, v, i)
+    vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
+    m = np.inf
+    for j in first:
+        m = min(m, _pair(cs, prm, j, vx, vy, vz, vv, s4, True)[1])
+    sp = math.sqrt(vv)
+    for q in range(rest.shape[0]):
+        if (2.0 / 3.0) * rest_gap[q] / max(rest_wsp[q], sp + rest_vo[q]) < m:
+            m = min(m, _pair(cs, prm, rest[q], vx, vy, vz, vv, s4, True)[1])
+    return m
 
 
 @_jit
-def _complete(cs, prm, v, w, rest, rest_gap, rest_vo, rest_wsp):
-    """Exact ttc (C,) s of candidates v blocked by the first cones with times w there:
-    only the rest cones whose lower bound is below max(w) can lower any of them."""
-    low = _low_bounds(rest_gap, rest_vo, rest_wsp, _max_speed_of(v))
-    sel = rest[low < w.max()]
-    if sel.shape[0] == 0:
-        return w
-    _, t = collide(cs, prm, v, sel)
-    return np.minimum(w, t)
+def least_bad(cs, prm, pv, ub, first, rest, rest_gap, rest_vo, rest_wsp, u0, vo0):
+    """(velocity (3,), its ttc s) of the best least-bad score among blocked candidates
+    pv (C, 3) with upper bounds ub (C,) s on their time to collision (free_of).
 
-
-@_jit
-def least_bad(cs, prm, pv, pw, px, ps, rest, rest_gap, rest_vo, rest_wsp, u0, vo0):
-    """(velocity (3,), its ttc s) of the best least-bad score (branch and bound)."""
-    if pv.shape[0] == 0:
+    Branch and bound: the candidate with the best score bound is made exact until the
+    best score is an exact one (the same answer as scoring every candidate exactly)."""
+    n = pv.shape[0]
+    if n == 0:
         return np.zeros(3), 0.0
+    worst = ub.copy()
+    score = np.empty(n)
+    exact = np.zeros(n, np.bool_)
+    for i in range(n):
+        score[i] = _score1(pv[i], worst[i], u0, vo0)
     while True:
-        i = int(np.argmax(ps))
-        if px[i]:
-            return pv[i].copy(), pw[i]
-        open_ = np.flatnonzero(~px)
-        order = np.argsort(-ps[open_], kind="mergesort")[:16]
-        top = open_[order]
-        vt = np.ascontiguousarray(pv[top])
-        wt = _complete(cs, prm, vt, pw[top].copy(), rest, rest_gap, rest_vo, rest_wsp)
-        st = _score(vt, wt, u0, vo0)
-        for q in range(top.shape[0]):
-            pw[top[q]] = wt[q]
-            px[top[q]] = True
-            ps[top[q]] = st[q]
+        i = int(np.argmax(score))
+        if exact[i]:
+            return pv[i].copy(), worst[i]
+        worst[i] = exact_ttc(cs, prm, pv, i, first, rest, rest_gap, rest_vo, rest_wsp)
+        score[i] = _score1(pv[i], worst[i], u0, vo0)
+        exact[i] = True
 
 
 # -- candidates ---------------------------------------------------------------------------
@@ -680,44 +670,38 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     cs, prm = pack_cones(d[sel], dist[sel], u[sel], radius[sel], v_obs[sel], ttc[sel], pad,
                          horizon, ramp, v_now, max_accel, latency, spare)
     n_t = cs.shape[0]
-    all_idx = np.arange(n_t)
-    vd = v_des.reshape(1, 3)
-    threats = np.flatnonzero(hit_matrix(cs, prm, vd)[0])
+    hits, ttc_des = scan(cs, prm, v_des)
+    threats = np.flatnonzero(hits)
     if threats.shape[0] == 0:
-        _, w0 = collide(cs, prm, vd, all_idx)
-        return v_des, FREE, 0, 0.0, True, w0[0], 0
+        return v_des, FREE, 0, 0.0, True, ttc_des, 0
     n_thr = threats.shape[0]
     set_desired(cs, v_des)
     per_batch = max(48, BATCH_BUDGET // max(n_t, 1))
     max_generators = int(min(max_generators, max(2, per_batch // 12)))
     samples = int(min(samples, max(6, per_batch // (2 * max_generators))))
-    order = _stable_order(_column(cs, threats, TTC))
-    gen = threats[order][:max_generators]
+    gen = threats[_stable_order(_column(cs, threats, TTC))][:max_generators]
     u0 = cs[gen[0], U0:U0 + 3].copy()
     vo0 = cs[gen[0], VO0:VO0 + 3].copy()
-    # search state: cascade order, pool of evaluated candidates
-    cascade = n_t > 2 * cascade_n
-    if cascade:
-        gap = np.empty(n_t)
-        key = np.empty(n_t)
-        vo_s = np.empty(n_t)
-        wsp = np.zeros(n_t)
-        for j in range(n_t):
-            gap[j] = math.sqrt(cs[j, DD]) - math.sqrt(cs[j, R2])
-            vo_s[j] = math.sqrt(cs[j, OO])
-            if ramp:
-                wsp[j] = math.sqrt(cs[j, WW])
-            key[j] = gap[j] / max(wsp[j], max_speed + vo_s[j])
-        order = _stable_order(key)
+    # Cone order: smallest lower bound on the reported time to collision first, L =
+    # (2/3)(|d| - R~) / max(|w|, max_speed + |v_obs|). Free tests try the cones in this
+    # order (likely blockers first); exact times test the first `cascade_n` always and
+    # the rest only while L is below the minimum so far (exact_ttc).
+    gap = np.empty(n_t)
+    key = np.empty(n_t)
+    vo_s = np.empty(n_t)
+    wsp = np.zeros(n_t)
+    for j in range(n_t):
+        gap[j] = math.sqrt(cs[j, DD]) - math.sqrt(cs[j, R2])
+        vo_s[j] = math.sqrt(cs[j, OO])
+        if ramp:
+            wsp[j] = math.sqrt(cs[j, WW])
+        key[j] = gap[j] / max(wsp[j], max_speed + vo_s[j])
+    order = _stable_order(key)
+    if n_t > 2 * cascade_n:
         first, rest = order[:cascade_n], order[cascade_n:]
-        rest_gap, rest_vo, rest_wsp = gap[rest], vo_s[rest], wsp[rest]
     else:
-        first, rest = all_idx, all_idx[:0]
-        rest_gap = rest_vo = rest_wsp = np.zeros(0)
-    pv = np.zeros((0, 3))
-    pw = np.zeros(0)
-    px = np.zeros(0, np.bool_)
-    ps = np.zeros(0)
+        first, rest = order, order[:0]
+    rest_gap, rest_vo, rest_wsp = gap[rest], vo_s[rest], wsp[rest]
     n_eval = 0
 
     # 0. Contact during the reaction latency is certain: only the least bad of a few.
@@ -733,149 +717,94 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
         if s_des > 1e-6:
             cand[9] = 0.5 * v_des
             cand[10] = 1.0 * v_des
-        free, worst, exact = evaluate(cs, prm, cand, first, rest, rest_gap, rest_vo, rest_wsp,
-                                      cascade)
+        free, ub0 = free_of(cs, prm, cand, order)
         n_eval += few
-        if free.any():
-            cost = _cost(cand, v_des, s_des, commit, v_now, s_now)
-            best, c_best = -1, np.inf
-            for i in range(few):
-                if free[i] and (best < 0 or cost[i] < c_best):
-                    best, c_best = i, cost[i]
+        best = _best(cand, free, v_des, s_des, commit, v_now, s_now)
+        if best >= 0:
             v = cand[best].copy()
             mode = BRAKE if not (v != 0.0).any() else AVOID
-            return v, mode, n_thr, _angle(v_des, v), True, worst[best], n_eval
-        v, t = least_bad(cs, prm, cand, worst, exact,
-                         _score(cand, worst, u0, vo0), rest, rest_gap, rest_vo, rest_wsp,
-                         u0, vo0)
+            t = exact_ttc(cs, prm, cand, best, first, rest, rest_gap, rest_vo, rest_wsp)
+            return v, mode, n_thr, _angle(v_des, v), True, t, n_eval
+        v, t = least_bad(cs, prm, cand, ub0, first, rest, rest_gap, rest_vo, rest_wsp, u0,
+                         vo0)
         return v, BRAKE, n_thr, _angle(v_des, v), False, t, n_eval
     # 1. One threat: the paper's point B (same speed, near generatrix).
+    vb = np.zeros((0, 3))
+    ub_b = np.zeros(0)
     if s_des > 1e-6 and n_thr == 1:
-        vb, okb = boundary(cs, prm, threats[:1], np.zeros(1), np.zeros(1, np.int64),
+        pb, okb = boundary(cs, prm, threats[:1], np.zeros(1), np.zeros(1, np.int64),
                            np.array([s_des]), np.full(1, np.nan))
         if okb[0]:
-            free, worst, exact = evaluate(cs, prm, vb, first, rest, rest_gap, rest_vo,
-                                          rest_wsp, cascade)
+            vb = pb
             n_eval += 1
-            pv, pw, px = vb, worst, exact
-            ps = _score(vb, worst, u0, vo0)
-            if free[0]:
-                return vb[0].copy(), AVOID, n_thr, _angle(v_des, vb[0]), True, worst[0], n_eval
-    # 2. Everything else in one batch, by class: 1 same speed (boundary samples; cap
-    #    intersections K), 2 same speed with a sweep of the velocity-change time k,
-    #    4 other speeds, standing still, dodges, v_des scaled.
+            fb, ub_b = free_of(cs, prm, vb, order)
+            if fb[0]:
+                t = exact_ttc(cs, prm, vb, 0, first, rest, rest_gap, rest_vo, rest_wsp)
+                return vb[0].copy(), AVOID, n_thr, _angle(v_des, vb[0]), True, t, n_eval
+    # 2. The rest by class, each generated only when the ones before hold nothing safe:
+    #    1 same speed (`samples` generatrices of every generator's exact boundary, then
+    #    the cap-circle intersections K, Eq. 27), 2 the same generatrices with a sweep of
+    #    the velocity-change time k, 3 (step 3 below) generatrices of the cones blocking
+    #    the candidates nearest v_des, 4 other speeds, standing still, dodges, v_des
+    #    scaled. Within a class the least cost wins; a boundary sample is then refined.
     has_speed = s_des > 1e-6
+    step = 2.0 * math.pi / samples
+    nan1 = np.full(1, np.nan)
     if has_speed:
         g1, p1, r1 = sample_grid(cs, gen, samples, s_des)
-        sp_list = np.array([0.75 * s_des, 0.5 * s_des, 0.25 * s_des,
-                            s_des + (max_speed - s_des) * 0.5,
-                            s_des + (max_speed - s_des) * 1.0])
+        n1 = g1.shape[0]
+        v1, ok1 = boundary(cs, prm, g1, p1, r1, np.full(n1, s_des), np.full(n1, np.nan))
+        keep1 = np.flatnonzero(ok1)
+        vk = cap_candidates(cs, gen, s_des)
+        c1 = np.concatenate((v1[keep1], vk))
+        n_eval += c1.shape[0]
+        f1, ub1 = free_of(cs, prm, c1, order)
+        best = _best(c1, f1, v_des, s_des, commit, v_now, s_now)
+        if best >= keep1.shape[0]:  # a cap intersection K
+            v = c1[best].copy()
+            t = exact_ttc(cs, prm, c1, best, first, rest, rest_gap, rest_vo, rest_wsp)
+            return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval
+        if best >= 0:
+            r = keep1[best]
+            v, t, n_add = _refine(cs, prm, c1, best, g1[r], p1[r], r1[r], nan1, step, s_des,
+                                  v_des, commit, v_now, s_now, order, first, rest, rest_gap,
+                                  rest_vo, rest_wsp)
+            return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
+        c2 = np.zeros((0, 3))
+        ub2 = np.zeros(0)
+        if ramp:
+            tau_max = (s_des + s_now) / max_accel
+            i2 = np.concatenate((g1, g1))
+            p2 = np.concatenate((p1, p1))
+            r2 = np.concatenate((r1, r1))
+            k2 = np.empty(2 * n1)
+            k2[:n1] = latency + 0.5 * tau_max * 0.5
+            k2[n1:] = latency + 0.5 * tau_max * 1.0
+            v2, ok2 = boundary(cs, prm, i2, p2, r2, np.full(2 * n1, s_des), k2)
+            keep2 = np.flatnonzero(ok2)
+            c2 = np.ascontiguousarray(v2[keep2])
+            n_eval += c2.shape[0]
+            f2, ub2 = free_of(cs, prm, c2, order)
+            best = _best(c2, f2, v_des, s_des, commit, v_now, s_now)
+            if best >= 0:
+                r = keep2[best]
+                v, t, n_add = _refine(cs, prm, c2, best, i2[r], p2[r], r2[r], k2[r:r + 1],
+                                      step, s_des, v_des, commit, v_now, s_now, order, first,
+                                      rest, rest_gap, rest_vo, rest_wsp)
+                return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
     else:
-        g1 = np.zeros(0, np.int64)
-        p1 = np.zeros(0)
-        r1 = np.zeros(0, np.int64)
-        sp_list = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
-    sp_ok = np.zeros(sp_list.shape[0], np.bool_)
-    for q in range(sp_list.shape[0]):
-        x = sp_list[q]
-        sp_ok[q] = x > 1e-3 and x <= max_speed + 1e-12 and abs(x - s_des) > 1e-6
-    speeds = np.unique(sp_list[sp_ok])
-    n_sp = speeds.shape[0]
-    speed_top = max(speeds.max(), s_des) if n_sp else s_des
-    n_g = int(min(4, gen.shape[0], max(1, per_batch // (n_sp * 8 + 1))))
-    n_s = int(max(4, min(8, per_batch // max(1, n_sp * n_g))))
-    g4, p4, r4 = sample_grid(cs, gen[:n_g], n_s, speed_top)
-    n1 = g1.shape[0]
-    n2 = 2 * n1 if (has_speed and ramp) else 0
-    n4 = g4.shape[0] * n_sp
-    nr = n1 + n2 + n4
-    r_cls = np.empty(nr, np.int64)
-    r_idx = np.empty(nr, np.int64)
-    r_phi = np.empty(nr)
-    r_root = np.empty(nr, np.int64)
-    r_speed = np.empty(nr)
-    r_k = np.full(nr, np.nan)
-    r_cls[:n1], r_idx[:n1], r_phi[:n1], r_root[:n1], r_speed[:n1] = 1, g1, p1, r1, s_des
-    if n2:
-        tau_max = (s_des + s_now) / max_accel
-        for h in range(2):
-            lo = n1 + h * n1
-            r_cls[lo:lo + n1], r_idx[lo:lo + n1] = 2, g1
-            r_phi[lo:lo + n1], r_root[lo:lo + n1], r_speed[lo:lo + n1] = p1, r1, s_des
-            r_k[lo:lo + n1] = latency + 0.5 * tau_max * (0.5 if h == 0 else 1.0)
-    r = n1 + n2
-    for a in range(g4.shape[0]):
-        for q in range(n_sp):
-            r_cls[r], r_idx[r], r_phi[r], r_root[r] = 4, g4[a], p4[a], r4[a]
-            r_speed[r] = speeds[q]
-            r += 1
-    vr, okr = boundary(cs, prm, r_idx, r_phi, r_root, r_speed, r_k)
-    keep_r = np.flatnonzero(okr)
-    m_idx, m_phi, m_root = r_idx[keep_r], r_phi[keep_r], r_root[keep_r]
-    m_k, m_cls = r_k[keep_r], r_cls[keep_r]
-    n_rows = keep_r.shape[0]
-    vk = cap_candidates(cs, gen, s_des) if has_speed else np.zeros((0, 3))
-    n_extra = 9 + (n_sp + vk.shape[0] if has_speed else 0)
-    cand = np.zeros((n_rows + n_extra, 3))
-    cand[:n_rows] = vr[keep_r]
-    cand[n_rows + 1:n_rows + 9] = evasive(cs, gen[0], max_speed)
-    cls = np.full(n_rows + n_extra, 4, np.int64)
-    cls[:n_rows] = m_cls
-    if has_speed:
-        for q in range(n_sp):
-            cand[n_rows + 9 + q] = (speeds[q] / s_des) * v_des
-        lo = n_rows + 9 + n_sp
-        cand[lo:] = vk
-        cls[lo:] = 1
-    free, worst, exact = evaluate(cs, prm, cand, first, rest, rest_gap, rest_vo, rest_wsp,
-                                  cascade)
-    n_eval += cand.shape[0]
-    pv = np.concatenate((pv, cand))
-    pw = np.concatenate((pw, worst))
-    px = np.concatenate((px, exact))
-    ps = np.concatenate((ps, _score(cand, worst, u0, vo0)))
-    any_free = free.any()
-    cost = np.full(cand.shape[0], np.inf)
-    if any_free:
-        c_all = _cost(cand, v_des, s_des, commit, v_now, s_now)
-        for i in range(cand.shape[0]):
-            if free[i]:
-                cost[i] = c_all[i]
-    step = 2.0 * math.pi / samples
-    for c in (1, 2):
-        best, c_best = -1, np.inf
-        found = False
-        for i in range(cand.shape[0]):
-            if cls[i] == c and free[i]:
-                found = True
-                if cost[i] < c_best:
-                    best, c_best = i, cost[i]
-        if not (any_free and found):
-            continue
-        if best < 0:
-            best = int(np.argmin(np.where(cls == c, cost, np.inf)))
-        if best >= n_rows:  # a cap intersection K
-            v = cand[best].copy()
-            return v, AVOID, n_thr, _angle(v_des, v), True, worst[best], n_eval
-        kk = np.nan if c == 1 else m_k[best]
-        v, t, n_add, pv, pw, px, ps = _refine(
-            cs, prm, cand[best], worst[best], cost[best], m_idx[best], m_phi[best],
-            m_root[best], kk, step, s_des, v_des, commit, v_now, s_now, first, rest,
-            rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0, vo0)
-        return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
+        c1 = c2 = np.zeros((0, 3))
+        ub1 = ub2 = np.zeros(0)
     # 3. Same speed, once more with the cones that block the candidates nearest v_des.
+    c5 = np.zeros((0, 3))
+    ub5 = np.zeros(0)
     if has_speed and gen.shape[0] < max_generators:
-        near_rows = np.zeros(0, np.int64)
-        for c in (1, 2):
-            selc = np.flatnonzero(cls == c)
-            dist_c = np.empty(selc.shape[0])
-            for q in range(selc.shape[0]):
-                dv = cand[selc[q]] - v_des
-                dist_c[q] = _norm3(dv)
-            near_rows = np.concatenate((near_rows, selc[_stable_order(dist_c)[:8]]))
+        near_rows = np.concatenate((_nearest_rows(c1, v_des, 8),
+                                    c1.shape[0] + _nearest_rows(c2, v_des, 8)))
+        near_v = np.concatenate((c1, c2))[near_rows]
         new = np.zeros(0, np.int64)
         if near_rows.shape[0]:
-            hm = hit_matrix(cs, prm, np.ascontiguousarray(cand[near_rows]))
+            hm = hit_matrix(cs, prm, np.ascontiguousarray(near_v))
             blockers = np.zeros(n_t, np.bool_)
             for q in range(hm.shape[0]):
                 blockers |= hm[q]
@@ -891,73 +820,110 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
                 vk5 = cap_candidates(cs, np.concatenate((gen, urgent)), s_des)
             else:
                 vk5 = np.zeros((0, 3))
-            n5 = keep5.shape[0]
-            c5 = np.zeros((n5 + vk5.shape[0], 3))
-            c5[:n5] = v5[keep5]
-            c5[n5:] = vk5
-            if c5.shape[0]:
-                f5, w5, x5 = evaluate(cs, prm, c5, first, rest, rest_gap, rest_vo, rest_wsp,
-                                      cascade)
-                n_eval += c5.shape[0]
-                pv = np.concatenate((pv, c5))
-                pw = np.concatenate((pw, w5))
-                px = np.concatenate((px, x5))
-                ps = np.concatenate((ps, _score(c5, w5, u0, vo0)))
-                if f5.any():
-                    c_all = _cost(c5, v_des, s_des, commit, v_now, s_now)
-                    best, c_best = 0, np.inf
-                    for i in range(c5.shape[0]):
-                        ci = c_all[i] if f5[i] else np.inf
-                        if ci < c_best:
-                            best, c_best = i, ci
-                    if best >= n5:
-                        v = c5[best].copy()
-                        return v, AVOID, n_thr, _angle(v_des, v), True, w5[best], n_eval
-                    row = keep5[best]
-                    v, t, n_add, pv, pw, px, ps = _refine(
-                        cs, prm, c5[best], w5[best], c_best, g5[row], p5[row], r5[row],
-                        np.nan, step, s_des, v_des, commit, v_now, s_now, first, rest,
-                        rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0, vo0)
-                    return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
-    # 4. Other speeds (closest to v_des wins), standing still, dodges.
-    if any_free:
-        best, c_best = -1, np.inf
-        for i in range(cand.shape[0]):
-            if cls[i] == 4 and free[i] and cost[i] < c_best:
-                best, c_best = i, cost[i]
-        if best >= 0:
-            v = cand[best].copy()
-            mode = BRAKE if _norm3(v) == 0.0 else SPEED
-            return v, mode, n_thr, _angle(v_des, v), True, worst[best], n_eval
+            c5 = np.concatenate((v5[keep5], vk5))
+            n_eval += c5.shape[0]
+            f5, ub5 = free_of(cs, prm, c5, order)
+            best = _best(c5, f5, v_des, s_des, commit, v_now, s_now)
+            if best >= keep5.shape[0]:
+                v = c5[best].copy()
+                t = exact_ttc(cs, prm, c5, best, first, rest, rest_gap, rest_vo, rest_wsp)
+                return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval
+            if best >= 0:
+                r = keep5[best]
+                v, t, n_add = _refine(cs, prm, c5, best, g5[r], p5[r], r5[r], nan1, step,
+                                      s_des, v_des, commit, v_now, s_now, order, first, rest,
+                                      rest_gap, rest_vo, rest_wsp)
+                return v, AVOID, n_thr, _angle(v_des, v), True, t, n_eval + n_add
+    # 4. Other speeds (closest to v_des wins), standing still, dodges, v_des scaled.
+    if has_speed:
+        sp_list = np.array([0.75 * s_des, 0.5 * s_des, 0.25 * s_des,
+                            s_des + (max_speed - s_des) * 0.5,
+                            s_des + (max_speed - s_des) * 1.0])
+    else:
+        sp_list = max_speed * np.array([0.25, 0.5, 0.75, 1.0])
+    sp_ok = np.zeros(sp_list.shape[0], np.bool_)
+    for q in range(sp_list.shape[0]):
+        x = sp_list[q]
+        sp_ok[q] = x > 1e-3 and x <= max_speed + 1e-12 and abs(x - s_des) > 1e-6
+    speeds = np.unique(sp_list[sp_ok])
+    n_sp = speeds.shape[0]
+    speed_top = max(speeds.max(), s_des) if n_sp else s_des
+    n_g = int(min(4, gen.shape[0], max(1, per_batch // (n_sp * 8 + 1))))
+    n_s = int(max(4, min(8, per_batch // max(1, n_sp * n_g))))
+    g4, p4, r4 = sample_grid(cs, gen[:n_g], n_s, speed_top)
+    n4 = g4.shape[0] * n_sp
+    i4 = np.empty(n4, np.int64)
+    p4r = np.empty(n4)
+    r4r = np.empty(n4, np.int64)
+    s4r = np.empty(n4)
+    r = 0
+    for a in range(g4.shape[0]):
+        for q in range(n_sp):
+            i4[r], p4r[r], r4r[r], s4r[r] = g4[a], p4[a], r4[a], speeds[q]
+            r += 1
+    v4, ok4 = boundary(cs, prm, i4, p4r, r4r, s4r, np.full(n4, np.nan))
+    keep4 = np.flatnonzero(ok4)
+    n_extra = 9 + (n_sp if has_speed else 0)
+    c4 = np.zeros((keep4.shape[0] + n_extra, 3))
+    c4[:keep4.shape[0]] = v4[keep4]
+    lo = keep4.shape[0]
+    c4[lo + 1:lo + 9] = evasive(cs, gen[0], max_speed)
+    if has_speed:
+        for q in range(n_sp):
+            c4[lo + 9 + q] = (speeds[q] / s_des) * v_des
+    n_eval += c4.shape[0]
+    f4, ub4 = free_of(cs, prm, c4, order)
+    best = _best(c4, f4, v_des, s_des, commit, v_now, s_now)
+    if best >= 0:
+        v = c4[best].copy()
+        mode = BRAKE if _norm3(v) == 0.0 else SPEED
+        t = exact_ttc(cs, prm, c4, best, first, rest, rest_gap, rest_vo, rest_wsp)
+        return v, mode, n_thr, _angle(v_des, v), True, t, n_eval
     # 5. Nothing safe: the least bad candidate seen (largest time to collision).
-    v, t = least_bad(cs, prm, pv, pw, px, ps, rest, rest_gap, rest_vo, rest_wsp, u0, vo0)
+    pool = np.concatenate((vb, c1, c2, c4, c5))
+    ub = np.concatenate((ub_b, ub1, ub2, ub4, ub5))
+    v, t = least_bad(cs, prm, pool, ub, first, rest, rest_gap, rest_vo, rest_wsp, u0, vo0)
     return v, BRAKE, n_thr, _angle(v_des, v), False, t, n_eval
 
 
 @_jit
-def _refine(cs, prm, v0, w0, c0, idx, phi, root, kk, step, s_des, v_des, commit, v_now,
-            s_now, first, rest, rest_gap, rest_vo, rest_wsp, cascade, pv, pw, px, ps, u0,
-            vo0):
-    """The best of a 9-point finer grid of generatrix angle around sample (idx, phi, root)
-    with cost c0; returns (v, ttc, candidates evaluated, pool arrays)."""
-    v_best, t_best = v0.copy(), w0
+def _best(v, free, v_des, s_des, commit, v_now, s_now) -> int:
+    """Row of the free candidate of least cost (first on ties), -1 if none is free."""
+    if not free.any():
+        return -1
+    cost = _cost(v, v_des, s_des, commit, v_now, s_now)
+    best, c_best = -1, np.inf
+    for i in range(v.shape[0]):
+        if free[i] and (best < 0 or cost[i] < c_best):
+            best, c_best = i, cost[i]
+    return best
+
+
+@_jit
+def _nearest_rows(v, v_des, n):
+    """Rows of the n candidates v (C, 3) nearest to v_des (stable order)."""
+    dist = np.empty(v.shape[0])
+    for q in range(v.shape[0]):
+        dist[q] = math.sqrt((v[q, 0] - v_des[0]) ** 2 + (v[q, 1] - v_des[1]) ** 2
+                            + (v[q, 2] - v_des[2]) ** 2)
+    return _stable_order(dist)[:n]
+
+
+@_jit
+def _refine(cs, prm, cand, i, idx, phi, root, kk, step, s_des, v_des, commit, v_now,
+            s_now, order, first, rest, rest_gap, rest_vo, rest_wsp):
+    """Boundary sample row i of cand (generatrix phi of cone idx, root, velocity-change
+    time kk (1,) or NaN) against a 9-point finer grid of phi; the cheapest free one wins.
+    Returns (velocity (3,), its ttc s, candidates evaluated)."""
+    c0 = _cost(cand[i:i + 1], v_des, s_des, commit, v_now, s_now)[0]
     vf, okf = boundary(cs, prm, np.full(9, idx), phi + np.linspace(-step, step, 9),
-                       np.full(9, root), np.full(9, s_des), np.full(9, kk))
+                       np.full(9, root), np.full(9, s_des), np.full(9, kk[0]))
     keep = np.flatnonzero(okf)
-    if keep.shape[0] == 0:
-        return v_best, t_best, 0, pv, pw, px, ps
-    vf = np.ascontiguousarray(vf[keep])
-    ff, wf, xf = evaluate(cs, prm, vf, first, rest, rest_gap, rest_vo, rest_wsp, cascade)
-    pv = np.concatenate((pv, vf))
-    pw = np.concatenate((pw, wf))
-    px = np.concatenate((px, xf))
-    ps = np.concatenate((ps, _score(vf, wf, u0, vo0)))
-    if ff.any():
-        cf = _cost(vf, v_des, s_des, commit, v_now, s_now)
-        j, c_j = -1, np.inf
-        for i in range(vf.shape[0]):
-            if ff[i] and cf[i] < c_j:
-                j, c_j = i, cf[i]
-        if j >= 0 and c_j < c0:
-            v_best, t_best = vf[j].copy(), wf[j]
-    return v_best, t_best, vf.shape[0], pv, pw, px, ps
+    if keep.shape[0]:
+        vf = np.ascontiguousarray(vf[keep])
+        j = _best(vf, free_of(cs, prm, vf, order)[0], v_des, s_des, commit, v_now, s_now)
+        if j >= 0 and _cost(vf[j:j + 1], v_des, s_des, commit, v_now, s_now)[0] < c0:
+            t = exact_ttc(cs, prm, vf, j, first, rest, rest_gap, rest_vo, rest_wsp)
+            return vf[j].copy(), t, keep.shape[0]
+    t = exact_ttc(cs, prm, cand, i, first, rest, rest_gap, rest_vo, rest_wsp)
+    return cand[i].copy(), t, keep.shape[0]
