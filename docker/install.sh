@@ -5,7 +5,8 @@
 #   install.sh wheel SRC_DIR WHEEL_DIR   build the package's wheel (no dependencies)
 #   install.sh venv WHEEL_DIR VENV_DIR   new venv, install that wheel WITHOUT extras
 #                                        (no test/bench/quad), binary wheels only, then
-#                                        smoke-test `vosc --help`
+#                                        smoke-test `vosc --help`, compile the
+#                                        planner kernel (numba cache in the venv)
 #
 # PYTHON (default python3) is the interpreter that builds the wheel and the venv.
 # Dependencies come from the package index pip is configured for (PIP_* variables work).
@@ -36,6 +37,9 @@ venv)
     "$PYTHON" -m venv "$2"
     "$2/bin/python" -m pip install --only-binary=:all: "$3"
     "$2/bin/vosc" --help >/dev/null
+    # compile the planner's numba kernel now (cached in the venv): the first flight
+    # then loads it in a fraction of a second instead of compiling for tens of seconds
+    "$2/bin/python" -c "from vosc_mission.core.vosc import warm_up; warm_up()"
     echo "install.sh: $(basename "$3") installed in $2"
     ;;
 *)

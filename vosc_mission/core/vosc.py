@@ -166,7 +166,17 @@ class Avoidance:
 
 
 def _f64(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """x as a C-contiguous float64 array of `shape` (no copy when it already is one)."""
+    if (type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
+            and x.flags.c_contiguous):
+        return x
     return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(shape))
+
+
+def _flags(x: np.ndarray, n: int) -> np.ndarray:
+    if type(x) is np.ndarray and x.dtype == np.bool_ and x.shape == (n,) and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(np.asarray(x, dtype=bool).reshape(n))
 
 
 def avoid(
@@ -223,9 +233,9 @@ def avoid(
     of cones).
     """
     v_des = _f64(v_des, (3,))
-    if not np.all(np.isfinite(v_des)):
-        v_des = np.zeros(3)
-    s_des = math.sqrt(float(v_des @ v_des))
+    s_des = math.sqrt(float(v_des @ v_des))  # inf or NaN for any non-finite component
+    if not math.isfinite(s_des):
+        v_des, s_des = np.zeros(3), 0.0
     if s_des > max_speed:
         v_des = v_des * (max_speed / s_des)
     n = len(cones.dist)
@@ -235,10 +245,27 @@ def avoid(
     v, mode, threats, deflection, feasible, min_ttc, n_cand = kernel.avoid_kernel(
         v_des, _f64(cones.d, (n, 3)), _f64(cones.dist, (n,)), _f64(cones.u, (n, 3)),
         _f64(cones.radius, (n,)), _f64(cones.v_obs, (n, 3)), _f64(cones.ttc, (n,)),
-        np.ascontiguousarray(cones.inside, dtype=bool),
-        np.ascontiguousarray(cones.in_range, dtype=bool),
+        _flags(cones.inside, n), _flags(cones.in_range, n),
         float(max_speed), float(horizon), int(samples), float(pad), int(max_generators),
         ramp, vn, float(max_accel) if ramp else 1.0, float(latency), float(buffer),
         float(push_gain), float(spare), float(commit), int(cascade), s_now)
     return Avoidance(v, _MODES[mode], int(threats), float(deflection), bool(feasible),
                      float(min_ttc), int(n_cand))
+
+
+def warm_up() -> None:
+    """Ready the compiled kernel: compiled on the first run on a machine (about 20-30 s on
+    an x86 laptop core, cached on disk next to the module or in numba's user cache),
+    loaded from that cache (~0.3 s) afterwards. Call before flying: a first decision that
+    compiles would otherwise take that long."""
+    from vosc_mission.core.cones import relative_cones
+    from vosc_mission.core.types import Obstacles
+
+    obs = Obstacles(("a", "b"), np.array([[6.0, 0.3, 0.0], [7.0, -0.4, 0.2]]),
+                    np.array([[-1.0, 0.0, 0.0], [-0.5, 0.5, 0.0]]), np.array([0.5, 0.6]),
+                    np.broadcast_to(np.eye(3) * 1e-3, (2, 3, 3)).copy())
+    v = np.array([3.0, 0.0, 0.0])
+    cones = relative_cones(np.zeros(3), v, obs, 0.2, 0.3, 1.6, 15.0, 10.0)
+    avoid(v, cones, 5.0, 10.0, v_now=v, max_accel=5.0, latency=0.1)
+    tangent_basis(cones.u, v - cones.v_obs)
+    cap_intersections(cones.u[:1], cones.alpha[:1], cones.u[1:], cones.alpha[1:], 3.0)

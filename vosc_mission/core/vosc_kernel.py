@@ -25,6 +25,7 @@ INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): this close counts as o
 BATCH_BUDGET = 12_000  # candidates x cones per batch
 CASCADE = 8  # cones tested first against every candidate (see evaluate)
 HALF_PI = 0.5 * math.pi
+COS_CAP, SIN_CAP = math.cos(HALF_PI - 1e-9), math.sin(HALF_PI - 1e-9)  # half angle cap
 
 # cone columns of cs; the ones the collision test reads come first (2-3 cache lines)
 D0, MVD, VO0, OO, C, TOL = 0, 3, 4, 7, 8, 9  # d, -(v_obs.d), v_obs, |v_obs|^2, |d|^2-R~^2
@@ -303,8 +304,9 @@ def free_of(cs, prm, v, order):
 
 
 @_jit
-def boundary(cs, prm, idx, phi, root, speed, kfix):
-    """Points (C, 3) where generatrix phi of padded cone idx meets |v| = speed, and ok.
+def boundary(cs, prm, idx, cphi, sphi, root, speed, kfix):
+    """Points (C, 3) where generatrix phi (given by cos, sin) of padded cone idx meets
+    |v| = speed, and ok.
 
     root 0: the paper's lambda, 1: the smaller one. With the velocity-change model the cone
     is re-seen from the point reached after k s at v_now: kfix (C,) when not NaN, else the
@@ -313,10 +315,11 @@ def boundary(cs, prm, idx, phi, root, speed, kfix):
     out = np.zeros((nr, 3))
     ok = np.zeros(nr, np.bool_)
     ramp = prm[P_RAMP] != 0.0
-    lat, amax, pad = prm[P_LAT], prm[P_AMAX], prm[P_PAD]
+    lat, amax = prm[P_LAT], prm[P_AMAX]
+    cos_pad, sin_pad = math.cos(prm[P_PAD]), math.sin(prm[P_PAD])
     for r in range(nr):
         j = idx[r]
-        cp, sp = math.cos(phi[r]), math.sin(phi[r])
+        cp, sp = cphi[r], sphi[r]
         mx = cp * cs[j, A10] + sp * cs[j, A20]
         my = cp * cs[j, A10 + 1] + sp * cs[j, A20 + 1]
         mz = cp * cs[j, A10 + 2] + sp * cs[j, A20 + 2]
@@ -348,11 +351,17 @@ def boundary(cs, prm, idx, phi, root, speed, kfix):
         dist2 = max(dist2, TINY)
         sd = math.sqrt(dist2)
         ux, uy, uz = dpx / sd, dpy / sd, dpz / sd
-        alpha = min(math.asin(math.sqrt(min(cs[j, RG2] / dist2, 1.0))) + pad, HALF_PI - 1e-9)
+        # half angle asin(R_gen / |dp|) + pad, capped below pi/2, by its cos and sin
+        sa0 = math.sqrt(min(cs[j, RG2] / dist2, 1.0))
+        ca0 = math.sqrt(max(1.0 - sa0 * sa0, 0.0))
+        ca = ca0 * cos_pad - sa0 * sin_pad
+        sa = sa0 * cos_pad + ca0 * sin_pad
+        if ca < COS_CAP:
+            ca, sa = COS_CAP, SIN_CAP
         mu = mx * ux + my * uy + mz * uz
         nx, ny, nz = mx - mu * ux, my - mu * uy, mz - mu * uz
         n_n = math.sqrt(nx * nx + ny * ny + nz * nz)
-        ca, sa = math.cos(alpha), math.sin(alpha) / max(n_n, TINY)
+        sa = sa / max(n_n, TINY)
         ex, ey, ez = ca * ux + sa * nx, ca * uy + sa * ny, ca * uz + sa * nz
         ae = vox * ex + voy * ey + voz * ez
         disc = ae * ae - vo2 + s2
@@ -455,28 +464,29 @@ def evasive(cs, i, speed):
 
 @_jit
 def sample_grid(cs, gen, samples, speed):
-    """(cone index, phi, root) rows: `samples` generatrices per generator; the second root
-    only for cones whose apex lies outside the speed sphere (|v_obs| > speed)."""
+    """(cone index, phi, cos phi, sin phi, root) rows: `samples` generatrices per
+    generator; the second root only for cones whose apex lies outside the speed sphere
+    (|v_obs| > speed)."""
     step = 2.0 * math.pi / samples
+    base = np.arange(samples) * step
+    cb, sb = np.cos(base), np.sin(base)
     n_fast = 0
     for g in gen:
         if cs[g, OO] > speed * speed:
             n_fast += 1
     n = (gen.shape[0] + n_fast) * samples
     idx = np.empty(n, np.int64)
-    phi = np.empty(n)
+    phi, cphi, sphi = np.empty(n), np.empty(n), np.empty(n)
     root = np.zeros(n, np.int64)
     r = 0
-    for g in gen:
-        for s in range(samples):
-            idx[r], phi[r] = g, s * step
-            r += 1
-    for g in gen:
-        if cs[g, OO] > speed * speed:
-            for s in range(samples):
-                idx[r], phi[r], root[r] = g, s * step, 1
+    for second in range(2):
+        for g in gen:
+            if second and not cs[g, OO] > speed * speed:
+                continue
+            for q in range(samples):
+                idx[r], phi[r], cphi[r], sphi[r], root[r] = g, base[q], cb[q], sb[q], second
                 r += 1
-    return idx, phi, root
+    return idx, phi, cphi, sphi, root
 
 
 @_jit
@@ -732,7 +742,7 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     vb = np.zeros((0, 3))
     ub_b = np.zeros(0)
     if s_des > 1e-6 and n_thr == 1:
-        pb, okb = boundary(cs, prm, threats[:1], np.zeros(1), np.zeros(1, np.int64),
+        pb, okb = boundary(cs, prm, threats[:1], np.ones(1), np.zeros(1), np.zeros(1, np.int64),
                            np.array([s_des]), np.full(1, np.nan))
         if okb[0]:
             vb = pb
@@ -751,9 +761,9 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     step = 2.0 * math.pi / samples
     nan1 = np.full(1, np.nan)
     if has_speed:
-        g1, p1, r1 = sample_grid(cs, gen, samples, s_des)
+        g1, p1, cp1, sp1, r1 = sample_grid(cs, gen, samples, s_des)
         n1 = g1.shape[0]
-        v1, ok1 = boundary(cs, prm, g1, p1, r1, np.full(n1, s_des), np.full(n1, np.nan))
+        v1, ok1 = boundary(cs, prm, g1, cp1, sp1, r1, np.full(n1, s_des), np.full(n1, np.nan))
         keep1 = np.flatnonzero(ok1)
         vk = cap_candidates(cs, gen, s_des)
         c1 = np.concatenate((v1[keep1], vk))
@@ -780,7 +790,8 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
             k2 = np.empty(2 * n1)
             k2[:n1] = latency + 0.5 * tau_max * 0.5
             k2[n1:] = latency + 0.5 * tau_max * 1.0
-            v2, ok2 = boundary(cs, prm, i2, p2, r2, np.full(2 * n1, s_des), k2)
+            v2, ok2 = boundary(cs, prm, i2, np.concatenate((cp1, cp1)),
+                               np.concatenate((sp1, sp1)), r2, np.full(2 * n1, s_des), k2)
             keep2 = np.flatnonzero(ok2)
             c2 = np.ascontiguousarray(v2[keep2])
             n_eval += c2.shape[0]
@@ -812,8 +823,8 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
             new = np.flatnonzero(blockers)
         if new.shape[0]:
             urgent = new[_stable_order(_column(cs, new, TTC))][:max_generators - gen.shape[0]]
-            g5, p5, r5 = sample_grid(cs, urgent, samples, s_des)
-            v5, ok5 = boundary(cs, prm, g5, p5, r5, np.full(g5.shape[0], s_des),
+            g5, p5, cp5, sp5, r5 = sample_grid(cs, urgent, samples, s_des)
+            v5, ok5 = boundary(cs, prm, g5, cp5, sp5, r5, np.full(g5.shape[0], s_des),
                                np.full(g5.shape[0], np.nan))
             keep5 = np.flatnonzero(ok5)
             if gen.shape[0] < 5:
@@ -850,18 +861,18 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     speed_top = max(speeds.max(), s_des) if n_sp else s_des
     n_g = int(min(4, gen.shape[0], max(1, per_batch // (n_sp * 8 + 1))))
     n_s = int(max(4, min(8, per_batch // max(1, n_sp * n_g))))
-    g4, p4, r4 = sample_grid(cs, gen[:n_g], n_s, speed_top)
+    g4, _, cp4, sp4, r4 = sample_grid(cs, gen[:n_g], n_s, speed_top)
     n4 = g4.shape[0] * n_sp
     i4 = np.empty(n4, np.int64)
-    p4r = np.empty(n4)
+    c4r, s4r = np.empty(n4), np.empty(n4)
     r4r = np.empty(n4, np.int64)
-    s4r = np.empty(n4)
+    sp4r = np.empty(n4)
     r = 0
     for a in range(g4.shape[0]):
         for q in range(n_sp):
-            i4[r], p4r[r], r4r[r], s4r[r] = g4[a], p4[a], r4[a], speeds[q]
+            i4[r], c4r[r], s4r[r], r4r[r], sp4r[r] = g4[a], cp4[a], sp4[a], r4[a], speeds[q]
             r += 1
-    v4, ok4 = boundary(cs, prm, i4, p4r, r4r, s4r, np.full(n4, np.nan))
+    v4, ok4 = boundary(cs, prm, i4, c4r, s4r, r4r, sp4r, np.full(n4, np.nan))
     keep4 = np.flatnonzero(ok4)
     n_extra = 9 + (n_sp if has_speed else 0)
     c4 = np.zeros((keep4.shape[0] + n_extra, 3))
@@ -916,7 +927,8 @@ def _refine(cs, prm, cand, i, idx, phi, root, kk, step, s_des, v_des, commit, v_
     time kk (1,) or NaN) against a 9-point finer grid of phi; the cheapest free one wins.
     Returns (velocity (3,), its ttc s, candidates evaluated)."""
     c0 = _cost(cand[i:i + 1], v_des, s_des, commit, v_now, s_now)[0]
-    vf, okf = boundary(cs, prm, np.full(9, idx), phi + np.linspace(-step, step, 9),
+    phis = phi + np.linspace(-step, step, 9)
+    vf, okf = boundary(cs, prm, np.full(9, idx), np.cos(phis), np.sin(phis),
                        np.full(9, root), np.full(9, s_des), np.full(9, kk[0]))
     keep = np.flatnonzero(okf)
     if keep.shape[0]:
