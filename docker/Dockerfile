@@ -5,7 +5,10 @@
 #   docker compose -f docker/compose.yaml up
 #
 # Both stages run docker/install.sh, the same script tests/test_packaging.py runs:
-# build the wheel, then install it without extras into a fresh venv (/opt/vosc/venv).
+# build the wheel, then install it without extras into a fresh venv (/opt/vosc/venv) and
+# compile the planner kernel (`vosc compile`) into NUMBA_CACHE_DIR, which the vosc user
+# owns (numba only uses a cache directory it can write; a CPU other than the build's
+# recompiles once, into the same place).
 
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm
 
@@ -22,7 +25,8 @@ RUN vosc-install wheel /src /dist
 FROM ${PYTHON_IMAGE} AS runtime
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 \
-    MPLCONFIGDIR=/tmp/matplotlib MPLBACKEND=Agg
+    MPLCONFIGDIR=/tmp/matplotlib MPLBACKEND=Agg \
+    NUMBA_CACHE_DIR=/var/cache/vosc-numba
 COPY --from=build /dist /dist
 COPY docker/install.sh /usr/local/bin/vosc-install
 RUN vosc-install venv /dist /opt/vosc/venv && rm -rf /dist
@@ -32,7 +36,8 @@ RUN groupadd --system --gid 10001 vosc \
     && useradd --system --uid 10001 --gid vosc --groups dialout \
        --home-dir /var/lib/vosc --create-home --shell /usr/sbin/nologin vosc \
     && mkdir -p /missions /var/log/vosc \
-    && chown vosc:vosc /var/log/vosc
+    && chown vosc:vosc /var/log/vosc \
+    && chown -R vosc:vosc /var/cache/vosc-numba
 COPY --chown=root:root missions /opt/vosc/missions
 
 ENV PATH=/opt/vosc/venv/bin:$PATH

@@ -39,7 +39,7 @@ venv)
     "$2/bin/vosc" --help >/dev/null
     # compile the planner's numba kernel now (cached in the venv): the first flight
     # then loads it in a fraction of a second instead of compiling for tens of seconds
-    "$2/bin/python" -c "from vosc_mission.core.vosc import warm_up; warm_up()"
+    "$2/bin/vosc" compile
     echo "install.sh: $(basename "$3") installed in $2"
     ;;
 *)

@@ -35,6 +35,19 @@ def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> N
     typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
 
 
+@app.command("compile")
+def compile_kernel() -> None:
+    """Compile the planner's numba kernel into its cache (first run on a machine: ~25 s on
+    an x86 core, minutes on a Pi); later starts load it in well under a second."""
+    import time
+
+    from vosc_mission.core.vosc import warm_up
+
+    t0 = time.monotonic()
+    warm_up()
+    typer.echo(f"planner kernel ready in {time.monotonic() - t0:.1f} s")
+
+
 @app.command()
 def simulate(
     mission: Path = typer.Argument(..., help="Mission YAML file"),

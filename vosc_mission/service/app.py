@@ -103,6 +103,13 @@ def fly_mission(
                                 "give a new directory (nothing was overwritten)")
     from vosc_mission.planners import make_planner
 
+    if planner == "vosc":  # before connecting: the first run on a machine compiles
+        from vosc_mission.core.vosc import warm_up
+
+        t0 = time.monotonic()
+        warm_up()
+        log.info("planner kernel ready in %.1f s (compiled on the first run, then cached)",
+                 time.monotonic() - t0)
     try:
         planner_obj = make_planner(planner, mission)
     except (ValueError, RuntimeError) as exc:
