@@ -19,6 +19,15 @@ from vosc_mission.core.types import Obstacles
 
 TINY = 1e-12  # m or m/s: below this a length counts as zero
 _UP = np.array([0.0, 0.0, 1.0])
+_min = np.minimum.reduce
+_max = np.maximum.reduce
+_any = np.logical_or.reduce
+_new = object.__new__
+
+
+def _sum_rows(x: np.ndarray) -> np.ndarray:
+    """x.sum(axis=1) (the same sums), without the method's Python overhead."""
+    return np.add.reduce(x, axis=1)
 
 
 def risk_quantile(risk: float) -> float:
@@ -40,8 +49,11 @@ def inflated_radius(
     if covariance is None or z <= 0.0 or len(radius) == 0:
         return radius
     s = np.asarray(covariance, float).reshape(-1, 3, 3)
-    var = (np.matmul(s, u[:, :, None])[:, :, 0] * u).sum(axis=1)  # u^T S u
-    var = np.where(np.isfinite(var) & (var > 0.0), var, 0.0)
+    var = _sum_rows(np.matmul(s, u[:, :, None])[:, :, 0] * u)  # u^T S u
+    # fmax drops NaN and negatives (a -0.0 it may keep adds nothing to R); then +inf
+    var = np.fmax(var, 0.0)
+    if _max(var) == np.inf:
+        var[var == np.inf] = 0.0
     return radius + z * np.sqrt(var)
 
 
@@ -115,40 +127,89 @@ def relative_cones(
     farther than `sensing_range` (m, centre distance) or whose time to collision exceeds
     `horizon` (s) are never threats.
     """
+    return cones_of(position, velocity, obstacles.position, obstacles.velocity,
+                    obstacles.radius, obstacles.covariance, body_radius, margin, z,
+                    sensing_range, horizon)
+
+
+def _empty_cones(d: np.ndarray, v_rel: np.ndarray, v_obs: np.ndarray) -> Cones:
+    """Cones of no obstacle: d, v_rel (0, 3), v_obs as given, empty float / bool fields."""
+    c = _new(Cones)
+    e = np.empty
+    c.__dict__.update(d=d, dist=e(0), u=e((0, 3)), radius=e(0), v_obs=v_obs, v_rel=v_rel,
+                      alpha=e(0), beta=e(0), ttc=e(0), inside=e(0, bool),
+                      in_range=e(0, bool), approaching=e(0, bool), threat=e(0, bool))
+    return c
+
+
+def cones_of(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    obs_position: np.ndarray,
+    obs_velocity: np.ndarray,
+    obs_radius: np.ndarray,
+    covariance: np.ndarray | None,
+    body_radius: float,
+    margin: float,
+    z: float,
+    sensing_range: float = np.inf,
+    horizon: float = np.inf,
+) -> Cones:
+    """relative_cones of the obstacles given as arrays: centres (N, 3) m, velocities (N, 3)
+    m/s, radii (N,) m, relative-position covariances (N, 3, 3) m^2 or None."""
     p = np.asarray(position, float).reshape(3)
     v = np.asarray(velocity, float).reshape(3)
-    d = obstacles.position - p
-    dd = (d * d).sum(axis=1)
+    if len(obs_radius) == 0:  # nothing sensed: the same empty fields, ~1 us instead of ~15
+        return _empty_cones(obs_position - p, v - obs_velocity, obs_velocity)
+    d = obs_position - p
+    dd = _sum_rows(d * d)
     dist = np.sqrt(dd)
-    on_top = dist <= TINY
-    if on_top.any():
+    if len(dist) and _min(dist) <= TINY:
+        on_top = dist <= TINY
         u = d / np.where(on_top, 1.0, dist)[:, None]
         u[on_top] = -_UP
     else:
         u = d / dist[:, None]
-    radius = np.maximum(np.asarray(obstacles.radius, float), 0.0) + (body_radius + margin)
-    radius = inflated_radius(radius, u, obstacles.covariance, z)
-    v_obs = obstacles.velocity
+    radius = np.maximum(np.asarray(obs_radius, float), 0.0) + (body_radius + margin)
+    radius = inflated_radius(radius, u, covariance, z)
+    v_obs = obs_velocity
     v_rel = v - v_obs
-    a = (v_rel * v_rel).sum(axis=1)
+    a = _sum_rows(v_rel * v_rel)
     speed_rel = np.sqrt(a)
-    moving = speed_rel > TINY
-    vu = (v_rel * u).sum(axis=1)
-    cos_b = vu / np.where(moving, speed_rel, 1.0)
-    beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
-    inside = dist <= radius
-    alpha = np.where(inside, 0.5 * np.pi,
-                     np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
-    # exact time to collision (same as time_to_collision, sharing the dot products)
-    b = (d * v_rel).sum(axis=1)
+    vu = _sum_rows(v_rel * u)
+    b = _sum_rows(d * v_rel)
     c = dd - radius * radius
     disc = b * b - a * c
-    hit = (b > 0.0) & (disc >= 0.0) & moving
-    ttc = np.where(hit, np.maximum(c, 0.0) / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)),
-                                                     1.0), np.inf)
+    inside = dist <= radius
+    # the np.where guards below only matter for obstacles at rest relative to the vehicle
+    # or inside R~: skipped (same numbers) when there are none
+    if len(dist) == 0 or _min(speed_rel) > TINY:  # every obstacle moves relative to us
+        cos_b = vu / speed_rel
+        beta = np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0))
+        approaching = cos_b > 0.0
+        hit = (b > 0.0) & (disc >= 0.0)
+    else:
+        moving = speed_rel > TINY
+        cos_b = vu / np.where(moving, speed_rel, 1.0)
+        beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
+        approaching = moving & (cos_b > 0.0)
+        hit = (b > 0.0) & (disc >= 0.0) & moving
+    if _any(inside):
+        alpha = np.where(inside, 0.5 * np.pi,
+                         np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
+    else:
+        alpha = np.arcsin(np.minimum(radius / dist, 1.0))
+    # exact time to collision (same as time_to_collision, sharing the dot products): the
+    # stable root c / (b + sqrt(disc)) where the ray hits, inf where not, 0 inside
+    ttc = np.empty(len(dist))
+    ttc.fill(np.inf)
+    np.divide(np.maximum(c, 0.0), b + np.sqrt(np.maximum(disc, 0.0)), out=ttc, where=hit)
     ttc[c <= 0.0] = 0.0
     in_range = dist <= sensing_range
-    approaching = moving & (cos_b > 0.0)
     threat = in_range & ~inside & approaching & (beta < alpha) & (ttc <= horizon)
-    return Cones(d, dist, u, radius, v_obs, v_rel, alpha, beta, ttc, inside, in_range,
-                 approaching, threat)
+    # the frozen dataclass's __init__ (13 object.__setattr__ calls) costs ~2 us: same object
+    c = _new(Cones)
+    c.__dict__.update(d=d, dist=dist, u=u, radius=radius, v_obs=v_obs, v_rel=v_rel,
+                      alpha=alpha, beta=beta, ttc=ttc, inside=inside, in_range=in_range,
+                      approaching=approaching, threat=threat)
+    return c

@@ -24,6 +24,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from vosc_mission.core.guidance import norm3
+
 STUCK_TIME = 6.0  # s without progress or displacement: trapped
 STUCK_PROGRESS = 0.5  # s of global trajectory that count as progress
 STATIC_SPEED = 0.2  # m/s, obstacles slower than this may form a pocket
@@ -102,11 +104,12 @@ class TrapMonitor:
         if t >= self._crumb_t + CRUMB_DT and self.backoff is None:
             self._crumbs.append(p.copy())
             self._crumb_t = t
-        self.spheres = [s for s in self.spheres
-                        if progress < s.exit_s and t - s.created <= VIRTUAL_TTL]
+        if self.spheres:
+            self.spheres = [s for s in self.spheres
+                            if progress < s.exit_s and t - s.created <= VIRTUAL_TTL]
         m = self._mark
         if (m is None or progress > m[1] + STUCK_PROGRESS or t < m[0]
-                or float(np.linalg.norm(p - m[2])) > self.stuck_radius):
+                or norm3(p - m[2]) > self.stuck_radius):
             self._mark = (t, progress, p.copy())
             return False
         return t - m[0] >= STUCK_TIME and self.backoff is None and speed < self.stuck_speed
@@ -151,4 +154,6 @@ class TrapMonitor:
 
     def active(self, exclude_backoff: bool = True) -> list[Sphere]:
         """Virtual spheres to treat as obstacles (the one being backed out of excluded)."""
+        if not self.spheres:
+            return []
         return [s for s in self.spheres if not (exclude_backoff and s is self.backoff)]

@@ -14,16 +14,48 @@ tracking would stall there (about 0.5 a lead^2 = 0.2-0.4 m short). ENU, m, s, m/
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 
 import numpy as np
+
+_F8 = np.dtype(float)
+
+
+def norm3(v: np.ndarray) -> float:
+    """Norm of a (3,) float64 array (its unit): bit for bit np.linalg.norm, which computes
+    sqrt(v.dot(v)) of the contiguous vector too (the same BLAS dot), without its Python
+    overhead."""
+    return math.sqrt(v.dot(v)) if v.flags.c_contiguous else float(np.linalg.norm(v))
+
+
+def norm_of(x: float, y: float, z: float) -> float:
+    """Norm of the vector (x, y, z) (its unit), bit for bit np.linalg.norm of that array."""
+    a = np.array((x, y, z))
+    return math.sqrt(a.dot(a))
 
 
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """`v` scaled down to norm <= limit; zeros for non-finite input."""
-    n = float(np.linalg.norm(v))
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype is _F8 and v.flags.c_contiguous:
+        n = math.sqrt(v.dot(v))
+    else:
+        n = float(np.linalg.norm(v))
     if not math.isfinite(n):
         return np.zeros(3)
     return v * (limit / n) if n > limit else v
+
+
+def _segment_feet(pts: np.ndarray, ab: np.ndarray, den: np.ndarray, q: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(f, squared distance): foot parameter in [0, 1] on each segment pts[k] + f ab[k] of
+    the point q nearest to it, and its squared distance to q (m^2). den = max(|ab|^2,
+    1e-18) (m^2)."""
+    f = np.einsum("ij,ij->i", q - pts, ab) / den
+    np.maximum(f, 0.0, out=f)  # = np.clip(f, 0, 1), in place
+    np.minimum(f, 1.0, out=f)
+    foot = pts + f[:, None] * ab
+    foot -= q
+    return f, np.einsum("ij,ij->i", foot, foot)
 
 
 def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: float,
@@ -35,11 +67,8 @@ def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: fl
         return float(min(max(lo, times[0]), times[-1]))
     a, b = pts[i0:i1], pts[i0 + 1 : i1 + 1]
     ab = b - a
-    den = np.einsum("ij,ij->i", ab, ab)
-    f = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(den, 1e-18), 0.0, 1.0)
-    foot = a + f[:, None] * ab
-    dist = np.einsum("ij,ij->i", foot - q, foot - q)
-    j = int(np.argmin(dist))
+    f, dist = _segment_feet(a, ab, np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18), q)
+    j = int(dist.argmin())
     t = times[i0 + j] + f[j] * (times[i0 + j + 1] - times[i0 + j])
     return float(min(max(t, lo), hi))
 
@@ -116,6 +145,14 @@ class Tracker:
         self.vel = np.asarray(traj.velocity(self.times), float).reshape(-1, 3)
         self.end = self.pos[-1].copy()
         self._dt = self.duration / n if n else 1.0
+        # per-trajectory constants of the nearest-point search (same values as computed
+        # per call by nearest_on_samples); times as floats for bisect
+        self._times = self.times.tolist()
+        self._ab = self.pos[1:] - self.pos[:-1]
+        self._den = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
+        self._feet: tuple | None = None  # (q, first, stop, f, dist) of the last search
+
+    NEAR_SLACK = 16  # segments searched beyond the window, reused by the next call
 
     @property
     def finished(self) -> bool:
@@ -123,9 +160,31 @@ class Tracker:
         return self.progress >= self.duration - 1e-9
 
     def nearest(self, position: np.ndarray) -> float:
-        """Time (s) of the sampled point nearest to `position`, within the search window."""
-        lo, hi = self.progress, min(self.progress + self.window, self.duration)
-        return nearest_on_samples(self.times, self.pos, position, lo, hi)
+        """Time (s) of the sampled point nearest to `position`, within the search window.
+
+        Same answer as nearest_on_samples on (times, pos). The segment feet of the last
+        query point are kept (NEAR_SLACK segments past the window): a second call for the
+        same position, e.g. after progress advanced to the first answer, reuses them.
+        """
+        lo = self.progress
+        hi = min(lo + self.window, self.duration)
+        tl = self._times
+        i0 = max(bisect_right(tl, lo) - 1, 0)
+        i1 = min(bisect_left(tl, hi), len(tl) - 1)
+        if i1 <= i0:
+            return float(min(max(lo, tl[0]), tl[-1]))
+        q = np.asarray(position, float)
+        key = q.tolist()
+        c = self._feet
+        if c is None or c[0] != key or i0 < c[1] or i1 > c[2]:
+            stop = min(i1 + self.NEAR_SLACK, len(tl) - 1)
+            f, dist = _segment_feet(self.pos[i0:stop], self._ab[i0:stop],
+                                    self._den[i0:stop], q)
+            c = self._feet = (key, i0, stop, f, dist)
+        k0 = i0 - c[1]
+        j = int(c[4][k0 : k0 + i1 - i0].argmin()) + i0
+        t = tl[j] + float(c[3][j - c[1]]) * (tl[j + 1] - tl[j])
+        return float(min(max(t, lo), hi))
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) at time t (s), linear between samples."""
@@ -137,21 +196,52 @@ class Tracker:
         return (self.pos[i] + f * (self.pos[i + 1] - self.pos[i]),
                 self.vel[i] + f * (self.vel[i + 1] - self.vel[i]))
 
+    def _at(self, arr: np.ndarray, t: float) -> list[float]:
+        """Row t (s) of the samples `arr` (pos or vel) as floats, linear between samples:
+        the same numbers as `state`."""
+        if self.duration <= 0.0:
+            return arr[0].tolist()
+        x = min(max(t, 0.0), self.duration) / self._dt
+        i = min(int(x), len(self._times) - 2)
+        f = x - i
+        (a0, a1, a2), (b0, b1, b2) = arr[i : i + 2].tolist()
+        return [a0 + f * (b0 - a0), a1 + f * (b1 - a1), a2 + f * (b2 - a2)]
+
     def reference(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress."""
         if self.duration > 0.0:
             self.progress = max(self.progress, self.nearest(position))
-        near, _ = self.state(self.progress)
-        _, ff = self.state(self.progress + self.lead)
-        corr = clip_norm(self.gain * (near - position), self.max_correction)
+        n0, n1, n2 = near = self._at(self.pos, self.progress)
+        f0, f1, f2 = self._at(self.vel, self.progress + self.lead)
+        p0, p1, p2 = np.asarray(position, float).reshape(3).tolist()
+        g = self.gain
+        c0, c1, c2 = g * (n0 - p0), g * (n1 - p1), g * (n2 - p2)  # correction, m/s
+        n = norm_of(c0, c1, c2)
+        if not math.isfinite(n):
+            c0 = c1 = c2 = 0.0
+        elif n > self.max_correction:
+            s = self.max_correction / n
+            c0, c1, c2 = c0 * s, c1 * s, c2 * s
         if self.constant_speed:
-            n = float(np.linalg.norm(ff))
-            ff = ff * (self.cruise / n) if n > 1e-6 else ff
-        return clip_norm(ff + corr, self.cruise), near
+            n = norm_of(f0, f1, f2)
+            if n > 1e-6:
+                s = self.cruise / n
+                f0, f1, f2 = f0 * s, f1 * s, f2 * s
+        v0, v1, v2 = f0 + c0, f1 + c1, f2 + c2
+        n = norm_of(v0, v1, v2)
+        if not math.isfinite(n):
+            return np.zeros(3), np.array(near)
+        if n > self.cruise:
+            s = self.cruise / n
+            v0, v1, v2 = v0 * s, v1 * s, v2 * s
+        return np.array((v0, v1, v2)), np.array(near)
 
-    def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:
-        """Cap |v| so that half of max_accel stops the vehicle at `goal` (m)."""
-        dist = float(np.linalg.norm(goal - position))
+    def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray,
+                 dist: float | None = None) -> np.ndarray:
+        """Cap |v| so that half of max_accel stops the vehicle at `goal` (m); `dist` (m):
+        |goal - position| when the caller has it already."""
+        if dist is None:
+            dist = float(np.linalg.norm(goal - position))
         return clip_norm(v, math.sqrt(self.max_accel * dist) + 1e-9)
 
 
@@ -180,9 +270,17 @@ class RateLimiter:
         else:
             ref = self.v_prev
             dt = min(max(t - self.t_prev, 0.0), self.max_dt) if math.isfinite(t) else 0.0
-        ref = clip_norm(ref, self.max_speed)
-        target = clip_norm(np.asarray(target, float), self.max_speed)
-        out = ref + clip_norm(target - ref, self.max_accel * dt)
+        r0, r1, r2 = clip_norm(ref, self.max_speed).tolist()
+        g0, g1, g2 = clip_norm(np.asarray(target, float), self.max_speed).tolist()
+        e0, e1, e2 = g0 - r0, g1 - r1, g2 - r2  # the change, clipped to max_accel dt
+        n = norm_of(e0, e1, e2)
+        lim = self.max_accel * dt
+        if not math.isfinite(n):
+            e0 = e1 = e2 = 0.0
+        elif n > lim:
+            k = lim / n
+            e0, e1, e2 = e0 * k, e1 * k, e2 * k
+        out = np.array((r0 + e0, r1 + e1, r2 + e2))
         if math.isfinite(t) and (self.t_prev is None or t >= self.t_prev):
             self.t_prev = float(t)
         self.v_prev = out

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
-from vosc_mission.core.cones import Cones, relative_cones, risk_quantile
+from vosc_mission.core.cones import Cones, cones_of, relative_cones, risk_quantile
 from vosc_mission.core.escape import STATIC_SPEED, TrapMonitor, cluster_sphere
 from vosc_mission.core.guidance import (
     RateLimiter,
@@ -19,6 +19,7 @@ from vosc_mission.core.guidance import (
     approach_velocity,
     clip_norm,
     nearest_on_samples,
+    norm3,
     sensing_speed_limit,
 )
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
@@ -70,6 +71,7 @@ class _Base:
         self._global = Tracker(self.trajectory, self.cruise, limits.max_accel)
         self._limit = RateLimiter(limits.max_speed, limits.max_accel)
         self._done = False
+        self._goal_dist = math.inf  # m, |goal - p| of the current step (set by _pre)
 
     def _pre(self, t: float, position, velocity):
         """(p, v, early decision or None): sanitised state; unusable input brakes.
@@ -79,12 +81,16 @@ class _Base:
         """
         p = np.asarray(position, float).reshape(3)
         v = np.asarray(velocity, float).reshape(3)
-        if not np.all(np.isfinite(v)):
+        fin = math.isfinite
+        v0, v1, v2 = v.tolist()
+        if not (fin(v0) and fin(v1) and fin(v2)):
             v = np.zeros(3)
-        if not np.all(np.isfinite(p)):
+        p0, p1, p2 = p.tolist()
+        if not (fin(p0) and fin(p1) and fin(p2)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
-        if float(np.linalg.norm(self.goal - p)) <= self.params.goal_tolerance:
+        self._goal_dist = norm3(self.goal - p)
+        if self._goal_dist <= self.params.goal_tolerance:
             self._done = True
         return p, v, None
 
@@ -120,7 +126,7 @@ class _Base:
         if fin is not None:
             return fin
         v_ref, _ = self._global.reference(p)
-        return self._global.stop_cap(v_ref, self.goal, p)
+        return self._global.stop_cap(v_ref, self.goal, p, self._goal_dist)
 
 
 class BsplineFollower(_Base):
@@ -164,6 +170,8 @@ class VoscPlanner(_Base):
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
+        self._v_safe_key = math.nan  # safe_speed memo: inflated radius (m) -> speed (m/s)
+        self._v_safe = 0.0
         self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise),
                                  stuck_speed=0.25 * self.cruise)
 
@@ -236,49 +244,74 @@ class VoscPlanner(_Base):
             return fin, False, False
         if self._local is not None:
             v_ref, near = self._local.reference(p)
-            drift = float(np.linalg.norm(near - p))
+            drift = norm3(near - p)
             loc = self._local
-            ahead, _ = loc.state(loc.progress + loc.lead)
             blocked = False
             if len(obstacles):
+                ahead = np.array(loc._at(loc.pos, loc.progress + loc.lead))
                 r = obstacles.radius + self.limits.body_radius + self.params.margin
-                blocked = bool((np.linalg.norm(obstacles.position - ahead, axis=1) < r).any())
+                e = obstacles.position - ahead
+                blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
             if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
                     and t <= self._local_deadline and not blocked):
-                return g.stop_cap(v_ref, self.goal, p), True, False
+                return g.stop_cap(v_ref, self.goal, p, self._goal_dist), True, False
             self._local = None
         v_ref, _ = g.reference(p)
         target = self._past_blockage(obstacles)
         if target is not None:
             d = target - p
-            n = float(np.linalg.norm(d))
+            n = norm3(d)
             if n > 1e-6:
-                return g.stop_cap(d * (self.cruise / n), self.goal, p), False, True
-        return g.stop_cap(v_ref, self.goal, p), False, False
+                return (g.stop_cap(d * (self.cruise / n), self.goal, p, self._goal_dist),
+                        False, True)
+        return g.stop_cap(v_ref, self.goal, p, self._goal_dist), False, False
+
+    BLOCK_ROWS = 4  # look-ahead points tested per round past the lead (_past_blockage)
 
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
-        """First global-trajectory point past a blocked stretch starting near the progress."""
+        """First global-trajectory point past a blocked stretch starting near the progress.
+
+        Look-ahead points every 0.2 s over 2 sensing ranges of flight; a point is blocked
+        when it lies within R~ + BUFFER of an obstacle centre (m). Only a stretch that
+        starts within the tracking lead counts. The points are tested in order, the lead
+        first and then BLOCK_ROWS at a time, until the first clear one after the stretch:
+        most steps test only the first few points against the obstacles.
+        """
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
             return None
         horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
         step = max(1, int(round(0.2 / g._dt)))
         i0 = int(g.progress / g._dt) if g.duration > 0 else 0
-        idx = np.arange(i0, min(i0 + int(horizon / g._dt) + 1, len(g.pos)), step)
-        if len(idx) < 2:
+        stop = min(i0 + int(horizon / g._dt) + 1, len(g.pos))
+        n_pts = len(range(i0, stop, step))
+        if n_pts < 2:
             return None
-        pts = g.pos[idx]
+        pts = g.pos[i0:stop:step]
         r = obstacles.radius + self.limits.body_radius + self.params.margin + BUFFER
-        diff = pts[:, None, :] - obstacles.position[None]
-        blocked = (np.einsum("kni,kni->kn", diff, diff) < (r * r)[None]).any(axis=1)
-        lead = min(len(idx) - 1, max(1, int(round(self._global.lead / (step * g._dt)))))
-        if not blocked[: lead + 1].any():
+        r2 = (r * r)[None]
+        centres = obstacles.position[None]
+
+        def blocked(a: int, b: int) -> np.ndarray:  # (b - a,) bool: points a..b-1 blocked
+            diff = pts[a:b, None, :] - centres
+            return (np.einsum("kni,kni->kn", diff, diff) < r2).any(axis=1)
+
+        lead = min(n_pts - 1, max(1, int(round(self._global.lead / (step * g._dt)))))
+        head = blocked(0, lead + 1)
+        if not head.any():
             return None
-        first = int(np.argmax(blocked))
-        clear = np.flatnonzero(~blocked[first:])
-        if len(clear) == 0:
-            return pts[-1]
-        return pts[first + int(clear[0])]
+        first = int(np.argmax(head))
+        clear = np.flatnonzero(~head[first:])
+        if len(clear):
+            return pts[first + int(clear[0])]
+        a = lead + 1
+        while a < n_pts:
+            b = min(a + self.BLOCK_ROWS, n_pts)
+            clear = np.flatnonzero(~blocked(a, b))
+            if len(clear):
+                return pts[a + int(clear[0])]
+            a = b
+        return pts[-1]
 
     def safe_speed(self, obstacles: Obstacles, surprise: bool = False) -> float:
         """Sensing-limited speed (m/s): the desired velocity never exceeds it (SENSING_LIMIT).
@@ -292,18 +325,29 @@ class VoscPlanner(_Base):
         v L is part of the stop). Floored at min(MIN_SAFE_SPEED, cruise), capped at the
         cruise speed. Only the reference is capped: evasive VOSC velocities may be faster.
         """
+        rad = obstacles.radius
+        if len(obstacles) and surprise and SURPRISE > 0.0:  # as the cones get it
+            rad = rad + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+                                                     obstacles.velocity))
+        return self._safe_speed(rad)
+
+    def _safe_speed(self, rad: np.ndarray) -> float:
+        """safe_speed (m/s) for the (already inflated) obstacle radii `rad` (m)."""
         lim = self.limits
         r = lim.body_radius + self.params.margin
-        if len(obstacles):
-            rad = obstacles.radius
-            if surprise and SURPRISE > 0.0:  # the same inflation as the cones get
-                rad = rad + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
-                                                         obstacles.velocity))
-            good = rad[np.isfinite(rad)]
-            if len(good):
-                r += max(float(good.max()), 0.0)
-        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
-        return float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
+        if len(rad):
+            top = float(rad.max())  # finite: every radius is (NaN propagates)
+            if math.isfinite(top):
+                r += max(top, 0.0)
+            else:
+                good = rad[np.isfinite(rad)]
+                if len(good):
+                    r += max(float(good.max()), 0.0)
+        if r != self._v_safe_key:
+            v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
+            self._v_safe = float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
+            self._v_safe_key = r
+        return self._v_safe
 
     # -- Algorithm 1 ----------------------------------------------------------------------
 
@@ -421,7 +465,10 @@ class VoscPlanner(_Base):
         if early is not None:
             return early
         dropped = 0
-        if len(obstacles):
+        # a sum of finite numbers is finite unless it overflows: one cheap test first
+        if len(obstacles) and not math.isfinite(float(obstacles.position.sum())
+                                                + float(obstacles.velocity.sum())
+                                                + float(obstacles.radius.sum())):
             good = (np.isfinite(obstacles.position).all(axis=1)
                     & np.isfinite(obstacles.velocity).all(axis=1)
                     & np.isfinite(obstacles.radius))
@@ -438,36 +485,43 @@ class VoscPlanner(_Base):
             av = avoid(hold, cones, lim.max_speed, prm.horizon, v_now=v,
                        max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
             return self._done_decision(t, p, v, av.velocity)
-        v_safe = self.safe_speed(obstacles, surprise=True)
+        sensed = obstacles
+        rad_s = obstacles.radius  # m, sensed radii + the SURPRISE inflation
+        if SURPRISE > 0.0 and len(obstacles):
+            # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
+            rad_s = rad_s + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+                                                         obstacles.velocity))
+        v_safe = self._safe_speed(rad_s)  # = safe_speed(obstacles, surprise=True)
         trap = 0.0
         n_virtual = 0
         target = None
         if ESCAPE:
             g = self._global
-            stuck = self._trap.update(t, p, g.progress, float(np.linalg.norm(v)))
+            stuck = self._trap.update(t, p, g.progress, norm3(v))
             if stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME:
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
             target = self._trap.backoff_target(t, p)
         if target is not None:  # back out of a pocket along the way we came
             self._local = None
             d = target - p
-            v_ref = d * (BACKOFF_SPEED * self.cruise / max(float(np.linalg.norm(d)), 1e-9))
+            v_ref = d * (BACKOFF_SPEED * self.cruise / max(norm3(d), 1e-9))
             local = skipped = False
             trap = max(trap, 1.0)
         else:
             if ESCAPE:
                 obstacles, n_virtual = self._with_virtual(obstacles)
             v_ref, local, skipped = self._reference(t, p, obstacles)
-        if SURPRISE > 0.0 and len(obstacles):
-            # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
-            speed_o = np.sqrt(np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity))
-            obstacles = Obstacles(obstacles.ids, obstacles.position, obstacles.velocity,
-                                  obstacles.radius + SURPRISE * speed_o, obstacles.covariance)
+        if obstacles is not sensed:  # virtual spheres added: inflate the whole batch
+            rad_s = obstacles.radius
+            if SURPRISE > 0.0:
+                rad_s = rad_s + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+                                                             obstacles.velocity))
         if SENSING_LIMIT:
             v_ref = clip_norm(v_ref, v_safe)
         # obstacles are already limited to the sensing range; virtual spheres may lie beyond
-        cones = relative_cones(p, v_ref, obstacles, lim.body_radius, prm.margin, self._z,
-                               math.inf if n_virtual else lim.sensing_range, prm.horizon)
+        cones = cones_of(p, v_ref, obstacles.position, obstacles.velocity, rad_s,
+                         obstacles.covariance, lim.body_radius, prm.margin, self._z,
+                         math.inf if n_virtual else lim.sensing_range, prm.horizon)
         av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
                    latency=LATENCY, buffer=BUFFER, spare=SPARE,
                    commit=COMMIT)
