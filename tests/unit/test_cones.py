@@ -162,3 +162,77 @@ def test_random_batches_never_nan(n, seed, zero_v):
     assert np.all(c.ttc >= 0.0) and not np.isnan(c.ttc).any()
     assert np.all((c.alpha >= 0) & (c.alpha <= math.pi / 2 + 1e-12))
     assert np.all(c.threat <= (c.beta < c.alpha))
+
+
+def relative_cones_def(p, v, ob: Obstacles, body_radius, margin, z, sensing_range, horizon):
+    """The plain vectorised definition (np.where guards everywhere, np.linalg-free sums)."""
+    d = ob.position - p
+    dd = (d * d).sum(axis=1)
+    dist = np.sqrt(dd)
+    on_top = dist <= 1e-12
+    u = d / np.where(on_top, 1.0, dist)[:, None]
+    u[on_top] = -np.array([0.0, 0.0, 1.0])  # (-0, -0, -1)
+    radius = np.maximum(ob.radius, 0.0) + (body_radius + margin)
+    if ob.covariance is not None and z > 0.0 and len(radius):
+        var = (np.matmul(ob.covariance, u[:, :, None])[:, :, 0] * u).sum(axis=1)
+        var = np.where(np.isfinite(var) & (var > 0.0), var, 0.0)
+        radius = radius + z * np.sqrt(var)
+    v_rel = v - ob.velocity
+    a = (v_rel * v_rel).sum(axis=1)
+    speed_rel = np.sqrt(a)
+    moving = speed_rel > 1e-12
+    cos_b = (v_rel * u).sum(axis=1) / np.where(moving, speed_rel, 1.0)
+    beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
+    inside = dist <= radius
+    alpha = np.where(inside, 0.5 * np.pi,
+                     np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
+    b = (d * v_rel).sum(axis=1)
+    c = dd - radius * radius
+    disc = b * b - a * c
+    hit = (b > 0.0) & (disc >= 0.0) & moving
+    ttc = np.where(hit, np.maximum(c, 0.0) / np.where(hit, b + np.sqrt(np.maximum(disc, 0.0)),
+                                                     1.0), np.inf)
+    ttc[c <= 0.0] = 0.0
+    in_range = dist <= sensing_range
+    approaching = moving & (cos_b > 0.0)
+    threat = in_range & ~inside & approaching & (beta < alpha) & (ttc <= horizon)
+    return dict(d=d, dist=dist, u=u, radius=radius, v_obs=ob.velocity, v_rel=v_rel,
+                alpha=alpha, beta=beta, ttc=ttc, inside=inside, in_range=in_range,
+                approaching=approaching, threat=threat)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    seed=st.integers(0, 2**32 - 1),
+    odd=st.sampled_from(["none", "on_top", "at_rest", "inside", "bad_cov", "no_cov"]),
+)
+def test_relative_cones_is_its_plain_definition_bit_for_bit(n, seed, odd):
+    """The shortcuts (no guards when nothing is at rest, on top or inside; empty batches;
+    the +inf / NaN variance handling) change no bit of any field."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(0, 3, 3)
+    v = rng.normal(0, 3, 3)
+    pos = p + rng.normal(0, 6, (n, 3))
+    vel = rng.normal(0, 2, (n, 3))
+    rad = rng.uniform(-0.2, 2.0, n)
+    cov = rng.normal(0, 0.3, (n, 3, 3))
+    cov = cov @ cov.transpose(0, 2, 1)
+    k = rng.integers(0, n) if n else 0
+    if n and odd == "on_top":
+        pos[k] = p
+    elif n and odd == "at_rest":
+        vel[k] = v
+    elif n and odd == "inside":
+        pos[k] = p + 0.1
+    elif n and odd == "bad_cov":
+        cov[k] = [[np.inf, 0, 0], [0, -1.0, 0], [0, 0, np.nan]][k % 3]
+        cov[(k + 1) % n] = -np.eye(3)
+    ob = obstacles(pos, vel, rad, None if odd == "no_cov" else cov)
+    with np.errstate(invalid="ignore"):  # inf * 0 in a broken covariance: NaN, dropped
+        got = relative_cones(p, v, ob, 0.2, 0.1, 1.64, 15.0, 10.0)
+        want = relative_cones_def(p, v, ob, 0.2, 0.1, 1.64, 15.0, 10.0)
+    for name, w in want.items():
+        g = getattr(got, name)
+        assert g.shape == w.shape and g.dtype == w.dtype, name
+        assert g.tobytes() == w.tobytes(), name

@@ -404,3 +404,53 @@ def test_no_trap_while_settling_next_to_an_obstacle_at_the_goal():
     ok, clearance, _, decisions, _ = fly(pl, world, lim, 40.0)
     assert ok and clearance > 0.0
     assert pl._trap.traps == 0 and not any(d.detail.get("trap") for d in decisions)
+
+
+def past_blockage_def(pl: VoscPlanner, obstacles: Obstacles):
+    """_past_blockage as one (K, N) test of every look-ahead point (the plain definition)."""
+    g = pl._global
+    if len(obstacles) == 0 or g.duration <= 0.0:
+        return None
+    horizon = 2.0 * pl.limits.sensing_range / max(pl.cruise, 1e-3)
+    step = max(1, int(round(0.2 / g._dt)))
+    i0 = int(g.progress / g._dt)
+    idx = np.arange(i0, min(i0 + int(horizon / g._dt) + 1, len(g.pos)), step)
+    if len(idx) < 2:
+        return None
+    pts = g.pos[idx]
+    r = obstacles.radius + pl.limits.body_radius + pl.params.margin + 0.3  # BUFFER
+    diff = pts[:, None, :] - obstacles.position[None]
+    blocked = (np.einsum("kni,kni->kn", diff, diff) < (r * r)[None]).any(axis=1)
+    lead = min(len(idx) - 1, max(1, int(round(g.lead / (step * g._dt)))))
+    if not blocked[: lead + 1].any():
+        return None
+    first = int(np.argmax(blocked))
+    clear = np.flatnonzero(~blocked[first:])
+    return pts[-1] if len(clear) == 0 else pts[first + int(clear[0])]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_past_blockage_tests_points_in_order_with_the_same_answer(seed):
+    """The lead-first, BLOCK_ROWS-at-a-time scan finds the point the full test finds:
+    walls of obstacles along the route (long blocked stretches, up to the last point),
+    scattered ones, none in the way."""
+    rng = np.random.default_rng(seed)
+    limits = VehicleLimits(max_speed=5.0, max_accel=5.0, body_radius=0.2, sensing_range=15.0)
+    route = np.array([[0.0, 0.0, 10.0], [60.0, 20.0, 10.0], [120.0, 0.0, 12.0]])
+    pl = VoscPlanner(route, limits, PlannerParams(cruise_speed=float(rng.uniform(1.0, 5.0))))
+    g = pl._global
+    for _ in range(5):
+        g.progress = float(rng.uniform(0.0, g.duration))
+        s = g.progress + rng.uniform(-1.0, 8.0, int(rng.integers(1, 60)))
+        on_route = np.array([g.state(x)[0] for x in s])
+        n_far = int(rng.integers(0, 30))
+        pos = np.vstack([on_route + rng.normal(0.0, rng.choice([0.2, 1.0, 3.0]),
+                                                on_route.shape),
+                         rng.uniform(-20.0, 140.0, (n_far, 3))])
+        ob = Obstacles(tuple(map(str, range(len(pos)))), pos, np.zeros_like(pos),
+                       rng.uniform(0.1, 2.5, len(pos)))
+        want = past_blockage_def(pl, ob)
+        got = pl._past_blockage(ob)
+        assert (got is None) == (want is None)
+        if want is not None:
+            assert got.tobytes() == want.tobytes()
