@@ -266,7 +266,7 @@ class VoscPlanner(_Base):
                         False, True)
         return g.stop_cap(v_ref, self.goal, p, self._goal_dist), False, False
 
-    BLOCK_ROWS = 4  # look-ahead points tested per round past the lead (_past_blockage)
+    BLOCK_ROWS = 4  # look-ahead points in the first round past the lead, doubling after
 
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
         """First global-trajectory point past a blocked stretch starting near the progress.
@@ -274,8 +274,10 @@ class VoscPlanner(_Base):
         Look-ahead points every 0.2 s over 2 sensing ranges of flight; a point is blocked
         when it lies within R~ + BUFFER of an obstacle centre (m). Only a stretch that
         starts within the tracking lead counts. The points are tested in order, the lead
-        first and then BLOCK_ROWS at a time, until the first clear one after the stretch:
-        most steps test only the first few points against the obstacles.
+        first and then BLOCK_ROWS, 2 BLOCK_ROWS, ... at a time, until the first clear one
+        after the stretch: most steps test only the first few points against the obstacles.
+        The squared distances are summed as np.einsum sums a (., 3) row, (x^2 + z^2) + y^2,
+        on coordinate-major arrays (long inner loops instead of one 3-loop per pair).
         """
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
@@ -290,11 +292,15 @@ class VoscPlanner(_Base):
         pts = g.pos[i0:stop:step]
         r = obstacles.radius + self.limits.body_radius + self.params.margin + BUFFER
         r2 = (r * r)[None]
-        centres = obstacles.position[None]
+        pts_t = pts.T[:, :, None]  # (3, K, 1) m
+        centres_t = np.ascontiguousarray(obstacles.position.T)[:, None, :]  # (3, 1, N) m
 
         def blocked(a: int, b: int) -> np.ndarray:  # (b - a,) bool: points a..b-1 blocked
-            diff = pts[a:b, None, :] - centres
-            return (np.einsum("kni,kni->kn", diff, diff) < r2).any(axis=1)
+            sq = pts_t[:, a:b] - centres_t
+            sq *= sq
+            dd = sq[0] + sq[2]
+            dd += sq[1]
+            return (dd < r2).any(axis=1)
 
         lead = min(n_pts - 1, max(1, int(round(self._global.lead / (step * g._dt)))))
         head = blocked(0, lead + 1)
@@ -304,13 +310,13 @@ class VoscPlanner(_Base):
         clear = np.flatnonzero(~head[first:])
         if len(clear):
             return pts[first + int(clear[0])]
-        a = lead + 1
+        a, rows = lead + 1, self.BLOCK_ROWS
         while a < n_pts:
-            b = min(a + self.BLOCK_ROWS, n_pts)
+            b = min(a + rows, n_pts)
             clear = np.flatnonzero(~blocked(a, b))
             if len(clear):
                 return pts[a + int(clear[0])]
-            a = b
+            a, rows = b, 2 * rows
         return pts[-1]
 
     def safe_speed(self, obstacles: Obstacles, surprise: bool = False) -> float:
