@@ -114,8 +114,9 @@ class Tracker:
 
     traj: anything with .duration (s) and array-valued .position(t), .velocity(t). The
     trajectory is sampled once every `sample_dt` s (at most MAX_SAMPLES points); per step
-    the nearest point is searched on that polyline and the state interpolated linearly
-    (sub-millimetre error at 20 ms, and ~20 us instead of several spline evaluations).
+    the nearest point is searched on that polyline (~10 us; a second search from the same
+    position reuses the first one's segment feet) and the state interpolated linearly
+    (sub-millimetre error at 20 ms, instead of several spline evaluations).
     gain: position correction (1/s); lead (s): feed-forward read this far ahead of the
     nearest point (also starts the vehicle from rest); window (s): how far ahead the
     nearest point is searched per call; max_correction (m/s): cap on the correction;

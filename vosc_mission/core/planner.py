@@ -42,6 +42,15 @@ ESCAPE = True  # static pockets: back off and go around the whole cluster (core.
 BACKOFF_SPEED = 0.6  # share of the cruise speed flown while backing out of a pocket
 
 
+def _sq(a: np.ndarray) -> float:
+    """Sum of the squares of all entries (non-finite if any entry is, or on overflow)."""
+    a = a.ravel()
+    return float(a.dot(a))
+
+
+_MODES = {"free": "track", "speed": "avoid"}  # Avoidance.mode -> PlanDecision.mode
+
+
 def _check_route(route) -> np.ndarray:
     r = np.asarray(route, float)
     if r.ndim != 2 or r.shape[1] != 3 or len(r) < 1:
@@ -171,6 +180,8 @@ class VoscPlanner(_Base):
         self._next_replan = -math.inf
         self.replans = 0
         self._v_safe_key = math.nan  # safe_speed memo: inflated radius (m) -> speed (m/s)
+        self._pb_key: tuple | None = None  # _past_blockage sampling memo
+        self._pb = (1, 0, 1)
         self._v_safe = 0.0
         self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise),
                                  stuck_speed=0.25 * self.cruise)
@@ -282,10 +293,16 @@ class VoscPlanner(_Base):
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
             return None
-        horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
-        step = max(1, int(round(0.2 / g._dt)))
-        i0 = int(g.progress / g._dt) if g.duration > 0 else 0
-        stop = min(i0 + int(horizon / g._dt) + 1, len(g.pos))
+        key = (self.limits.sensing_range, self.cruise, g._dt, g.lead)
+        if key != self._pb_key:  # the sampling of the look-ahead, once per planner
+            horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
+            step = max(1, int(round(0.2 / g._dt)))
+            self._pb_key = key
+            self._pb = (step, int(horizon / g._dt) + 1,
+                        max(1, int(round(g.lead / (step * g._dt)))))
+        step, ahead, lead = self._pb
+        i0 = int(g.progress / g._dt)
+        stop = min(i0 + ahead, len(g.pos))
         n_pts = len(range(i0, stop, step))
         if n_pts < 2:
             return None
@@ -302,7 +319,7 @@ class VoscPlanner(_Base):
             dd += sq[1]
             return (dd < r2).any(axis=1)
 
-        lead = min(n_pts - 1, max(1, int(round(self._global.lead / (step * g._dt)))))
+        lead = min(n_pts - 1, lead)
         head = blocked(0, lead + 1)
         if not head.any():
             return None
@@ -471,10 +488,10 @@ class VoscPlanner(_Base):
         if early is not None:
             return early
         dropped = 0
-        # a sum of finite numbers is finite unless it overflows: one cheap test first
-        if len(obstacles) and not math.isfinite(float(obstacles.position.sum())
-                                                + float(obstacles.velocity.sum())
-                                                + float(obstacles.radius.sum())):
+        # a sum of squares of finite numbers is finite unless it overflows: a cheap test
+        # (three BLAS dots) first, the exact one only when it fails
+        if len(obstacles) and not math.isfinite(_sq(obstacles.position) + _sq(obstacles.velocity)
+                                                + _sq(obstacles.radius)):
             good = (np.isfinite(obstacles.position).all(axis=1)
                     & np.isfinite(obstacles.velocity).all(axis=1)
                     & np.isfinite(obstacles.radius))
@@ -554,7 +571,7 @@ class VoscPlanner(_Base):
             if replanned and self._local is not None:
                 self._local_deadline = t + 1.5 * self._local.duration + 1.0
         cmd = self._limit(t, av.velocity, v)
-        mode = {"free": "track", "speed": "avoid"}.get(av.mode, av.mode)
+        mode = _MODES.get(av.mode, av.mode)
         if trap and mode == "track":
             mode = "avoid"  # backing out of a pocket
         return PlanDecision(cmd, mode=mode, threats=av.threats, replanned=replanned,
