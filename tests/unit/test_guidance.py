@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from vosc_mission.core.guidance import (
     RateLimiter,
     Tracker,
+    clip3,
     clip_norm,
     nearest_on_samples,
     norm3,
@@ -127,6 +128,14 @@ def test_clip_norm_is_its_definition(xyz, limit, scale):
     assert float(np.linalg.norm(clip_norm(v, limit))) <= limit * (1 + 1e-12) + 1e-300
     for bad in (np.inf, np.nan):
         assert same(clip_norm(np.array([bad, 0.0, 1.0]), limit), np.zeros(3))
+        assert same(clip3(bad, 0.0, 1.0, limit), np.zeros(3))
+    assert same(clip3(*v.tolist(), limit), clip_norm_def(v, limit))
+    # on the limit and an ulp either side of it, where the shortcut must not decide
+    n = float(np.linalg.norm(v))
+    if n > 0.0:
+        for lim in (n, np.nextafter(n, 0.0), np.nextafter(n, np.inf), n * (1 - 1e-12),
+                    n * (1 + 1e-12), n * 1e-120, n * 1e-170):
+            assert same(clip3(*v.tolist(), lim), clip_norm_def(v, lim))
 
 
 @settings(max_examples=60, deadline=None)

@@ -45,6 +45,24 @@ def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v * (limit / n) if n > limit else v
 
 
+_INSIDE = 1.0 - 1e-12  # naive |v|^2 below this share of limit^2: |v| < limit for sure
+
+
+def clip3(x: float, y: float, z: float, limit: float) -> tuple[float, float, float]:
+    """clip_norm of the vector (x, y, z) as floats, bit for bit: scaled down to norm <=
+    limit, zeros when not finite. The norm (np.linalg.norm's, ~0.7 us) is only computed
+    when the plain sum of squares (within a few ulp of it) does not settle the test."""
+    if limit > 1e-100 and x * x + y * y + z * z < limit * limit * _INSIDE:
+        return x, y, z
+    n = norm_of(x, y, z)
+    if not math.isfinite(n):
+        return 0.0, 0.0, 0.0
+    if n > limit:
+        k = limit / n
+        return x * k, y * k, z * k
+    return x, y, z
+
+
 def _segment_feet(pts: np.ndarray, ab: np.ndarray, den: np.ndarray, q: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(f, squared distance): foot parameter in [0, 1] on each segment pts[k] + f ab[k] of
@@ -216,26 +234,14 @@ class Tracker:
         f0, f1, f2 = self._at(self.vel, self.progress + self.lead)
         p0, p1, p2 = np.asarray(position, float).reshape(3).tolist()
         g = self.gain
-        c0, c1, c2 = g * (n0 - p0), g * (n1 - p1), g * (n2 - p2)  # correction, m/s
-        n = norm_of(c0, c1, c2)
-        if not math.isfinite(n):
-            c0 = c1 = c2 = 0.0
-        elif n > self.max_correction:
-            s = self.max_correction / n
-            c0, c1, c2 = c0 * s, c1 * s, c2 * s
+        c0, c1, c2 = clip3(g * (n0 - p0), g * (n1 - p1), g * (n2 - p2),  # correction, m/s
+                           self.max_correction)
         if self.constant_speed:
             n = norm_of(f0, f1, f2)
             if n > 1e-6:
                 s = self.cruise / n
                 f0, f1, f2 = f0 * s, f1 * s, f2 * s
-        v0, v1, v2 = f0 + c0, f1 + c1, f2 + c2
-        n = norm_of(v0, v1, v2)
-        if not math.isfinite(n):
-            return np.zeros(3), np.array(near)
-        if n > self.cruise:
-            s = self.cruise / n
-            v0, v1, v2 = v0 * s, v1 * s, v2 * s
-        return np.array((v0, v1, v2)), np.array(near)
+        return np.array(clip3(f0 + c0, f1 + c1, f2 + c2, self.cruise)), np.array(near)
 
     def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray,
                  dist: float | None = None) -> np.ndarray:
@@ -271,16 +277,10 @@ class RateLimiter:
         else:
             ref = self.v_prev
             dt = min(max(t - self.t_prev, 0.0), self.max_dt) if math.isfinite(t) else 0.0
-        r0, r1, r2 = clip_norm(ref, self.max_speed).tolist()
-        g0, g1, g2 = clip_norm(np.asarray(target, float), self.max_speed).tolist()
-        e0, e1, e2 = g0 - r0, g1 - r1, g2 - r2  # the change, clipped to max_accel dt
-        n = norm_of(e0, e1, e2)
-        lim = self.max_accel * dt
-        if not math.isfinite(n):
-            e0 = e1 = e2 = 0.0
-        elif n > lim:
-            k = lim / n
-            e0, e1, e2 = e0 * k, e1 * k, e2 * k
+        r0, r1, r2 = clip3(*ref.tolist(), self.max_speed)
+        g0, g1, g2 = clip3(*np.asarray(target, float).tolist(), self.max_speed)
+        # the change, clipped to max_accel dt
+        e0, e1, e2 = clip3(g0 - r0, g1 - r1, g2 - r2, self.max_accel * dt)
         out = np.array((r0 + e0, r1 + e1, r2 + e2))
         if math.isfinite(t) and (self.t_prev is None or t >= self.t_prev):
             self.t_prev = float(t)
