@@ -80,7 +80,8 @@ class _Base:
         self._global = Tracker(self.trajectory, self.cruise, limits.max_accel)
         self._limit = RateLimiter(limits.max_speed, limits.max_accel)
         self._done = False
-        self._goal_dist = math.inf  # m, |goal - p| of the current step (set by _pre)
+        self._goal_p: np.ndarray | None = None  # position of the current step (set by _pre)
+        self._goal_dist = math.inf  # m, |goal - _goal_p|
 
     def _pre(self, t: float, position, velocity):
         """(p, v, early decision or None): sanitised state; unusable input brakes.
@@ -98,10 +99,14 @@ class _Base:
         if not (fin(p0) and fin(p1) and fin(p2)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
-        self._goal_dist = norm3(self.goal - p)
+        self._goal_p, self._goal_dist = p, norm3(self.goal - p)
         if self._goal_dist <= self.params.goal_tolerance:
             self._done = True
         return p, v, None
+
+    def _gd(self, p: np.ndarray) -> float | None:
+        """|goal - p| (m) when `_pre` computed it for this very position, else None."""
+        return self._goal_dist if p is self._goal_p else None
 
     def _hold(self, p: np.ndarray) -> np.ndarray:
         """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
@@ -135,7 +140,7 @@ class _Base:
         if fin is not None:
             return fin
         v_ref, _ = self._global.reference(p)
-        return self._global.stop_cap(v_ref, self.goal, p, self._goal_dist)
+        return self._global.stop_cap(v_ref, self.goal, p, self._gd(p))
 
 
 class BsplineFollower(_Base):
@@ -179,7 +184,7 @@ class VoscPlanner(_Base):
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
-        self._v_safe_key = math.nan  # safe_speed memo: inflated radius (m) -> speed (m/s)
+        self._v_safe_key: tuple | None = None  # safe_speed memo: (radius m, ...) -> m/s
         self._pb_key: tuple | None = None  # _past_blockage sampling memo
         self._pb = (1, 0, 1)
         self._v_safe = 0.0
@@ -265,7 +270,7 @@ class VoscPlanner(_Base):
                 blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
             if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
                     and t <= self._local_deadline and not blocked):
-                return g.stop_cap(v_ref, self.goal, p, self._goal_dist), True, False
+                return g.stop_cap(v_ref, self.goal, p, self._gd(p)), True, False
             self._local = None
         v_ref, _ = g.reference(p)
         target = self._past_blockage(obstacles)
@@ -273,9 +278,9 @@ class VoscPlanner(_Base):
             d = target - p
             n = norm3(d)
             if n > 1e-6:
-                return (g.stop_cap(d * (self.cruise / n), self.goal, p, self._goal_dist),
+                return (g.stop_cap(d * (self.cruise / n), self.goal, p, self._gd(p)),
                         False, True)
-        return g.stop_cap(v_ref, self.goal, p, self._goal_dist), False, False
+        return g.stop_cap(v_ref, self.goal, p, self._gd(p)), False, False
 
     BLOCK_ROWS = 4  # look-ahead points in the first round past the lead, doubling after
 
@@ -366,10 +371,11 @@ class VoscPlanner(_Base):
                 good = rad[np.isfinite(rad)]
                 if len(good):
                     r += max(float(good.max()), 0.0)
-        if r != self._v_safe_key:
+        key = (r, lim.sensing_range, lim.max_accel, LATENCY, MIN_SAFE_SPEED, self.cruise)
+        if key != self._v_safe_key:
             v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
             self._v_safe = float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
-            self._v_safe_key = r
+            self._v_safe_key = key
         return self._v_safe
 
     # -- Algorithm 1 ----------------------------------------------------------------------
