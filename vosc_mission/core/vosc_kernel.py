@@ -44,7 +44,9 @@ _R = math.sqrt(0.5)
 DODGE = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0],
                   [0.0, 0.0, -1.0], [-_R, _R, 0.0], [-_R, -_R, 0.0], [-_R, 0.0, _R]])
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+# The GIL is kept: a call lasts microseconds, and releasing it would let the MAVSDK
+# threads take it, so getting it back could cost up to a switch interval (1 ms).
+_jit = njit(cache=True, error_model="numpy")
 
 
 @_jit
