@@ -207,9 +207,11 @@ def relative_cones_def(p, v, ob: Obstacles, body_radius, margin, z, sensing_rang
     seed=st.integers(0, 2**32 - 1),
     odd=st.sampled_from(["none", "on_top", "at_rest", "inside", "bad_cov", "no_cov"]),
 )
-def test_relative_cones_is_its_plain_definition_bit_for_bit(n, seed, odd):
-    """The shortcuts (no guards when nothing is at rest, on top or inside; empty batches;
-    the +inf / NaN variance handling) change no bit of any field."""
+def test_relative_cones_is_its_plain_definition(n, seed, odd):
+    """The compiled pass (core/cones_kernel.py) is the plain vectorised definition: the
+    same shapes, dtypes, masks and infinities, and every float within a few ulps (its
+    sums and acos/asin round differently from numpy's), degenerate rows included (on
+    top, at rest, inside, broken covariances, none)."""
     rng = np.random.default_rng(seed)
     p = rng.normal(0, 3, 3)
     v = rng.normal(0, 3, 3)
@@ -235,4 +237,8 @@ def test_relative_cones_is_its_plain_definition_bit_for_bit(n, seed, odd):
     for name, w in want.items():
         g = getattr(got, name)
         assert g.shape == w.shape and g.dtype == w.dtype, name
-        assert g.tobytes() == w.tobytes(), name
+        if w.dtype == bool:
+            assert np.array_equal(g, w), name
+        else:
+            np.testing.assert_allclose(g, w, rtol=1e-14, atol=1e-14, err_msg=name)
+            assert np.array_equal(np.signbit(g[g == 0.0]), np.signbit(w[g == 0.0])), name

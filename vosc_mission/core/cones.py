@@ -15,6 +15,7 @@ from statistics import NormalDist
 
 import numpy as np
 
+from vosc_mission.core.cones_kernel import relative_cones_k
 from vosc_mission.core.types import Obstacles
 
 TINY = 1e-12  # m or m/s: below this a length counts as zero
@@ -23,6 +24,7 @@ _min = np.minimum.reduce
 _max = np.maximum.reduce
 _any = np.logical_or.reduce
 _new = object.__new__
+_NO_COV = np.zeros((1, 3, 3))  # placeholder covariance for the kernel when there is none
 
 
 def _sum_rows(x: np.ndarray) -> np.ndarray:
@@ -156,60 +158,25 @@ def cones_of(
     horizon: float = np.inf,
 ) -> Cones:
     """relative_cones of the obstacles given as arrays: centres (N, 3) m, velocities (N, 3)
-    m/s, radii (N,) m, relative-position covariances (N, 3, 3) m^2 or None."""
+    m/s, radii (N,) m, relative-position covariances (N, 3, 3) m^2 or None.
+
+    One pass of the compiled `core.cones_kernel.relative_cones_k` (the formulas above,
+    per obstacle; ~45 numpy calls cost ~30 us, the kernel a few)."""
     p = np.asarray(position, float).reshape(3)
     v = np.asarray(velocity, float).reshape(3)
-    if len(obs_radius) == 0:  # nothing sensed: the same empty fields, ~1 us instead of ~15
+    if len(obs_radius) == 0:  # nothing sensed: the same empty fields, ~1 us
         return _empty_cones(obs_position - p, v - obs_velocity, obs_velocity)
-    d = obs_position - p
-    dd = _sum_rows(d * d)
-    dist = np.sqrt(dd)
-    if len(dist) and _min(dist) <= TINY:
-        on_top = dist <= TINY
-        u = d / np.where(on_top, 1.0, dist)[:, None]
-        u[on_top] = -_UP
-    else:
-        u = d / dist[:, None]
-    radius = np.maximum(np.asarray(obs_radius, float), 0.0) + (body_radius + margin)
-    radius = inflated_radius(radius, u, covariance, z)
-    v_obs = obs_velocity
-    v_rel = v - v_obs
-    a = _sum_rows(v_rel * v_rel)
-    speed_rel = np.sqrt(a)
-    vu = _sum_rows(v_rel * u)
-    b = _sum_rows(d * v_rel)
-    c = dd - radius * radius
-    disc = b * b - a * c
-    inside = dist <= radius
-    # the np.where guards below only matter for obstacles at rest relative to the vehicle
-    # or inside R~: skipped (same numbers) when there are none
-    if len(dist) == 0 or _min(speed_rel) > TINY:  # every obstacle moves relative to us
-        cos_b = vu / speed_rel
-        beta = np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0))
-        approaching = cos_b > 0.0
-        hit = (b > 0.0) & (disc >= 0.0)
-    else:
-        moving = speed_rel > TINY
-        cos_b = vu / np.where(moving, speed_rel, 1.0)
-        beta = np.where(moving, np.arccos(np.minimum(np.maximum(cos_b, -1.0), 1.0)), np.pi)
-        approaching = moving & (cos_b > 0.0)
-        hit = (b > 0.0) & (disc >= 0.0) & moving
-    if _any(inside):
-        alpha = np.where(inside, 0.5 * np.pi,
-                         np.arcsin(np.minimum(radius / np.where(inside, 1.0, dist), 1.0)))
-    else:
-        alpha = np.arcsin(np.minimum(radius / dist, 1.0))
-    # exact time to collision (same as time_to_collision, sharing the dot products): the
-    # stable root c / (b + sqrt(disc)) where the ray hits, inf where not, 0 inside
-    ttc = np.empty(len(dist))
-    ttc.fill(np.inf)
-    np.divide(np.maximum(c, 0.0), b + np.sqrt(np.maximum(disc, 0.0)), out=ttc, where=hit)
-    ttc[c <= 0.0] = 0.0
-    in_range = dist <= sensing_range
-    threat = in_range & ~inside & approaching & (beta < alpha) & (ttc <= horizon)
+    has_cov = covariance is not None
+    cov = np.ascontiguousarray(covariance, float).reshape(-1, 3, 3) if has_cov else _NO_COV
+    (d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching,
+     threat) = relative_cones_k(
+        p, v, np.ascontiguousarray(obs_position, float),
+        np.ascontiguousarray(obs_velocity, float), np.ascontiguousarray(obs_radius, float),
+        cov, has_cov, float(body_radius + margin), float(z), float(sensing_range),
+        float(horizon))
     # the frozen dataclass's __init__ (13 object.__setattr__ calls) costs ~2 us: same object
     c = _new(Cones)
-    c.__dict__.update(d=d, dist=dist, u=u, radius=radius, v_obs=v_obs, v_rel=v_rel,
+    c.__dict__.update(d=d, dist=dist, u=u, radius=radius, v_obs=obs_velocity, v_rel=v_rel,
                       alpha=alpha, beta=beta, ttc=ttc, inside=inside, in_range=in_range,
                       approaching=approaching, threat=threat)
     return c
