@@ -431,7 +431,7 @@ def past_blockage_def(pl: VoscPlanner, obstacles: Obstacles):
 
 @pytest.mark.parametrize("seed", range(40))
 def test_past_blockage_tests_points_in_order_with_the_same_answer(seed):
-    """The lead-first, BLOCK_ROWS-at-a-time scan finds the point the full test finds:
+    """The in-order compiled scan finds the point the full test finds:
     walls of obstacles along the route (long blocked stretches, up to the last point),
     scattered ones, none in the way."""
     rng = np.random.default_rng(seed)

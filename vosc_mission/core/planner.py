@@ -12,6 +12,7 @@ import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, cones_of, relative_cones, risk_quantile
+from vosc_mission.core.cones_kernel import past_blockage_k
 from vosc_mission.core.escape import STATIC_SPEED, TrapMonitor, cluster_sphere
 from vosc_mission.core.guidance import (
     RateLimiter,
@@ -282,18 +283,14 @@ class VoscPlanner(_Base):
                         False, True)
         return g.stop_cap(v_ref, self.goal, p, self._gd(p)), False, False
 
-    BLOCK_ROWS = 4  # look-ahead points in the first round past the lead, doubling after
-
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
         """First global-trajectory point past a blocked stretch starting near the progress.
 
         Look-ahead points every 0.2 s over 2 sensing ranges of flight; a point is blocked
         when it lies within R~ + BUFFER of an obstacle centre (m). Only a stretch that
-        starts within the tracking lead counts. The points are tested in order, the lead
-        first and then BLOCK_ROWS, 2 BLOCK_ROWS, ... at a time, until the first clear one
-        after the stretch: most steps test only the first few points against the obstacles.
-        The squared distances are summed as np.einsum sums a (., 3) row, (x^2 + z^2) + y^2,
-        on coordinate-major arrays (long inner loops instead of one 3-loop per pair).
+        starts within the tracking lead counts. The points are tested in order, each
+        against the obstacles until one blocks it (compiled: cones_kernel.past_blockage_k),
+        up to the first clear one after the stretch: most steps test only the first few.
         """
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
@@ -311,35 +308,11 @@ class VoscPlanner(_Base):
         n_pts = len(range(i0, stop, step))
         if n_pts < 2:
             return None
-        pts = g.pos[i0:stop:step]
         r = obstacles.radius + self.limits.body_radius + self.params.margin + BUFFER
-        r2 = (r * r)[None]
-        pts_t = pts.T[:, :, None]  # (3, K, 1) m
-        centres_t = np.ascontiguousarray(obstacles.position.T)[:, None, :]  # (3, 1, N) m
-
-        def blocked(a: int, b: int) -> np.ndarray:  # (b - a,) bool: points a..b-1 blocked
-            sq = pts_t[:, a:b] - centres_t
-            sq *= sq
-            dd = sq[0] + sq[2]
-            dd += sq[1]
-            return (dd < r2).any(axis=1)
-
-        lead = min(n_pts - 1, lead)
-        head = blocked(0, lead + 1)
-        if not head.any():
-            return None
-        first = int(np.argmax(head))
-        clear = np.flatnonzero(~head[first:])
-        if len(clear):
-            return pts[first + int(clear[0])]
-        a, rows = lead + 1, self.BLOCK_ROWS
-        while a < n_pts:
-            b = min(a + rows, n_pts)
-            clear = np.flatnonzero(~blocked(a, b))
-            if len(clear):
-                return pts[a + int(clear[0])]
-            a, rows = b, 2 * rows
-        return pts[-1]
+        k = past_blockage_k(g.pos, i0, stop, step,
+                            np.ascontiguousarray(obstacles.position, float), r * r,
+                            min(n_pts - 1, lead))
+        return None if k < 0 else g.pos[i0 + k * step]
 
     def safe_speed(self, obstacles: Obstacles, surprise: bool = False) -> float:
         """Sensing-limited speed (m/s): the desired velocity never exceeds it (SENSING_LIMIT).

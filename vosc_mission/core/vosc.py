@@ -254,12 +254,17 @@ def avoid(
 
 
 def warm_up() -> None:
-    """Ready the compiled kernel: compiled on the first run on a machine (about 20-30 s on
-    an x86 laptop core, cached on disk next to the module or in numba's user cache),
-    loaded from that cache (~0.3 s) afterwards. Call before flying: a first decision that
-    compiles would otherwise take that long."""
+    """Ready the planner's compiled kernels (this search, the cones and the route-blockage
+    scan): compiled on the first run on a machine (about 25-30 s on an x86 laptop core,
+    cached on disk next to the modules, or in NUMBA_CACHE_DIR), loaded from that cache
+    (~0.3-0.6 s) afterwards. Call before flying: a first decision that compiles would
+    otherwise take that long."""
     from vosc_mission.core.cones import relative_cones
+    from vosc_mission.core.cones_kernel import past_blockage_k
     from vosc_mission.core.types import Obstacles
+
+    route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
+    past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 2)
 
     obs = Obstacles(("a", "b"), np.array([[6.0, 0.3, 0.0], [7.0, -0.4, 0.2]]),
                     np.array([[-1.0, 0.0, 0.0], [-0.5, 0.5, 0.0]]), np.array([0.5, 0.6]),
