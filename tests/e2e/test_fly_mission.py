@@ -111,9 +111,6 @@ def test_flies_the_mission_avoids_the_obstacle_and_lands(tmp_path: Path) -> None
     summary = json.loads((log / "summary.json").read_text())
     assert summary["goal_reached"] is True and summary["exit_code"] == 0
     assert summary["tracks"]["tracks_ok"] > 0
-    # every timed decision also has its CPU time, and CPU time never exceeds wall time
-    dec, cpu = summary["decision"], summary["decision_cpu"]
-    assert cpu["n"] == dec["n"] > 0 and cpu["p50_ms"] <= dec["p50_ms"] + 0.05
     # The service's own log is readable by the plotting/judging code.
     own = read_trajectory(log / "trajectory.csv")
     assert own.t.size == summary["setpoints"]

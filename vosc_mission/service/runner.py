@@ -152,7 +152,6 @@ class FlightService:
         self._plan_times: deque[float] = deque(maxlen=200)
         self._lead_s = 0.004
         self._plan_all: deque[float] = deque(maxlen=STATS_WINDOW)
-        self._plan_cpu: deque[float] = deque(maxlen=STATS_WINDOW)  # this thread's CPU s
         self._arrivals: deque[float] = deque(maxlen=512)  # loop-clock arrivals of answered tracks
         self._shift_left = 0.0  # s of grid shift still to apply
         self._shifted = 0.0  # s of grid shift applied in total
@@ -497,7 +496,7 @@ class FlightService:
             mode = "brake_tracks_degraded"
             self._count("tracks_degraded", t, kernel_dropped=self.receiver.counters["kernel_dropped"])
         else:
-            p0, c0 = time.perf_counter(), time.thread_time()
+            p0 = time.perf_counter()
             try:
                 decision = self.planner.plan(t, pos, vel, sensed)
                 v = np.asarray(decision.velocity, dtype=float).reshape(3)
@@ -511,7 +510,6 @@ class FlightService:
                     raise Abort(ExitCode.FAILED, f"planner keeps failing: {exc}") from None
                 decision = None
             plan_s = time.perf_counter() - p0
-            self._plan_cpu.append(time.thread_time() - c0)
             if decision is None:
                 brake, mode = True, "brake_planner_error"
             elif plan_s > self.period:
@@ -730,9 +728,6 @@ class FlightService:
             "grid_shift_ms": round(self._shifted * 1e3, 3),
             "late_slots": self._late,
             "decision": stats_ms(np.fromiter(self._plan_all, float)),
-            # the same calls in this thread's CPU time: the difference is time the
-            # other threads (MAVSDK's) held the GIL or the OS gave the core away
-            "decision_cpu": stats_ms(np.fromiter(self._plan_cpu, float)),
             "track_to_setpoint": stats_ms(np.fromiter(self._latencies, float)),
             "tracks": dict(self.receiver.counters),
             "tracks_log_suppressed": self.log.tracks_suppressed,
