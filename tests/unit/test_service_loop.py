@@ -166,7 +166,9 @@ class GoalPlanner:
 
     name = "goal"
 
-    def __init__(self, goal, speed=3.0, hang_at=None, raise_always=False, velocity=None):
+    def __init__(self, goal, speed=3.0, hang_at=None, raise_always=False, velocity=None,
+                 compute_s=0.0):
+        self.compute_s = compute_s  # s each plan() takes (the loop then plans that early)
         self.goal = np.asarray(goal, float)
         self.speed = speed
         self.hang_at = hang_at
@@ -181,6 +183,8 @@ class GoalPlanner:
         if self.hang_at is not None and t > self.hang_at:
             self.hang_at = None
             time.sleep(1.5)  # a synchronous hang: the event loop is stuck
+        if self.compute_s:
+            time.sleep(self.compute_s)
         if self.velocity is not None:
             return PlanDecision(np.asarray(self.velocity, float))
         d = self.goal - position
@@ -233,6 +237,22 @@ def test_setpoints_are_clamped_to_speed_and_acceleration(tmp_path: Path) -> None
     dv = np.linalg.norm(np.diff(sent, axis=0), axis=1)
     dt = np.diff(times)
     assert np.all(dv <= 3.0 * np.maximum(dt, 0.04) + 1e-6)
+
+
+def test_acceleration_clamp_lets_the_whole_max_accel_through(tmp_path: Path) -> None:
+    """The clamp measures from one send to the next: planning a few ms ahead of the send
+    must not shrink the allowed change (it held braking to ~65 % of max_accel, and the
+    planner, which assumes all of it, then ran into a sphere: experiment 1 on the mock)."""
+    link = FakeLink()
+    result, _ = fly(tmp_path, link, GoalPlanner([4, 0, 1], velocity=[100.0, 0, 0],
+                                                compute_s=0.006), mission_timeout=1.5)
+    sent = np.array([v for _, v in link.setpoints[3:]])
+    speed = np.linalg.norm(sent, axis=1)
+    dv = np.linalg.norm(np.diff(sent, axis=0), axis=1)
+    ramp = dv[(speed[1:] < 2.8) & (speed[1:] > 0.2)]  # accelerating towards 3 m/s
+    assert len(ramp) >= 20, len(ramp)
+    period = 1.0 / 50.0
+    assert float(np.median(ramp)) >= 0.9 * 3.0 * period, float(np.median(ramp))
 
 
 def test_geofence_limits_the_velocity_at_the_wall(tmp_path: Path) -> None:

@@ -531,7 +531,12 @@ class FlightService:
             cmd = safety.clamp_speed(planner_v, lim.max_speed)
             if not st.in_air:  # a route starting on the ground: lift off first
                 cmd = safety.liftoff(cmd, lim.max_speed)
-            dt = min(now - self._last_send, 2.0 * self.period) if math.isfinite(self._last_send) else self.period
+            # the command goes out at the next slot, one period after the last one (or
+            # later if this step is late): `now` is the planning time, up to the planning
+            # lead (and an early re-plan for fresh tracks) before that, and measuring from
+            # it held the braking to ~65 % of max_accel (docs/planner.md, experiment 1)
+            dt = (min(max(now - self._last_send, self.period), 2.0 * self.period)
+                  if math.isfinite(self._last_send) else self.period)
             cmd = safety.clamp_accel(cmd, self._last_cmd, dt, lim.max_accel)
         if self.mission.geofence is not None:
             lower, upper = self.mission.geofence
