@@ -31,8 +31,8 @@ COS_CAP, SIN_CAP = math.cos(HALF_PI - 1e-9), math.sin(HALF_PI - 1e-9)  # half an
 D0, MVD, VO0, OO, C, TOL = 0, 3, 4, 7, 8, 9  # d, -(v_obs.d), v_obs, |v_obs|^2, |d|^2-R~^2
 W0, MVW, TTCW, WW, DW, DW2 = 10, 13, 14, 15, 16, 17  # w = v_now - v_obs and its terms
 U0, A10, A20 = 18, 21, 24  # cone axis u, generatrix basis a1, a2 (set_desired)
-DD, R2, RG2, APAD, TTC, CA, SA, RAD, DIST = 27, 28, 29, 30, 31, 32, 33, 34, 35
-NCOL = 36
+DD, R2, RG2, APAD, TTC, CA, SA = 27, 28, 29, 30, 31, 32, 33
+NCOL = 34
 # scalar slots of prm
 P_PAD, P_HOR, P_RAMP, P_VN, P_AMAX, P_LAT = 0, 1, 2, 3, 6, 7
 NPRM = 8
@@ -156,7 +156,7 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
         cs[j, RG2] = r_gen * r_gen
         a_gen = math.asin(min(max(r_gen / max(dist[j], TINY), 0.0), 1.0))
         cs[j, APAD] = min(a_gen + pad, HALF_PI - 1e-9)
-        cs[j, TTC], cs[j, RAD], cs[j, DIST] = ttc[j], radius[j], dist[j]
+        cs[j, TTC] = ttc[j]
         cs[j, MVD] = -_dot3(v_obs[j], d[j])
         if ramp:
             wx, wy, wz = v_now[0] - v_obs[j, 0], v_now[1] - v_obs[j, 1], v_now[2] - v_obs[j, 2]
@@ -165,7 +165,9 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
             ww = wx * wx + wy * wy + wz * wz
             cs[j, DW], cs[j, DW2], cs[j, WW] = dw, 2.0 * dw, ww
             cs[j, MVW] = -(v_obs[j, 0] * wx + v_obs[j, 1] * wy + v_obs[j, 2] * wz)
-            # exact time to collision of w (core.cones.time_to_collision)
+            # exact time to collision of w (core.cones.time_to_collision; the same
+            # formula as in cones_kernel, kept here because numba's cache does not see
+            # changes in another module's functions)
             c = _dot3(d[j], d[j]) - r2
             disc = dw * dw - ww * c
             if dw > 0.0 and disc >= 0.0 and ww > TINY * TINY:
@@ -262,11 +264,7 @@ def scan(cs, prm, v):
     nt = cs.shape[0]
     hits = np.zeros(nt, np.bool_)
     worst = np.inf
-    vv = _dot3(v, v)
-    s4 = 0.0
-    if prm[P_RAMP] != 0.0:
-        s4 = math.sqrt((v[0] - prm[P_VN]) ** 2 + (v[1] - prm[P_VN + 1]) ** 2
-                       + (v[2] - prm[P_VN + 2]) ** 2) * (0.25 / prm[P_AMAX])
+    vv, s4 = _cand_terms(prm, v.reshape(1, 3), 0)
     for j in range(nt):
         h, t = _pair(cs, prm, j, v[0], v[1], v[2], vv, s4, True)
         hits[j] = h
