@@ -52,6 +52,15 @@ def _sq(a: np.ndarray) -> float:
 _MODES = {"free": "track", "speed": "avoid"}  # Avoidance.mode -> PlanDecision.mode
 
 
+def _surprise_radii(obstacles: Obstacles) -> np.ndarray:
+    """Radii (m) plus SURPRISE s of each obstacle's speed: a moving obstacle may turn
+    (bounce, manoeuvre), so the cones and the sensing-limited speed keep that room."""
+    if SURPRISE <= 0.0 or len(obstacles) == 0:
+        return obstacles.radius
+    return obstacles.radius + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+                                                           obstacles.velocity))
+
+
 def _check_route(route) -> np.ndarray:
     r = np.asarray(route, float)
     if r.ndim != 2 or r.shape[1] != 3 or len(r) < 1:
@@ -185,10 +194,6 @@ class VoscPlanner(_Base):
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
-        self._v_safe_key: tuple | None = None  # safe_speed memo: (radius m, ...) -> m/s
-        self._pb_key: tuple | None = None  # _past_blockage sampling memo
-        self._pb = (1, 0, 1)
-        self._v_safe = 0.0
         self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise),
                                  stuck_speed=0.25 * self.cruise)
 
@@ -295,14 +300,10 @@ class VoscPlanner(_Base):
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
             return None
-        key = (self.limits.sensing_range, self.cruise, g._dt, g.lead)
-        if key != self._pb_key:  # the sampling of the look-ahead, once per planner
-            horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
-            step = max(1, int(round(0.2 / g._dt)))
-            self._pb_key = key
-            self._pb = (step, int(horizon / g._dt) + 1,
-                        max(1, int(round(g.lead / (step * g._dt)))))
-        step, ahead, lead = self._pb
+        horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
+        step = max(1, int(round(0.2 / g._dt)))
+        ahead = int(horizon / g._dt) + 1
+        lead = max(1, int(round(g.lead / (step * g._dt))))
         i0 = int(g.progress / g._dt)
         stop = min(i0 + ahead, len(g.pos))
         n_pts = len(range(i0, stop, step))
@@ -326,11 +327,7 @@ class VoscPlanner(_Base):
         v L is part of the stop). Floored at min(MIN_SAFE_SPEED, cruise), capped at the
         cruise speed. Only the reference is capped: evasive VOSC velocities may be faster.
         """
-        rad = obstacles.radius
-        if len(obstacles) and surprise and SURPRISE > 0.0:  # as the cones get it
-            rad = rad + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
-                                                     obstacles.velocity))
-        return self._safe_speed(rad)
+        return self._safe_speed(_surprise_radii(obstacles) if surprise else obstacles.radius)
 
     def _safe_speed(self, rad: np.ndarray) -> float:
         """safe_speed (m/s) for the (already inflated) obstacle radii `rad` (m)."""
@@ -344,12 +341,8 @@ class VoscPlanner(_Base):
                 good = rad[np.isfinite(rad)]
                 if len(good):
                     r += max(float(good.max()), 0.0)
-        key = (r, lim.sensing_range, lim.max_accel, LATENCY, MIN_SAFE_SPEED, self.cruise)
-        if key != self._v_safe_key:
-            v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
-            self._v_safe = float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
-            self._v_safe_key = key
-        return self._v_safe
+        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
+        return float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
 
     # -- Algorithm 1 ----------------------------------------------------------------------
 
@@ -488,11 +481,7 @@ class VoscPlanner(_Base):
                        max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
             return self._done_decision(t, p, v, av.velocity)
         sensed = obstacles
-        rad_s = obstacles.radius  # m, sensed radii + the SURPRISE inflation
-        if SURPRISE > 0.0 and len(obstacles):
-            # a moving obstacle may turn (bounce, manoeuvre): keep SURPRISE s of its speed
-            rad_s = rad_s + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
-                                                         obstacles.velocity))
+        rad_s = _surprise_radii(obstacles)  # m, sensed radii + the SURPRISE inflation
         v_safe = self._safe_speed(rad_s)  # = safe_speed(obstacles, surprise=True)
         trap = 0.0
         n_virtual = 0
@@ -514,10 +503,7 @@ class VoscPlanner(_Base):
                 obstacles, n_virtual = self._with_virtual(obstacles)
             v_ref, local, skipped = self._reference(t, p, obstacles)
         if obstacles is not sensed:  # virtual spheres added: inflate the whole batch
-            rad_s = obstacles.radius
-            if SURPRISE > 0.0:
-                rad_s = rad_s + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
-                                                             obstacles.velocity))
+            rad_s = _surprise_radii(obstacles)
         if SENSING_LIMIT:
             v_ref = clip_norm(v_ref, v_safe)
         # obstacles are already limited to the sensing range; virtual spheres may lie beyond
