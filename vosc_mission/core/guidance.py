@@ -243,12 +243,9 @@ class Tracker:
                 f0, f1, f2 = f0 * s, f1 * s, f2 * s
         return np.array(clip3(f0 + c0, f1 + c1, f2 + c2, self.cruise)), np.array(near)
 
-    def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray,
-                 dist: float | None = None) -> np.ndarray:
-        """Cap |v| so that half of max_accel stops the vehicle at `goal` (m); `dist` (m):
-        |goal - position| when the caller has it already."""
-        if dist is None:
-            dist = float(np.linalg.norm(goal - position))
+    def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """Cap |v| so that half of max_accel stops the vehicle at `goal` (m)."""
+        dist = norm3(np.asarray(goal, float) - np.asarray(position, float))
         return clip_norm(v, math.sqrt(self.max_accel * dist) + 1e-9)
 
 

@@ -90,8 +90,6 @@ class _Base:
         self._global = Tracker(self.trajectory, self.cruise, limits.max_accel)
         self._limit = RateLimiter(limits.max_speed, limits.max_accel)
         self._done = False
-        self._goal_p: np.ndarray | None = None  # position of the current step (set by _pre)
-        self._goal_dist = math.inf  # m, |goal - _goal_p|
 
     def _pre(self, t: float, position, velocity):
         """(p, v, early decision or None): sanitised state; unusable input brakes.
@@ -109,14 +107,9 @@ class _Base:
         if not (fin(p0) and fin(p1) and fin(p2)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
-        self._goal_p, self._goal_dist = p, norm3(self.goal - p)
-        if self._goal_dist <= self.params.goal_tolerance:
+        if norm3(self.goal - p) <= self.params.goal_tolerance:
             self._done = True
         return p, v, None
-
-    def _gd(self, p: np.ndarray) -> float | None:
-        """|goal - p| (m) when `_pre` computed it for this very position, else None."""
-        return self._goal_dist if p is self._goal_p else None
 
     def _hold(self, p: np.ndarray) -> np.ndarray:
         """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
@@ -150,7 +143,7 @@ class _Base:
         if fin is not None:
             return fin
         v_ref, _ = self._global.reference(p)
-        return self._global.stop_cap(v_ref, self.goal, p, self._gd(p))
+        return self._global.stop_cap(v_ref, self.goal, p)
 
 
 class BsplineFollower(_Base):
@@ -276,7 +269,7 @@ class VoscPlanner(_Base):
                 blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
             if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
                     and t <= self._local_deadline and not blocked):
-                return g.stop_cap(v_ref, self.goal, p, self._gd(p)), True, False
+                return g.stop_cap(v_ref, self.goal, p), True, False
             self._local = None
         v_ref, _ = g.reference(p)
         target = self._past_blockage(obstacles)
@@ -284,9 +277,9 @@ class VoscPlanner(_Base):
             d = target - p
             n = norm3(d)
             if n > 1e-6:
-                return (g.stop_cap(d * (self.cruise / n), self.goal, p, self._gd(p)),
+                return (g.stop_cap(d * (self.cruise / n), self.goal, p),
                         False, True)
-        return g.stop_cap(v_ref, self.goal, p, self._gd(p)), False, False
+        return g.stop_cap(v_ref, self.goal, p), False, False
 
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
         """First global-trajectory point past a blocked stretch starting near the progress.
