@@ -208,7 +208,7 @@ def relative_cones_def(p, v, ob: Obstacles, body_radius, margin, z, sensing_rang
     odd=st.sampled_from(["none", "on_top", "at_rest", "inside", "bad_cov", "no_cov"]),
 )
 def test_relative_cones_is_its_plain_definition(n, seed, odd):
-    """The compiled pass (core/cones_kernel.py) is the plain vectorised definition: the
+    """The compiled pass (core/vosc_kernel.py) is the plain vectorised definition: the
     same shapes, dtypes, masks and infinities, and every float within a few ulps (its
     sums and acos/asin round differently from numpy's), degenerate rows included (on
     top, at rest, inside, broken covariances, none)."""

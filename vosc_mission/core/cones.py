@@ -15,8 +15,8 @@ from statistics import NormalDist
 
 import numpy as np
 
-from vosc_mission.core.cones_kernel import relative_cones_k
 from vosc_mission.core.types import Obstacles
+from vosc_mission.core.vosc_kernel import relative_cones_k
 
 TINY = 1e-12  # m or m/s: below this a length counts as zero
 _UP = np.array([0.0, 0.0, 1.0])
@@ -160,7 +160,7 @@ def cones_of(
     """relative_cones of the obstacles given as arrays: centres (N, 3) m, velocities (N, 3)
     m/s, radii (N,) m, relative-position covariances (N, 3, 3) m^2 or None.
 
-    One pass of the compiled `core.cones_kernel.relative_cones_k` (the formulas above,
+    One pass of the compiled `core.vosc_kernel.relative_cones_k` (the formulas above,
     per obstacle; ~45 numpy calls cost ~30 us, the kernel a few)."""
     p = np.asarray(position, float).reshape(3)
     v = np.asarray(velocity, float).reshape(3)

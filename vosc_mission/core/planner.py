@@ -12,7 +12,6 @@ import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, cones_of, relative_cones, risk_quantile
-from vosc_mission.core.cones_kernel import past_blockage_k
 from vosc_mission.core.escape import STATIC_SPEED, TrapMonitor, cluster_sphere
 from vosc_mission.core.guidance import (
     RateLimiter,
@@ -23,8 +22,9 @@ from vosc_mission.core.guidance import (
     norm3,
     sensing_speed_limit,
 )
+from vosc_mission.core.route_kernel import past_blockage_k
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
-from vosc_mission.core.vosc import Avoidance, avoid, tangent_basis
+from vosc_mission.core.vosc import Avoidance, avoid, decide, decide_params, tangent_basis
 
 REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats remain
 REPLAN_BACKOFF = 1.0  # s, wait after an attempt whose local trajectory was refused
@@ -182,6 +182,13 @@ class VoscPlanner(_Base):
     def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None):
         super().__init__(route, limits, params)
         self._z = risk_quantile(self.params.risk)
+        lim, prm = self.limits, self.params
+        self._kp = decide_params(  # the constants of the per-step decision (vosc.decide)
+            surprise=SURPRISE, extra=lim.body_radius + prm.margin, z=self._z,
+            horizon=prm.horizon, sensing_range=lim.sensing_range, max_accel=lim.max_accel,
+            latency=LATENCY, min_safe_speed=MIN_SAFE_SPEED, cruise=self.cruise,
+            sensing_limit=SENSING_LIMIT, max_speed=lim.max_speed, buffer=BUFFER, spare=SPARE,
+            commit=COMMIT)
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
         self._local_deadline = -math.inf
@@ -287,7 +294,7 @@ class VoscPlanner(_Base):
         Look-ahead points every 0.2 s over 2 sensing ranges of flight; a point is blocked
         when it lies within R~ + BUFFER of an obstacle centre (m). Only a stretch that
         starts within the tracking lead counts. The points are tested in order, each
-        against the obstacles until one blocks it (compiled: cones_kernel.past_blockage_k),
+        against the obstacles until one blocks it (compiled: route_kernel.past_blockage_k),
         up to the first clear one after the stretch: most steps test only the first few.
         """
         g = self._global
@@ -338,6 +345,15 @@ class VoscPlanner(_Base):
         return float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
 
     # -- Algorithm 1 ----------------------------------------------------------------------
+
+    def _cones_for(self, p: np.ndarray, v_ref: np.ndarray, obstacles: Obstacles,
+                   cone_range: float) -> Cones:
+        """The relative cones `plan` avoided (radii with the SURPRISE inflation, for the
+        capped reference velocity v_ref), again: only a replanning step needs them."""
+        lim, prm = self.limits, self.params
+        return cones_of(p, v_ref, obstacles.position, obstacles.velocity,
+                        _surprise_radii(obstacles), obstacles.covariance, lim.body_radius,
+                        prm.margin, self._z, cone_range, prm.horizon)
 
     def _replan(self, p: np.ndarray, v: np.ndarray, cones: Cones, av: Avoidance,
                 detail: dict[str, float]) -> bool:
@@ -473,9 +489,7 @@ class VoscPlanner(_Base):
             av = avoid(hold, cones, lim.max_speed, prm.horizon, v_now=v,
                        max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
             return self._done_decision(t, p, v, av.velocity)
-        sensed = obstacles
-        rad_s = _surprise_radii(obstacles)  # m, sensed radii + the SURPRISE inflation
-        v_safe = self._safe_speed(rad_s)  # = safe_speed(obstacles, surprise=True)
+        n_sensed = len(obstacles)
         trap = 0.0
         n_virtual = 0
         target = None
@@ -495,17 +509,11 @@ class VoscPlanner(_Base):
             if ESCAPE:
                 obstacles, n_virtual = self._with_virtual(obstacles)
             v_ref, local, skipped = self._reference(t, p, obstacles)
-        if obstacles is not sensed:  # virtual spheres added: inflate the whole batch
-            rad_s = _surprise_radii(obstacles)
-        if SENSING_LIMIT:
-            v_ref = clip_norm(v_ref, v_safe)
-        # obstacles are already limited to the sensing range; virtual spheres may lie beyond
-        cones = cones_of(p, v_ref, obstacles.position, obstacles.velocity, rad_s,
-                         obstacles.covariance, lim.body_radius, prm.margin, self._z,
-                         math.inf if n_virtual else lim.sensing_range, prm.horizon)
-        av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v, max_accel=lim.max_accel,
-                   latency=LATENCY, buffer=BUFFER, spare=SPARE,
-                   commit=COMMIT)
+        # obstacles are already limited to the sensing range; virtual spheres may lie beyond.
+        # One compiled call: SURPRISE radii, v_ref capped at safe_speed(sensed, surprise=True)
+        # (SENSING_LIMIT), the cones for it and the VOSC search (self._cones_for: the same)
+        cone_range = math.inf if n_virtual else lim.sensing_range
+        av, v_ref, v_safe = decide(p, v_ref, v, obstacles, n_sensed, cone_range, self._kp)
         detail: dict[str, float] = {
             "progress": self._global.progress,
             "local": float(local),
@@ -523,6 +531,7 @@ class VoscPlanner(_Base):
             detail["min_ttc"] = av.min_ttc
         replanned = False
         if av.mode in ("avoid", "speed", "brake") and t >= self._next_replan:
+            cones = self._cones_for(p, v_ref, obstacles, cone_range)
             replanned = self._replan(p, v, cones, av, detail)
             # attempts are throttled too (a replan costs ~1-2 ms); a failed one waits longer
             self._next_replan = t + (REPLAN_PERIOD if replanned else REPLAN_BACKOFF)

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vosc_mission.core import vosc_kernel as kernel
-from vosc_mission.core.cones import TINY, Cones
+from vosc_mission.core.cones import _NO_COV, TINY, Cones
+from vosc_mission.core.types import Obstacles
 
 CASCADE = kernel.CASCADE  # cones tested first against every candidate (see avoid)
 _MODES = {kernel.FREE: "free", kernel.AVOID: "avoid", kernel.SPEED: "speed",
@@ -253,6 +254,57 @@ def avoid(
                      float(min_ttc), int(n_cand))
 
 
+def decide_params(*, surprise: float, extra: float, z: float, horizon: float,
+                  sensing_range: float, max_accel: float, latency: float,
+                  min_safe_speed: float, cruise: float, sensing_limit: bool,
+                  max_speed: float, buffer: float, spare: float, commit: float,
+                  samples: int = 12, pad: float = 1e-4, max_generators: int = 8,
+                  push_gain: float = 2.0, cascade: int = CASCADE) -> np.ndarray:
+    """The constant parameter vector of `decide` (kernel.K_* slots): surprise (s),
+    extra = body radius + margin (m), z (risk quantile), horizon (s), sensing_range (m),
+    max_accel (m/s^2), latency (s), min_safe_speed and cruise (m/s; the sensing-limited
+    speed lies in [min(min_safe_speed, cruise), cruise]), sensing_limit (cap the
+    reference at it), then `avoid`'s arguments of the same names."""
+    kp = np.zeros(kernel.NK)
+    kp[kernel.K_SURPRISE], kp[kernel.K_EXTRA], kp[kernel.K_Z] = surprise, extra, z
+    kp[kernel.K_HOR], kp[kernel.K_RANGE], kp[kernel.K_AMAX] = horizon, sensing_range, max_accel
+    kp[kernel.K_LAT], kp[kernel.K_CRUISE] = latency, cruise
+    kp[kernel.K_FLOOR] = min(min_safe_speed, cruise)
+    kp[kernel.K_CAP] = 1.0 if sensing_limit else 0.0
+    kp[kernel.K_VMAX], kp[kernel.K_SAMPLES], kp[kernel.K_PAD] = max_speed, samples, pad
+    kp[kernel.K_NGEN], kp[kernel.K_BUFFER], kp[kernel.K_PUSH] = max_generators, buffer, push_gain
+    kp[kernel.K_SPARE], kp[kernel.K_COMMIT], kp[kernel.K_CASCADE] = spare, commit, cascade
+    return kp
+
+
+_new = object.__new__
+
+
+def decide(position: np.ndarray, v_ref: np.ndarray, v_now: np.ndarray,
+           obstacles: Obstacles, n_sensed: int, cone_range: float, kp: np.ndarray
+           ) -> tuple[Avoidance, np.ndarray, float]:
+    """(avoidance, capped v_ref (3,) m/s, sensing-limited speed m/s) of one planner step
+    in one compiled call (kernel.decide_kernel): the radii inflated by `surprise` s of
+    each obstacle's speed, v_ref capped at the sensing-limited speed of the first
+    `n_sensed` obstacles, their relative cones for the capped v_ref (centres beyond
+    cone_range m never threats) and `avoid` from v_now, with the parameters kp
+    (`decide_params`). The same numbers as those steps one by one (VoscPlanner's
+    reference path: _surprise_radii, safe_speed, clip_norm, cones_of, avoid)."""
+    n = len(obstacles.radius)
+    cov = obstacles.covariance
+    has_cov = cov is not None
+    (v_cap, v_safe, v, mode, threats, deflection, feasible, min_ttc,
+     n_cand) = kernel.decide_kernel(
+        _f64(position, (3,)), _f64(v_ref, (3,)), _f64(v_now, (3,)),
+        _f64(obstacles.position, (n, 3)), _f64(obstacles.velocity, (n, 3)),
+        _f64(obstacles.radius, (n,)), _f64(cov, (n, 3, 3)) if has_cov else _NO_COV, has_cov,
+        n_sensed, float(cone_range), kp)
+    av = _new(Avoidance)  # the frozen dataclass's __init__ costs ~1.5 us: same object
+    av.__dict__.update(velocity=v, mode=_MODES[mode], threats=threats, deflection=deflection,
+                       feasible=feasible, min_ttc=min_ttc, candidates=n_cand)
+    return av, v_cap, v_safe
+
+
 def warm_up() -> None:
     """Ready the planner's compiled kernels (this search, the cones and the route-blockage
     scan): compiled on the first run on a machine (about 25-30 s on an x86 laptop core,
@@ -260,9 +312,7 @@ def warm_up() -> None:
     (~0.3-0.6 s) afterwards. Call before flying: a first decision that compiles would
     otherwise take that long."""
     from vosc_mission.core.cones import relative_cones
-    from vosc_mission.core.cones_kernel import past_blockage_k
-    from vosc_mission.core.types import Obstacles
-
+    from vosc_mission.core.route_kernel import past_blockage_k
     route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
     past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 2)
 
@@ -272,5 +322,9 @@ def warm_up() -> None:
     v = np.array([3.0, 0.0, 0.0])
     cones = relative_cones(np.zeros(3), v, obs, 0.2, 0.3, 1.6, 15.0, 10.0)
     avoid(v, cones, 5.0, 10.0, v_now=v, max_accel=5.0, latency=0.1)
+    kp = decide_params(surprise=0.25, extra=0.5, z=1.6, horizon=10.0, sensing_range=15.0,
+                       max_accel=5.0, latency=0.1, min_safe_speed=0.5, cruise=4.0,
+                       sensing_limit=True, max_speed=5.0, buffer=0.3, spare=0.2, commit=0.3)
+    decide(np.zeros(3), v, v, obs, 2, 15.0, kp)
     tangent_basis(cones.u, v - cones.v_obs)
     cap_intersections(cones.u[:1], cones.alpha[:1], cones.u[1:], cones.alpha[1:], 3.0)

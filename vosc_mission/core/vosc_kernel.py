@@ -132,6 +132,79 @@ def cap_intersections_k(m1, b1, m2, b2, speed):
 
 
 @_jit
+def _ray_ttc(c, b, a, moving) -> float:
+    """Time (s) until the vehicle, moving at w relative to an obstacle whose centre is at
+    d from it, comes within R~ of the centre (core.cones.time_to_collision): c = |d|^2 -
+    R~^2 (m^2), b = d.w, a = |w|^2; 0 when already within, inf when it never comes (or
+    `moving` is false)."""
+    if c <= 0.0:
+        return 0.0
+    disc = b * b - a * c
+    if b > 0.0 and disc >= 0.0 and moving:
+        return max(c, 0.0) / (b + math.sqrt(max(disc, 0.0)))
+    return np.inf
+
+
+@_jit
+def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range, horizon):
+    """Cone fields for the vehicle at p (3,) m with velocity v (3,) m/s and N obstacles
+    (pos, vel (N, 3), rad (N,), cov (N, 3, 3) m^2 used when has_cov). extra (m): body
+    radius + margin added to every radius; z: risk quantile of the Eq. 7 inflation.
+    Returns (d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching,
+    threat)."""
+    n = pos.shape[0]
+    d = np.empty((n, 3))
+    u = np.empty((n, 3))
+    v_rel = np.empty((n, 3))
+    dist = np.empty(n)
+    radius = np.empty(n)
+    alpha = np.empty(n)
+    beta = np.empty(n)
+    ttc = np.empty(n)
+    inside = np.empty(n, np.bool_)
+    in_range = np.empty(n, np.bool_)
+    approaching = np.empty(n, np.bool_)
+    threat = np.empty(n, np.bool_)
+    for i in range(n):
+        dx, dy, dz = pos[i, 0] - p[0], pos[i, 1] - p[1], pos[i, 2] - p[2]
+        dd = dx * dx + dy * dy + dz * dz
+        di = math.sqrt(dd)
+        if di <= TINY:
+            ux, uy, uz = -0.0, -0.0, -1.0  # on top: -up, the escape climbs
+        else:
+            ux, uy, uz = dx / di, dy / di, dz / di
+        r = max(rad[i], 0.0) + extra
+        if has_cov and z > 0.0:
+            s = cov[i]
+            t0 = s[0, 0] * ux + s[0, 1] * uy + s[0, 2] * uz
+            t1 = s[1, 0] * ux + s[1, 1] * uy + s[1, 2] * uz
+            t2 = s[2, 0] * ux + s[2, 1] * uy + s[2, 2] * uz
+            var = t0 * ux + t1 * uy + t2 * uz
+            if math.isfinite(var) and var > 0.0:
+                r = r + z * math.sqrt(var)
+        rx, ry, rz = v[0] - vel[i, 0], v[1] - vel[i, 1], v[2] - vel[i, 2]
+        a = rx * rx + ry * ry + rz * rz
+        speed_rel = math.sqrt(a)
+        moving = speed_rel > TINY
+        vu = rx * ux + ry * uy + rz * uz
+        cos_b = vu / speed_rel if moving else vu
+        b_angle = math.acos(min(max(cos_b, -1.0), 1.0)) if moving else math.pi
+        ins = di <= r
+        a_angle = 0.5 * math.pi if ins else math.asin(min(r / di, 1.0))
+        t = _ray_ttc(dd - r * r, dx * rx + dy * ry + dz * rz, a, moving)
+        d[i, 0], d[i, 1], d[i, 2] = dx, dy, dz
+        u[i, 0], u[i, 1], u[i, 2] = ux, uy, uz
+        v_rel[i, 0], v_rel[i, 1], v_rel[i, 2] = rx, ry, rz
+        dist[i], radius[i], alpha[i], beta[i], ttc[i] = di, r, a_angle, b_angle, t
+        inside[i] = ins
+        in_range[i] = di <= sensing_range
+        approaching[i] = moving and cos_b > 0.0
+        threat[i] = (in_range[i] and not ins and approaching[i] and b_angle < a_angle
+                     and t <= horizon)
+    return d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching, threat
+
+
+@_jit
 def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_accel,
                latency, spare):
     """(cs (T, NCOL), prm (NPRM,)) for the relevant cones; see core.vosc for the model."""
@@ -165,16 +238,8 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
             ww = wx * wx + wy * wy + wz * wz
             cs[j, DW], cs[j, DW2], cs[j, WW] = dw, 2.0 * dw, ww
             cs[j, MVW] = -(v_obs[j, 0] * wx + v_obs[j, 1] * wy + v_obs[j, 2] * wz)
-            # exact time to collision of w (core.cones.time_to_collision; the same
-            # formula as in cones_kernel, kept here because numba's cache does not see
-            # changes in another module's functions)
-            c = _dot3(d[j], d[j]) - r2
-            disc = dw * dw - ww * c
-            if dw > 0.0 and disc >= 0.0 and ww > TINY * TINY:
-                t = max(c, 0.0) / (dw + math.sqrt(disc))
-            else:
-                t = np.inf
-            cs[j, TTCW] = 0.0 if c <= 0.0 else t
+            # exact time to collision of w (core.cones.time_to_collision)
+            cs[j, TTCW] = _ray_ttc(_dot3(d[j], d[j]) - r2, dw, ww, ww > TINY * TINY)
     return cs, prm
 
 
@@ -895,6 +960,76 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     ub = np.concatenate((ub_b, ub1, ub2, ub4, ub5))
     v, t = least_bad(cs, prm, pool, ub, first, rest, rest_gap, rest_vo, rest_wsp, u0, vo0)
     return v, BRAKE, n_thr, _angle(v_des, v), False, t, n_eval
+
+
+# slots of decide_kernel's parameter vector (core.vosc.decide_params builds it)
+(K_SURPRISE, K_EXTRA, K_Z, K_HOR, K_RANGE, K_AMAX, K_LAT, K_FLOOR, K_CRUISE, K_CAP,
+ K_VMAX, K_SAMPLES, K_PAD, K_NGEN, K_BUFFER, K_PUSH, K_SPARE, K_COMMIT, K_CASCADE) = range(19)
+NK = 19
+
+
+@_jit
+def _clip_norm(v, limit):
+    """v (3,) scaled down to norm <= limit; zeros when not finite (core.guidance.clip_norm)."""
+    n = _norm3(v)
+    if not math.isfinite(n):
+        return np.zeros(3)
+    return v * (limit / n) if n > limit else v.copy()
+
+
+@_jit
+def decide_kernel(p, v_ref, v_now, pos, vel, rad, cov, has_cov, n_sensed, cone_range, kp):
+    """One planner decision from the tracks (VoscPlanner.plan): inflate the radii by
+    the SURPRISE share of each obstacle's speed, cap the reference velocity v_ref (3,)
+    m/s at the sensing-limited speed of the first n_sensed obstacles (the rest are
+    virtual spheres), build the relative cones for that velocity (obstacles beyond
+    cone_range m are never threats) and run the VOSC search (avoid_kernel) from the
+    current velocity v_now. kp: the parameter vector (K_* slots, core.vosc.decide_params).
+
+    Returns (capped v_ref, sensing-limited speed m/s, velocity (3,), mode, threats,
+    deflection rad, feasible, min_ttc s, candidates evaluated)."""
+    n = pos.shape[0]
+    surprise = kp[K_SURPRISE]
+    rad_s = rad.copy()
+    if surprise > 0.0:
+        for i in range(n):  # |v_obs| summed as np.einsum sums a 3-row
+            rad_s[i] = rad[i] + surprise * math.sqrt(
+                (vel[i, 0] * vel[i, 0] + vel[i, 2] * vel[i, 2]) + vel[i, 1] * vel[i, 1])
+    # sensing-limited speed (core.guidance.sensing_speed_limit of the largest radius)
+    r = kp[K_EXTRA]
+    top = -np.inf
+    for i in range(min(n_sensed, n)):
+        if math.isfinite(rad_s[i]):
+            top = max(top, rad_s[i])
+    if top > -np.inf:
+        r += max(top, 0.0)
+    amax, lat, cruise = kp[K_AMAX], kp[K_LAT], kp[K_CRUISE]
+    d_free = kp[K_RANGE] - r
+    v_safe = 0.0
+    if d_free > 0.0 and amax > 0.0:
+        al = amax * max(lat, 0.0)
+        v_safe = math.sqrt(al * al + 2.0 * amax * d_free) - al
+    v_safe = min(max(v_safe, kp[K_FLOOR]), cruise)
+    v_ref = _clip_norm(v_ref, v_safe) if kp[K_CAP] != 0.0 else v_ref.copy()
+    horizon = kp[K_HOR]
+    d, dist, u, radius, _v_rel, _alpha, _beta, ttc, inside, in_range, _app, _thr = (
+        relative_cones_k(p, v_ref, pos, vel, rad_s, cov, has_cov, kp[K_EXTRA], kp[K_Z],
+                         cone_range, horizon))
+    # core.vosc.avoid's input handling: v_des finite and within max_speed
+    max_speed = kp[K_VMAX]
+    v_des = v_ref.copy()
+    s_des = _norm3(v_des)
+    if not math.isfinite(s_des):
+        v_des, s_des = np.zeros(3), 0.0
+    if s_des > max_speed:
+        v_des = v_des * (max_speed / s_des)
+    ramp = math.isfinite(amax) and amax > 0.0
+    v, mode, threats, deflection, feasible, min_ttc, n_cand = avoid_kernel(
+        v_des, d, dist, u, radius, vel, ttc, inside, in_range, max_speed, horizon,
+        int(kp[K_SAMPLES]), kp[K_PAD], int(kp[K_NGEN]), ramp, v_now,
+        amax if ramp else 1.0, lat, kp[K_BUFFER], kp[K_PUSH], kp[K_SPARE], kp[K_COMMIT],
+        int(kp[K_CASCADE]), _norm3(v_now))
+    return v_ref, v_safe, v, mode, threats, deflection, feasible, min_ttc, n_cand
 
 
 @_jit
