@@ -161,7 +161,10 @@ def test_tracker_nearest_and_reference_match_the_definitions(duration, c, a, w, 
         v_fast, near_fast = fast.reference(q)
         v_slow, near_slow = reference_def(slow, q)
         assert fast.progress == slow.progress
-        assert same(v_fast, v_slow) and same(near_fast, near_slow)
+        assert same(near_fast, near_slow)
+        # the compiled reference takes its norms as plain sums, numpy by BLAS: an ulp or two
+        tol = 1e-15 * float(np.linalg.norm(v_slow))  # a few ulps of the vector's size
+        assert np.all(np.abs(v_fast - v_slow) <= tol), (v_fast, v_slow)
 
 
 @settings(max_examples=60, deadline=None)
@@ -198,5 +201,8 @@ def test_rate_limiter_matches_its_definition(seed, max_speed, max_accel):
             target[k % 3] = np.nan
         tk = math.nan if k == 17 else t
         a, b = fast(tk, target, measured), slow(tk, target, measured)
-        assert same(a, b)
+        # compiled: norms as plain sums (numpy: BLAS), an ulp or two per step; the
+        # definition then continues from the same command, so nothing accumulates
+        assert np.all(np.abs(a - b) <= 1e-15 * max_speed), (a, b)
+        slow.v_prev = a.copy()
         assert float(np.linalg.norm(a)) <= max_speed * (1 + 1e-9)

@@ -14,11 +14,20 @@ tracking would stall there (about 0.5 a lead^2 = 0.2-0.4 m short). ENU, m, s, m/
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
 
 import numpy as np
 
+from vosc_mission.core.guidance_kernel import nearest_k, rate_limit_k, reference_k
+
 _F8 = np.dtype(float)
+
+
+def _vec3(x) -> np.ndarray:
+    """x as a C-contiguous float64 (3,) array (no copy when it already is one): what the
+    kernels take."""
+    if type(x) is np.ndarray and x.dtype is _F8 and x.shape == (3,) and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(3))
 
 
 def norm3(v: np.ndarray) -> float:
@@ -132,9 +141,9 @@ class Tracker:
 
     traj: anything with .duration (s) and array-valued .position(t), .velocity(t). The
     trajectory is sampled once every `sample_dt` s (at most MAX_SAMPLES points); per step
-    the nearest point is searched on that polyline (~10 us; a second search from the same
-    position reuses the first one's segment feet) and the state interpolated linearly
-    (sub-millimetre error at 20 ms, instead of several spline evaluations).
+    the nearest point is searched on that polyline (compiled, core.guidance_kernel: ~1 us)
+    and the state interpolated linearly (sub-millimetre error at 20 ms, instead of several
+    spline evaluations).
     gain: position correction (1/s); lead (s): feed-forward read this far ahead of the
     nearest point (also starts the vehicle from rest); window (s): how far ahead the
     nearest point is searched per call; max_correction (m/s): cap on the correction;
@@ -152,26 +161,25 @@ class Tracker:
         self.duration = float(traj.duration)
         self.cruise = float(cruise)
         self.max_accel = float(max_accel)
-        self.gain = gain
-        self.lead = lead
-        self.window = window
-        self.max_correction = max(1.0, 0.6 * cruise) if max_correction is None else max_correction
+        self.gain = float(gain)  # floats and a bool: the kernels' argument types
+        self.lead = float(lead)
+        self.window = float(window)
+        self.max_correction = float(max(1.0, 0.6 * cruise) if max_correction is None
+                                    else max_correction)
         self.progress = float(min(max(progress, 0.0), self.duration))
-        self.constant_speed = constant_speed
+        self.constant_speed = bool(constant_speed)
         n = int(min(max(math.ceil(self.duration / sample_dt), 1), self.MAX_SAMPLES))
         self.times = np.linspace(0.0, self.duration, n + 1)
-        self.pos = np.asarray(traj.position(self.times), float).reshape(-1, 3)
-        self.vel = np.asarray(traj.velocity(self.times), float).reshape(-1, 3)
+        self.pos = np.ascontiguousarray(np.asarray(traj.position(self.times), float)
+                                        .reshape(-1, 3))
+        self.vel = np.ascontiguousarray(np.asarray(traj.velocity(self.times), float)
+                                        .reshape(-1, 3))
         self.end = self.pos[-1].copy()
         self._dt = self.duration / n if n else 1.0
         # per-trajectory constants of the nearest-point search (same values as computed
-        # per call by nearest_on_samples); times as floats for bisect
-        self._times = self.times.tolist()
+        # per call by nearest_on_samples)
         self._ab = self.pos[1:] - self.pos[:-1]
         self._den = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
-        self._feet: tuple | None = None  # (q, first, stop, f, dist) of the last search
-
-    NEAR_SLACK = 16  # segments searched beyond the window, reused by the next call
 
     @property
     def finished(self) -> bool:
@@ -179,31 +187,12 @@ class Tracker:
         return self.progress >= self.duration - 1e-9
 
     def nearest(self, position: np.ndarray) -> float:
-        """Time (s) of the sampled point nearest to `position`, within the search window.
-
-        Same answer as nearest_on_samples on (times, pos). The segment feet of the last
-        query point are kept (NEAR_SLACK segments past the window): a second call for the
-        same position, e.g. after progress advanced to the first answer, reuses them.
-        """
+        """Time (s) of the sampled point nearest to `position`, within the search window
+        (compiled; the same answer as nearest_on_samples on (times, pos))."""
         lo = self.progress
-        hi = min(lo + self.window, self.duration)
-        tl = self._times
-        i0 = max(bisect_right(tl, lo) - 1, 0)
-        i1 = min(bisect_left(tl, hi), len(tl) - 1)
-        if i1 <= i0:
-            return float(min(max(lo, tl[0]), tl[-1]))
-        q = np.asarray(position, float)
-        key = q.tolist()
-        c = self._feet
-        if c is None or c[0] != key or i0 < c[1] or i1 > c[2]:
-            stop = min(i1 + self.NEAR_SLACK, len(tl) - 1)
-            f, dist = _segment_feet(self.pos[i0:stop], self._ab[i0:stop],
-                                    self._den[i0:stop], q)
-            c = self._feet = (key, i0, stop, f, dist)
-        k0 = i0 - c[1]
-        j = int(c[4][k0 : k0 + i1 - i0].argmin()) + i0
-        t = tl[j] + float(c[3][j - c[1]]) * (tl[j + 1] - tl[j])
-        return float(min(max(t, lo), hi))
+        q = _vec3(position)
+        return nearest_k(self.pos, self._ab, self._den, self.times, lo,
+                         min(lo + self.window, self.duration), q[0], q[1], q[2])
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) at time t (s), linear between samples."""
@@ -221,27 +210,22 @@ class Tracker:
         if self.duration <= 0.0:
             return arr[0].tolist()
         x = min(max(t, 0.0), self.duration) / self._dt
-        i = min(int(x), len(self._times) - 2)
+        i = min(int(x), len(self.times) - 2)
         f = x - i
         (a0, a1, a2), (b0, b1, b2) = arr[i : i + 2].tolist()
         return [a0 + f * (b0 - a0), a1 + f * (b1 - a1), a2 + f * (b2 - a2)]
 
     def reference(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress."""
-        if self.duration > 0.0:
-            self.progress = max(self.progress, self.nearest(position))
-        n0, n1, n2 = near = self._at(self.pos, self.progress)
-        f0, f1, f2 = self._at(self.vel, self.progress + self.lead)
-        p0, p1, p2 = np.asarray(position, float).reshape(3).tolist()
-        g = self.gain
-        c0, c1, c2 = clip3(g * (n0 - p0), g * (n1 - p1), g * (n2 - p2),  # correction, m/s
-                           self.max_correction)
-        if self.constant_speed:
-            n = norm_of(f0, f1, f2)
-            if n > 1e-6:
-                s = self.cruise / n
-                f0, f1, f2 = f0 * s, f1 * s, f2 * s
-        return np.array(clip3(f0 + c0, f1 + c1, f2 + c2, self.cruise)), np.array(near)
+        """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress.
+
+        Feed-forward velocity `lead` s past the nearest point (at the cruise speed when
+        constant_speed) plus gain x the offset to it, capped at max_correction, all
+        capped at the cruise speed (compiled: guidance_kernel.reference_k)."""
+        self.progress, v, near = reference_k(
+            self.pos, self.vel, self._ab, self._den, self.times, self.duration, self._dt,
+            self.progress, self.window, self.lead, self.gain, self.max_correction,
+            self.cruise, self.constant_speed, _vec3(position))
+        return v, near
 
     def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:
         """Cap |v| so that half of max_accel stops the vehicle at `goal` (m)."""
@@ -274,11 +258,8 @@ class RateLimiter:
         else:
             ref = self.v_prev
             dt = min(max(t - self.t_prev, 0.0), self.max_dt) if math.isfinite(t) else 0.0
-        r0, r1, r2 = clip3(*ref.tolist(), self.max_speed)
-        g0, g1, g2 = clip3(*np.asarray(target, float).tolist(), self.max_speed)
-        # the change, clipped to max_accel dt
-        e0, e1, e2 = clip3(g0 - r0, g1 - r1, g2 - r2, self.max_accel * dt)
-        out = np.array((r0 + e0, r1 + e1, r2 + e2))
+        # ref and target within max_speed, the change clipped to max_accel dt (compiled)
+        out = rate_limit_k(_vec3(ref), _vec3(target), self.max_speed, self.max_accel * dt)
         if math.isfinite(t) and (self.t_prev is None or t >= self.t_prev):
             self.t_prev = float(t)
         self.v_prev = out

@@ -305,16 +305,34 @@ def decide(position: np.ndarray, v_ref: np.ndarray, v_now: np.ndarray,
     return av, v_cap, v_safe
 
 
+class _Line:
+    """A 2 s straight trajectory at 1 m/s along x (warm_up's tracking input)."""
+
+    duration = 2.0
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return np.outer(np.asarray(t, float), [1.0, 0.0, 0.0])
+
+    def velocity(self, t: np.ndarray) -> np.ndarray:
+        return np.outer(np.ones_like(np.asarray(t, float)), [1.0, 0.0, 0.0])
+
+
 def warm_up() -> None:
-    """Ready the planner's compiled kernels (this search, the cones and the route-blockage
-    scan): compiled on the first run on a machine (about 25-30 s on an x86 laptop core,
-    cached on disk next to the modules, or in NUMBA_CACHE_DIR), loaded from that cache
-    (~0.3-0.6 s) afterwards. Call before flying: a first decision that compiles would
-    otherwise take that long."""
+    """Ready the planner's compiled kernels (this search, the cones, the route-blockage
+    scan and the tracking steps of core.guidance): compiled on the first run on a machine
+    (about 30 s on an x86 laptop core, cached on disk next to the modules, or in
+    NUMBA_CACHE_DIR), loaded from that cache (~0.3-0.6 s) afterwards. Call before
+    flying: a first decision that compiles would otherwise take that long."""
     from vosc_mission.core.cones import relative_cones
+    from vosc_mission.core.guidance import RateLimiter, Tracker
     from vosc_mission.core.route_kernel import past_blockage_k
+
     route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
     past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 2)
+    tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0)
+    tracker.nearest(np.array([1.0, 0.1, 0.0]))
+    tracker.reference(np.array([1.0, 0.1, 0.0]))
+    RateLimiter(5.0, 5.0)(0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3))
 
     obs = Obstacles(("a", "b"), np.array([[6.0, 0.3, 0.0], [7.0, -0.4, 0.2]]),
                     np.array([[-1.0, 0.0, 0.0], [-0.5, 0.5, 0.0]]), np.array([0.5, 0.6]),
