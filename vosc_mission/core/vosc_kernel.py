@@ -352,18 +352,27 @@ def hit_matrix(cs, prm, v):
 @_jit
 def free_of(cs, prm, v, order):
     """(free (C,), ub (C,) s) for candidates v (C, 3): no cone blocks them; cones tried in
-    `order` (likely blockers first), each candidate stops at its first hit, whose time
-    bounds its time to collision from above (ub; inf where free)."""
+    `order` (likely blockers first), after the cone that blocked the previous candidate
+    (candidates come in neighbouring runs); each candidate stops at its first hit, whose
+    time bounds its time to collision from above (ub; inf where free)."""
     nc = v.shape[0]
     free = np.ones(nc, np.bool_)
     ub = np.full(nc, np.inf)
+    last = -1  # the cone that blocked the previous candidate: neighbours share blockers
     for i in range(nc):
         vv, s4 = _cand_terms(prm, v, i)
+        if last >= 0:
+            h, t = _pair(cs, prm, last, v[i, 0], v[i, 1], v[i, 2], vv, s4, False)
+            if h:
+                free[i] = False
+                ub[i] = t
+                continue
         for j in order:
             h, t = _pair(cs, prm, j, v[i, 0], v[i, 1], v[i, 2], vv, s4, False)
             if h:
                 free[i] = False
                 ub[i] = t
+                last = j
                 break
     return free, ub
 
