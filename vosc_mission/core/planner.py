@@ -183,6 +183,13 @@ class VoscPlanner(_Base):
         super().__init__(route, limits, params)
         self._z = risk_quantile(self.params.risk)
         lim, prm = self.limits, self.params
+        # _past_blockage's look-ahead (step, points, lead): every 0.2 s over 2 ranges
+        g = self._global
+        dt = g._dt if g._dt > 0.0 else 1.0  # a single-waypoint route has no duration
+        step = max(1, int(round(0.2 / dt)))
+        self._look = (step, int(2.0 * lim.sensing_range / max(self.cruise, 1e-3) / dt) + 1,
+                      max(1, int(round(g.lead / (step * dt)))))
+        self._block_extra = lim.body_radius + prm.margin + BUFFER  # m, added to each radius
         self._kp = decide_params(  # the constants of the per-step decision (vosc.decide)
             surprise=SURPRISE, extra=lim.body_radius + prm.margin, z=self._z,
             horizon=prm.horizon, sensing_range=lim.sensing_range, max_accel=lim.max_accel,
@@ -300,18 +307,15 @@ class VoscPlanner(_Base):
         g = self._global
         if len(obstacles) == 0 or g.duration <= 0.0:
             return None
-        horizon = 2.0 * self.limits.sensing_range / max(self.cruise, 1e-3)  # s
-        step = max(1, int(round(0.2 / g._dt)))
-        ahead = int(horizon / g._dt) + 1
-        lead = max(1, int(round(g.lead / (step * g._dt))))
+        step, ahead, lead = self._look
         i0 = int(g.progress / g._dt)
         stop = min(i0 + ahead, len(g.pos))
         n_pts = len(range(i0, stop, step))
         if n_pts < 2:
             return None
-        r = obstacles.radius + self.limits.body_radius + self.params.margin + BUFFER
         k = past_blockage_k(g.pos, i0, stop, step,
-                            np.ascontiguousarray(obstacles.position, float), r * r,
+                            np.ascontiguousarray(obstacles.position, float),
+                            np.ascontiguousarray(obstacles.radius, float), self._block_extra,
                             min(n_pts - 1, lead))
         return None if k < 0 else g.pos[i0 + k * step]
 

@@ -328,7 +328,7 @@ def warm_up() -> None:
     from vosc_mission.core.route_kernel import past_blockage_k
 
     route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
-    past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 2)
+    past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 0.6, 2)
     tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0)
     tracker.nearest(np.array([1.0, 0.1, 0.0]))
     tracker.reference(np.array([1.0, 0.1, 0.0]))
