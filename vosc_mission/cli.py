@@ -125,12 +125,15 @@ def bench_latency(
     clock: str = typer.Option(
         "wall", "--clock", help="wall (perf_counter) or cpu (thread CPU time, robust to load)"
     ),
+    flush_mb: float = typer.Option(
+        0.0, "--flush-mb", help="Read this many MB before every timed call (cold caches)"
+    ),
 ) -> None:
     """Decision time of one plan() step against M obstacles in range, side by side."""
     from vosc_mission.sim.bench_cli import latency_cmd
 
     raise typer.Exit(
-        latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock)
+        latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock, flush_mb)
     )
 
 

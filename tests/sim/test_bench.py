@@ -112,3 +112,45 @@ def test_latency_geometry_is_threatening():
     cosb = np.einsum("ij,ij->i", rel, d) / (np.linalg.norm(rel, axis=1) * dist)
     inside = np.arccos(np.clip(cosb, -1, 1)) < np.arcsin(np.clip(expanded / dist, 0, 1))
     assert 0.7 < inside.mean() < 0.95
+
+
+def test_bench_latency_rotates_the_planner_order_and_flushes_before_each_timed_call(
+        monkeypatch):
+    """Every planner follows every other one equally often (a fixed order would hand the
+    coldest caches, after dwa's big arrays, to the same planner every time), and
+    flush_mb reads the junk before each timed region."""
+    from vosc_mission.sim import bench_latency as bl
+
+    seen: list[str] = []
+    flushes: list[str] = []
+
+    class Fake:
+        def __init__(self, name):
+            self.name = name
+
+        def plan(self, t, p, v, obs):
+            import numpy as np
+
+            from vosc_mission.core.types import PlanDecision
+            seen.append(self.name)
+            return PlanDecision(np.zeros(3))
+
+    monkeypatch.setattr(bl, "_make", lambda name, lim, prm: Fake(name))
+    real_timed = bl._timed_call
+
+    def timed(name, pl, t, v, obs, clock, before):
+        def spy():
+            flushes.append(name)
+            return before()
+        return real_timed(name, pl, t, v, obs, clock, spy)
+
+    monkeypatch.setattr(bl, "_timed_call", timed)
+    rows = bl.measure_latency(("a", "b", "c"), (1,), reps=6, warmup=0, flush_mb=0.01)
+    assert [r.n for r in rows] == [6, 6, 6]
+    assert seen[:9] == ["a", "b", "c", "b", "c", "a", "c", "a", "b"]
+    assert flushes == seen
+
+
+def test_bench_latency_bad_flush_size():
+    res = CliRunner().invoke(app, ["bench", "latency", "--flush-mb", "-1"])
+    assert res.exit_code == 2 and "--flush-mb" in res.output

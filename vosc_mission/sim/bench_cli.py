@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -93,7 +94,8 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
 
 
 def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | None,
-                seed: int, budget: float, profile: bool = False, clock: str = "wall") -> int:
+                seed: int, budget: float, profile: bool = False, clock: str = "wall",
+                flush_mb: float = 0.0) -> int:
     """Measure plan() decision time; --json prints only the JSON list on stdout."""
     from vosc_mission.sim.bench_latency import (
         LATENCY_PLANNERS,
@@ -109,6 +111,9 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
     if clock not in ("wall", "cpu"):
         _err(f"--clock: wall or cpu (got {clock!r})")
         return EXIT_BAD_INPUT
+    if not (math.isfinite(flush_mb) and 0.0 <= flush_mb <= 4096.0):
+        _err(f"--flush-mb: a size in MB from 0 to 4096 expected (got {flush_mb})")
+        return EXIT_BAD_INPUT
     try:
         ms = tuple(int(c) for c in _split(counts, tuple(map(str, OBSTACLE_COUNTS))))
     except ValueError:
@@ -123,7 +128,7 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
     if profile:
         return _profile(names, ms, reps, seed)
     rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err,
-                           clock=clock)
+                           clock=clock, flush_mb=flush_mb)
     if as_json:
         print(json.dumps([r.to_dict() for r in rows]))
     else:

@@ -9,7 +9,12 @@ to 60 % of the vehicle's max speed and carries a 5 cm position covariance.
 
 For each M, one planner instance per name is fed the same fresh geometry every repetition
 (mission time advancing by 20 ms), planners interleaved, so every planner sees the same
-inputs under the same machine load. Only the plan() call is timed (perf_counter_ns).
+inputs under the same machine load. The order rotates by one planner per repetition:
+each call finds the caches as the previous planner left them (DWA's large arrays evict
+them), and a fixed order would give one planner the coldest caches every time. Only the
+plan() call is timed (perf_counter_ns). With flush_mb > 0 the caches are made cold on
+purpose before every timed region (a pass over that many MB; for orca-doStep after its
+untimed loading of the agents, right before doStep), as between two steps in flight.
 """
 
 from __future__ import annotations
@@ -98,16 +103,24 @@ CLOCKS: dict[str, Callable[[], int]] = {
 }
 
 
+def _no_flush() -> None:
+    return None
+
+
 def _timed_call(name: str, pl, t: float, v: np.ndarray, obs: Obstacles,
-                clock: Callable[[], int] = time.perf_counter_ns):
-    """(decision, ns): the whole plan() call, or only doStep for ORCA_STEP."""
+                clock: Callable[[], int] = time.perf_counter_ns,
+                before: Callable[[], object] = _no_flush):
+    """(decision, ns): the whole plan() call, or only doStep for ORCA_STEP; `before` runs
+    right before the timed region."""
     if name != ORCA_STEP:
+        before()
         t0 = clock()
         dec = pl.plan(t, POSITION, v, obs)
         return dec, clock() - t0
     early, ctx = pl.load(t, POSITION, v, obs)
     if early is not None:
         return early, 0
+    before()
     t0 = clock()
     pl._sim.doStep()
     ns = clock() - t0
@@ -123,6 +136,7 @@ def measure_latency(
     warmup: int = 20,
     progress: Callable[[str], None] | None = None,
     clock: str = "wall",
+    flush_mb: float = 0.0,
 ) -> list[LatencyRow]:
     """p50/p99 decision time (ms) per planner and obstacle count.
 
@@ -130,8 +144,13 @@ def measure_latency(
     (n then says how many calls were timed). Planners whose module cannot be loaded
     raise (the caller filters unavailable ones first). clock: "wall" (perf_counter) or
     "cpu" (this thread's CPU time, which excludes time the OS gave to other processes).
+    flush_mb > 0: read that many MB before every timed region (cold caches).
     """
     tick = CLOCKS[clock]
+    before = _no_flush
+    if flush_mb > 0.0:
+        junk = np.ones(max(1, int(flush_mb * 1e6 / 8)))
+        before = junk.sum
     params = PlannerParams()
     rows: list[LatencyRow] = []
     for m in counts:
@@ -144,10 +163,11 @@ def measure_latency(
         budget_ns = int(budget_s * 1e9)
         for k, (v, obs) in enumerate(scenes):
             t = (k + 1) * STEP_S
-            for name in planners:
+            r = k % len(planners)
+            for name in tuple(planners[r:]) + tuple(planners[:r]):
                 if spent[name] > budget_ns:
                     continue
-                dec, dt_ns = _timed_call(name, inst[name], t, v, obs, tick)
+                dec, dt_ns = _timed_call(name, inst[name], t, v, obs, tick, before)
                 if not np.all(np.isfinite(dec.velocity)):
                     raise RuntimeError(f"{name}: non-finite command at M={m}")
                 if k >= warmup:
