@@ -173,7 +173,7 @@ def cones_of(
         p, v, np.ascontiguousarray(obs_position, float),
         np.ascontiguousarray(obs_velocity, float), np.ascontiguousarray(obs_radius, float),
         cov, has_cov, float(body_radius + margin), float(z), float(sensing_range),
-        float(horizon))
+        float(horizon), True)
     # the frozen dataclass's __init__ (13 object.__setattr__ calls) costs ~2 us: same object
     c = _new(Cones)
     c.__dict__.update(d=d, dist=dist, u=u, radius=radius, v_obs=obs_velocity, v_rel=v_rel,

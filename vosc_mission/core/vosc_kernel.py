@@ -146,12 +146,14 @@ def _ray_ttc(c, b, a, moving) -> float:
 
 
 @_jit
-def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range, horizon):
+def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range, horizon,
+                     angles=True):
     """Cone fields for the vehicle at p (3,) m with velocity v (3,) m/s and N obstacles
     (pos, vel (N, 3), rad (N,), cov (N, 3, 3) m^2 used when has_cov). extra (m): body
     radius + margin added to every radius; z: risk quantile of the Eq. 7 inflation.
     Returns (d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching,
-    threat)."""
+    threat); with angles=False (what the search needs) alpha and beta are NaN and threat
+    is False: no asin/acos per obstacle."""
     n = pos.shape[0]
     d = np.empty((n, 3))
     u = np.empty((n, 3))
@@ -188,9 +190,11 @@ def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range,
         moving = speed_rel > TINY
         vu = rx * ux + ry * uy + rz * uz
         cos_b = vu / speed_rel if moving else vu
-        b_angle = math.acos(min(max(cos_b, -1.0), 1.0)) if moving else math.pi
         ins = di <= r
-        a_angle = 0.5 * math.pi if ins else math.asin(min(r / di, 1.0))
+        b_angle = a_angle = np.nan
+        if angles:
+            b_angle = math.acos(min(max(cos_b, -1.0), 1.0)) if moving else math.pi
+            a_angle = 0.5 * math.pi if ins else math.asin(min(r / di, 1.0))
         t = _ray_ttc(dd - r * r, dx * rx + dy * ry + dz * rz, a, moving)
         d[i, 0], d[i, 1], d[i, 2] = dx, dy, dz
         u[i, 0], u[i, 1], u[i, 2] = ux, uy, uz
@@ -199,8 +203,8 @@ def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range,
         inside[i] = ins
         in_range[i] = di <= sensing_range
         approaching[i] = moving and cos_b > 0.0
-        threat[i] = (in_range[i] and not ins and approaching[i] and b_angle < a_angle
-                     and t <= horizon)
+        threat[i] = (angles and in_range[i] and not ins and approaching[i]
+                     and b_angle < a_angle and t <= horizon)
     return d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching, threat
 
 
@@ -1023,7 +1027,7 @@ def decide_kernel(p, v_ref, v_now, pos, vel, rad, cov, has_cov, n_sensed, cone_r
     horizon = kp[K_HOR]
     d, dist, u, radius, _v_rel, _alpha, _beta, ttc, inside, in_range, _app, _thr = (
         relative_cones_k(p, v_ref, pos, vel, rad_s, cov, has_cov, kp[K_EXTRA], kp[K_Z],
-                         cone_range, horizon))
+                         cone_range, horizon, False))
     # core.vosc.avoid's input handling: v_des finite and within max_speed
     max_speed = kp[K_VMAX]
     v_des = v_ref.copy()
