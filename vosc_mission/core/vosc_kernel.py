@@ -31,8 +31,8 @@ COS_CAP, SIN_CAP = math.cos(HALF_PI - 1e-9), math.sin(HALF_PI - 1e-9)  # half an
 D0, MVD, VO0, OO, C, TOL = 0, 3, 4, 7, 8, 9  # d, -(v_obs.d), v_obs, |v_obs|^2, |d|^2-R~^2
 W0, MVW, TTCW, WW, DW, DW2 = 10, 13, 14, 15, 16, 17  # w = v_now - v_obs and its terms
 U0, A10, A20 = 18, 21, 24  # cone axis u, generatrix basis a1, a2 (set_desired)
-DD, R2, RG2, APAD, TTC, CA, SA = 27, 28, 29, 30, 31, 32, 33
-NCOL = 34
+DD, R2, RG2, TTC, CA, SA = 27, 28, 29, 30, 31, 32  # CA, SA: cos, sin padded half angle
+NCOL = 33
 # scalar slots of prm
 P_PAD, P_HOR, P_RAMP, P_VN, P_AMAX, P_LAT = 0, 1, 2, 3, 6, 7
 NPRM = 8
@@ -218,6 +218,7 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
     prm[P_PAD], prm[P_HOR], prm[P_RAMP] = pad, horizon, 1.0 if ramp else 0.0
     prm[P_VN:P_VN + 3] = v_now
     prm[P_AMAX], prm[P_LAT] = max_accel, latency
+    cos_pad, sin_pad = math.cos(pad), math.sin(pad)
     for j in range(n):
         for q in range(3):
             cs[j, D0 + q] = d[j, q]
@@ -231,8 +232,14 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
                      + v_obs[j, 2] * v_obs[j, 2])
         r_gen = radius[j] + spare if dist[j] > radius[j] + 2.0 * spare else radius[j]
         cs[j, RG2] = r_gen * r_gen
-        a_gen = math.asin(min(max(r_gen / max(dist[j], TINY), 0.0), 1.0))
-        cs[j, APAD] = min(a_gen + pad, HALF_PI - 1e-9)
+        # padded half angle asin(R_gen / |d|) + pad, capped below pi/2, by its cos and sin
+        sa0 = min(max(r_gen / max(dist[j], TINY), 0.0), 1.0)
+        ca0 = math.sqrt(max(1.0 - sa0 * sa0, 0.0))
+        ca = ca0 * cos_pad - sa0 * sin_pad
+        sa = sa0 * cos_pad + ca0 * sin_pad
+        if ca < COS_CAP:
+            ca, sa = COS_CAP, SIN_CAP
+        cs[j, CA], cs[j, SA] = ca, sa
         cs[j, TTC] = ttc[j]
         cs[j, MVD] = -_dot3(v_obs[j], d[j])
         if ramp:
@@ -249,8 +256,7 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
 
 @_jit
 def set_desired(cs, v_des) -> None:
-    """Orient every cone's generatrix angle phi by v_des (3,) m/s: basis a1, a2 and the
-    cos/sin of the padded half angle."""
+    """Orient every cone's generatrix angle phi by v_des (3,) m/s: basis a1, a2."""
     n = cs.shape[0]
     u = np.ascontiguousarray(cs[:, U0:U0 + 3])
     rel = np.empty((n, 3))
@@ -262,8 +268,6 @@ def set_desired(cs, v_des) -> None:
         for q in range(3):
             cs[j, A10 + q] = a1[j, q]
             cs[j, A20 + q] = a2[j, q]
-        cs[j, CA] = math.cos(cs[j, APAD])
-        cs[j, SA] = math.sin(cs[j, APAD])
 
 
 @_jit
