@@ -209,10 +209,11 @@ def relative_cones_k(p, v, pos, vel, rad, cov, has_cov, extra, z, sensing_range,
 
 
 @_jit
-def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_accel,
+def pack_cones(sel, d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_accel,
                latency, spare):
-    """(cs (T, NCOL), prm (NPRM,)) for the relevant cones; see core.vosc for the model."""
-    n = d.shape[0]
+    """(cs (T, NCOL), prm (NPRM,)) for the relevant cones, rows `sel` (T,) of the cone
+    fields; see core.vosc for the model."""
+    n = sel.shape[0]
     cs = np.zeros((n, NCOL))
     prm = np.zeros(NPRM)
     prm[P_PAD], prm[P_HOR], prm[P_RAMP] = pad, horizon, 1.0 if ramp else 0.0
@@ -220,37 +221,38 @@ def pack_cones(d, dist, u, radius, v_obs, ttc, pad, horizon, ramp, v_now, max_ac
     prm[P_AMAX], prm[P_LAT] = max_accel, latency
     cos_pad, sin_pad = math.cos(pad), math.sin(pad)
     for j in range(n):
+        i = sel[j]
         for q in range(3):
-            cs[j, D0 + q] = d[j, q]
-            cs[j, VO0 + q] = v_obs[j, q]
-            cs[j, U0 + q] = u[j, q]
-        dd = dist[j] * dist[j]
-        r2 = radius[j] * radius[j]
+            cs[j, D0 + q] = d[i, q]
+            cs[j, VO0 + q] = v_obs[i, q]
+            cs[j, U0 + q] = u[i, q]
+        dd = dist[i] * dist[i]
+        r2 = radius[i] * radius[i]
         cs[j, DD], cs[j, R2], cs[j, C] = dd, r2, dd - r2
         cs[j, TOL] = INSIDE_TOL * dd
-        cs[j, OO] = (v_obs[j, 0] * v_obs[j, 0] + v_obs[j, 1] * v_obs[j, 1]
-                     + v_obs[j, 2] * v_obs[j, 2])
-        r_gen = radius[j] + spare if dist[j] > radius[j] + 2.0 * spare else radius[j]
+        cs[j, OO] = (v_obs[i, 0] * v_obs[i, 0] + v_obs[i, 1] * v_obs[i, 1]
+                     + v_obs[i, 2] * v_obs[i, 2])
+        r_gen = radius[i] + spare if dist[i] > radius[i] + 2.0 * spare else radius[i]
         cs[j, RG2] = r_gen * r_gen
         # padded half angle asin(R_gen / |d|) + pad, capped below pi/2, by its cos and sin
-        sa0 = min(max(r_gen / max(dist[j], TINY), 0.0), 1.0)
+        sa0 = min(max(r_gen / max(dist[i], TINY), 0.0), 1.0)
         ca0 = math.sqrt(max(1.0 - sa0 * sa0, 0.0))
         ca = ca0 * cos_pad - sa0 * sin_pad
         sa = sa0 * cos_pad + ca0 * sin_pad
         if ca < COS_CAP:
             ca, sa = COS_CAP, SIN_CAP
         cs[j, CA], cs[j, SA] = ca, sa
-        cs[j, TTC] = ttc[j]
-        cs[j, MVD] = -_dot3(v_obs[j], d[j])
+        cs[j, TTC] = ttc[i]
+        cs[j, MVD] = -_dot3(v_obs[i], d[i])
         if ramp:
-            wx, wy, wz = v_now[0] - v_obs[j, 0], v_now[1] - v_obs[j, 1], v_now[2] - v_obs[j, 2]
+            wx, wy, wz = v_now[0] - v_obs[i, 0], v_now[1] - v_obs[i, 1], v_now[2] - v_obs[i, 2]
             cs[j, W0], cs[j, W0 + 1], cs[j, W0 + 2] = wx, wy, wz
-            dw = d[j, 0] * wx + d[j, 1] * wy + d[j, 2] * wz
+            dw = d[i, 0] * wx + d[i, 1] * wy + d[i, 2] * wz
             ww = wx * wx + wy * wy + wz * wz
             cs[j, DW], cs[j, DW2], cs[j, WW] = dw, 2.0 * dw, ww
-            cs[j, MVW] = -(v_obs[j, 0] * wx + v_obs[j, 1] * wy + v_obs[j, 2] * wz)
+            cs[j, MVW] = -(v_obs[i, 0] * wx + v_obs[i, 1] * wy + v_obs[i, 2] * wz)
             # exact time to collision of w (core.cones.time_to_collision)
-            cs[j, TTCW] = _ray_ttc(_dot3(d[j], d[j]) - r2, dw, ww, ww > TINY * TINY)
+            cs[j, TTCW] = _ray_ttc(_dot3(d[i], d[i]) - r2, dw, ww, ww > TINY * TINY)
     return cs, prm
 
 
@@ -759,7 +761,7 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range,
     sel = np.flatnonzero(keep)
     if sel.shape[0] == 0:
         return v_des, FREE, 0, 0.0, True, np.inf, 0
-    cs, prm = pack_cones(d[sel], dist[sel], u[sel], radius[sel], v_obs[sel], ttc[sel], pad,
+    cs, prm = pack_cones(sel, d, dist, u, radius, v_obs, ttc, pad,
                          horizon, ramp, v_now, max_accel, latency, spare)
     n_t = cs.shape[0]
     hits, ttc_des = scan(cs, prm, v_des)
