@@ -37,12 +37,6 @@ def norm3(v: np.ndarray) -> float:
     return math.sqrt(v.dot(v)) if v.flags.c_contiguous else float(np.linalg.norm(v))
 
 
-def norm_of(x: float, y: float, z: float) -> float:
-    """Norm of the vector (x, y, z) (its unit), bit for bit np.linalg.norm of that array."""
-    a = np.array((x, y, z))
-    return math.sqrt(a.dot(a))
-
-
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """`v` scaled down to norm <= limit; zeros for non-finite input."""
     if type(v) is np.ndarray and v.ndim == 1 and v.dtype is _F8 and v.flags.c_contiguous:
@@ -52,24 +46,6 @@ def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     if not math.isfinite(n):
         return np.zeros(3)
     return v * (limit / n) if n > limit else v
-
-
-_INSIDE = 1.0 - 1e-12  # naive |v|^2 below this share of limit^2: |v| < limit for sure
-
-
-def clip3(x: float, y: float, z: float, limit: float) -> tuple[float, float, float]:
-    """clip_norm of the vector (x, y, z) as floats, bit for bit: scaled down to norm <=
-    limit, zeros when not finite. The norm (np.linalg.norm's, ~0.7 us) is only computed
-    when the plain sum of squares (within a few ulp of it) does not settle the test."""
-    if limit > 1e-100 and x * x + y * y + z * z < limit * limit * _INSIDE:
-        return x, y, z
-    n = norm_of(x, y, z)
-    if not math.isfinite(n):
-        return 0.0, 0.0, 0.0
-    if n > limit:
-        k = limit / n
-        return x * k, y * k, z * k
-    return x, y, z
 
 
 def _segment_feet(pts: np.ndarray, ab: np.ndarray, den: np.ndarray, q: np.ndarray

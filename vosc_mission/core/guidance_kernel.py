@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 _jit = njit(cache=True, error_model="numpy")
-INSIDE = 1.0 - 1e-12  # same as guidance._INSIDE
+INSIDE = 1.0 - 1e-12  # plain |v|^2 below this share of limit^2: |v| < limit for sure
 
 
 @_jit
@@ -49,7 +49,9 @@ def nearest_k(pos, ab, den, times, lo, hi, qx, qy, qz) -> float:
 
 @_jit
 def clip3_k(x, y, z, limit):
-    """(x, y, z) scaled down to norm <= limit; zeros when not finite (guidance.clip3)."""
+    """(x, y, z) scaled down to norm <= limit; zeros when not finite (guidance.clip_norm
+    of the vector). The norm is only taken when the plain sum of squares does not
+    settle the test."""
     if limit > 1e-100 and x * x + y * y + z * z < limit * limit * INSIDE:
         return x, y, z
     n = math.sqrt(x * x + y * y + z * z)
