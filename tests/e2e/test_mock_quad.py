@@ -1,7 +1,8 @@
 """The optional rotorpy quadrotor plant (`--plant quad`, `quad` extra): slow, not default.
 
 Run with `pytest -m slow tests/e2e/test_mock_quad.py` after `pip install 'vosc-mission[quad]'`.
-rotorpy is imported inside the tests so the default suite collects without it.
+rotorpy is imported inside the tests so the default suite collects without it; without
+it they are skipped.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ DT = 0.01
 
 
 def test_quad_plant_flies_takeoff_velocity_and_land() -> None:
+    pytest.importorskip("rotorpy", reason="the quad plant needs the quad extra")
     from vosc_mission.vehicle.mock.quad import RotorpyPlant
 
     m = flight.FlightModel(position=np.zeros(3), params=px4.Params({"MIS_TAKEOFF_ALT": 2.0}),
@@ -52,6 +54,7 @@ def test_quad_plant_flies_takeoff_velocity_and_land() -> None:
 
 
 def test_mock_process_runs_the_quad_plant() -> None:
+    pytest.importorskip("rotorpy", reason="the quad plant needs the quad extra")
     from tests.e2e.test_mock_vehicle import Gcs, mock
 
     with mock(plant="quad", param={"MIS_TAKEOFF_ALT": 1.0}) as m:
