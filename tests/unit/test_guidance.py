@@ -14,7 +14,6 @@ from vosc_mission.core.guidance import (
     RateLimiter,
     Tracker,
     clip_norm,
-    nearest_on_samples,
     norm3,
 )
 from vosc_mission.core.guidance_kernel import clip3_k
@@ -165,7 +164,8 @@ def test_tracker_nearest_and_reference_match_the_definitions(duration, c, a, w, 
         lo, hi = fast.progress, min(fast.progress + fast.window, fast.duration)
         t_near = fast.nearest(q)
         assert t_near == nearest_def(fast.times, fast.pos, q, lo, hi)
-        assert t_near == nearest_on_samples(fast.times, fast.pos, q, lo, hi)
+        wide = float(rng.uniform(0.0, fast.progress + 1e-9)), fast.duration  # as _replan asks
+        assert fast.nearest_between(q, *wide) == nearest_def(fast.times, fast.pos, q, *wide)
         v_fast, near_fast = fast.reference(q)
         v_slow, near_slow = reference_def(slow, q)
         assert fast.progress == slow.progress

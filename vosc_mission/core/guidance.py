@@ -48,34 +48,6 @@ def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v * (limit / n) if n > limit else v
 
 
-def _segment_feet(pts: np.ndarray, ab: np.ndarray, den: np.ndarray, q: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(f, squared distance): foot parameter in [0, 1] on each segment pts[k] + f ab[k] of
-    the point q nearest to it, and its squared distance to q (m^2). den = max(|ab|^2,
-    1e-18) (m^2)."""
-    f = np.einsum("ij,ij->i", q - pts, ab) / den
-    np.maximum(f, 0.0, out=f)  # = np.clip(f, 0, 1), in place
-    np.minimum(f, 1.0, out=f)
-    foot = pts + f[:, None] * ab
-    foot -= q
-    return f, np.einsum("ij,ij->i", foot, foot)
-
-
-def nearest_on_samples(times: np.ndarray, pts: np.ndarray, q: np.ndarray, lo: float,
-                       hi: float) -> float:
-    """Time in [lo, hi] of the point nearest to q on the polyline through samples pts(times)."""
-    i0 = max(int(np.searchsorted(times, lo, side="right")) - 1, 0)
-    i1 = min(int(np.searchsorted(times, hi, side="left")), len(times) - 1)
-    if i1 <= i0:
-        return float(min(max(lo, times[0]), times[-1]))
-    a, b = pts[i0:i1], pts[i0 + 1 : i1 + 1]
-    ab = b - a
-    f, dist = _segment_feet(a, ab, np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18), q)
-    j = int(dist.argmin())
-    t = times[i0 + j] + f[j] * (times[i0 + j + 1] - times[i0 + j])
-    return float(min(max(t, lo), hi))
-
-
 APPROACH_GAIN = 1.5  # 1/s, final approach: speed = gain x distance near the goal
 
 
@@ -152,8 +124,7 @@ class Tracker:
                                         .reshape(-1, 3))
         self.end = self.pos[-1].copy()
         self._dt = self.duration / n if n else 1.0
-        # per-trajectory constants of the nearest-point search (same values as computed
-        # per call by nearest_on_samples)
+        # per-trajectory constants of the nearest-point search: segments and their |ab|^2
         self._ab = self.pos[1:] - self.pos[:-1]
         self._den = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
 
@@ -163,12 +134,16 @@ class Tracker:
         return self.progress >= self.duration - 1e-9
 
     def nearest(self, position: np.ndarray) -> float:
-        """Time (s) of the sampled point nearest to `position`, within the search window
-        (compiled; the same answer as nearest_on_samples on (times, pos))."""
+        """Time (s) of the sampled point nearest to `position`, within the search window."""
         lo = self.progress
+        return self.nearest_between(position, lo, min(lo + self.window, self.duration))
+
+    def nearest_between(self, position: np.ndarray, lo: float, hi: float) -> float:
+        """Time (s) in [lo, hi] of the point nearest to `position` on the polyline through
+        the samples (compiled: guidance_kernel.nearest_k)."""
         q = _vec3(position)
-        return nearest_k(self.pos, self._ab, self._den, self.times, lo,
-                         min(lo + self.window, self.duration), q[0], q[1], q[2])
+        return nearest_k(self.pos, self._ab, self._den, self.times, float(lo), float(hi),
+                         q[0], q[1], q[2])
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, velocity) at time t (s), linear between samples."""

@@ -1,8 +1,8 @@
 """Compiled steps of the trajectory tracking in core.guidance (numba, cached on disk): the
 nearest point on the sampled trajectory, the tracking reference and the rate limiter.
 
-Same formulas as the Python definitions they replace (guidance.nearest_on_samples,
-Tracker.reference, RateLimiter), summed in numpy's einsum order where numpy sums with
+Same formulas as the Python definitions they replaced (the nearest-point search,
+Tracker.reference, RateLimiter), summed in numpy's einsum order where those summed with
 einsum, so the nearest-point search gives the same bits; norms are plain sums here (numpy's
 BLAS dot can round the last bit differently). ENU, m, s, m/s.
 """

@@ -18,7 +18,6 @@ from vosc_mission.core.guidance import (
     Tracker,
     approach_velocity,
     clip_norm,
-    nearest_on_samples,
     norm3,
     sensing_speed_limit,
 )
@@ -415,8 +414,8 @@ class VoscPlanner(_Base):
         q = vias[len(vias) // 2]
         g, gt = self.trajectory, self._global
         s0 = gt.progress
-        t_c = nearest_on_samples(gt.times, gt.pos, centres[len(vias) // 2], s0, g.duration)
-        t_q = nearest_on_samples(gt.times, gt.pos, vias[-1], s0, g.duration)
+        t_c = gt.nearest_between(centres[len(vias) // 2], s0, g.duration)
+        t_q = gt.nearest_between(vias[-1], s0, g.duration)
         if max(t_c, t_q) <= s0 + 1e-3:
             return False  # nothing ahead to go around: leave it to the velocity filter
         obs_now = p + cones.d
