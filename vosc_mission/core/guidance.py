@@ -22,12 +22,17 @@ from vosc_mission.core.guidance_kernel import nearest_k, rate_limit_k, reference
 _F8 = np.dtype(float)
 
 
-def _vec3(x) -> np.ndarray:
-    """x as a C-contiguous float64 (3,) array (no copy when it already is one): what the
-    kernels take."""
-    if type(x) is np.ndarray and x.dtype is _F8 and x.shape == (3,) and x.flags.c_contiguous:
+def as_f64(x, shape: tuple[int, ...]) -> np.ndarray:
+    """x as a C-contiguous float64 array of `shape` (no copy when it already is one): what
+    the compiled kernels take (another layout or dtype would compile a new signature)."""
+    if (type(x) is np.ndarray and x.dtype is _F8 and x.shape == shape
+            and x.flags.c_contiguous):
         return x
-    return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(3))
+    return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(shape))
+
+
+def _vec3(x) -> np.ndarray:
+    return as_f64(x, (3,))
 
 
 def norm3(v: np.ndarray) -> float:

@@ -18,6 +18,7 @@ import numpy as np
 
 from vosc_mission.core import vosc_kernel as kernel
 from vosc_mission.core.cones import _NO_COV, TINY, Cones
+from vosc_mission.core.guidance import RateLimiter, Tracker, as_f64
 from vosc_mission.core.types import Obstacles
 
 CASCADE = kernel.CASCADE  # cones tested first against every candidate (see avoid)
@@ -166,14 +167,6 @@ class Avoidance:
     candidates: int = 0
 
 
-def _f64(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    """x as a C-contiguous float64 array of `shape` (no copy when it already is one)."""
-    if (type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
-            and x.flags.c_contiguous):
-        return x
-    return np.ascontiguousarray(np.asarray(x, dtype=float).reshape(shape))
-
-
 def _flags(x: np.ndarray, n: int) -> np.ndarray:
     if type(x) is np.ndarray and x.dtype == np.bool_ and x.shape == (n,) and x.flags.c_contiguous:
         return x
@@ -233,7 +226,7 @@ def avoid(
     capped near kernel.BATCH_BUDGET / cones (fewer samples and generators for hundreds
     of cones).
     """
-    v_des = _f64(v_des, (3,))
+    v_des = as_f64(v_des, (3,))
     s_des = math.sqrt(float(v_des @ v_des))  # inf or NaN for any non-finite component
     if not math.isfinite(s_des):
         v_des, s_des = np.zeros(3), 0.0
@@ -241,11 +234,11 @@ def avoid(
         v_des = v_des * (max_speed / s_des)
     n = len(cones.dist)
     ramp = v_now is not None and math.isfinite(max_accel) and max_accel > 0.0
-    vn = np.zeros(3) if v_now is None else _f64(v_now, (3,))
+    vn = np.zeros(3) if v_now is None else as_f64(v_now, (3,))
     s_now = 0.0 if v_now is None else math.sqrt(float(vn @ vn))
     v, mode, threats, deflection, feasible, min_ttc, n_cand = kernel.avoid_kernel(
-        v_des, _f64(cones.d, (n, 3)), _f64(cones.dist, (n,)), _f64(cones.u, (n, 3)),
-        _f64(cones.radius, (n,)), _f64(cones.v_obs, (n, 3)), _f64(cones.ttc, (n,)),
+        v_des, as_f64(cones.d, (n, 3)), as_f64(cones.dist, (n,)), as_f64(cones.u, (n, 3)),
+        as_f64(cones.radius, (n,)), as_f64(cones.v_obs, (n, 3)), as_f64(cones.ttc, (n,)),
         _flags(cones.inside, n), _flags(cones.in_range, n),
         float(max_speed), float(horizon), int(samples), float(pad), int(max_generators),
         ramp, vn, float(max_accel) if ramp else 1.0, float(latency), float(buffer),
@@ -295,9 +288,9 @@ def decide(position: np.ndarray, v_ref: np.ndarray, v_now: np.ndarray,
     has_cov = cov is not None
     (v_cap, v_safe, v, mode, threats, deflection, feasible, min_ttc,
      n_cand) = kernel.decide_kernel(
-        _f64(position, (3,)), _f64(v_ref, (3,)), _f64(v_now, (3,)),
-        _f64(obstacles.position, (n, 3)), _f64(obstacles.velocity, (n, 3)),
-        _f64(obstacles.radius, (n,)), _f64(cov, (n, 3, 3)) if has_cov else _NO_COV, has_cov,
+        as_f64(position, (3,)), as_f64(v_ref, (3,)), as_f64(v_now, (3,)),
+        as_f64(obstacles.position, (n, 3)), as_f64(obstacles.velocity, (n, 3)),
+        as_f64(obstacles.radius, (n,)), as_f64(cov, (n, 3, 3)) if has_cov else _NO_COV, has_cov,
         n_sensed, float(cone_range), kp)
     av = _new(Avoidance)  # the frozen dataclass's __init__ costs ~1.5 us: same object
     av.__dict__.update(velocity=v, mode=_MODES[mode], threats=threats, deflection=deflection,
@@ -320,11 +313,10 @@ class _Line:
 def warm_up() -> None:
     """Ready the planner's compiled kernels (this search, the cones, the route-blockage
     scan and the tracking steps of core.guidance): compiled on the first run on a machine
-    (about 30 s on an x86 laptop core, cached on disk next to the modules, or in
-    NUMBA_CACHE_DIR), loaded from that cache (~0.3-0.6 s) afterwards. Call before
+    (about 35 s on an x86 laptop core, cached on disk next to the modules, or in
+    NUMBA_CACHE_DIR), loaded from that cache (~0.3-0.9 s) afterwards. Call before
     flying: a first decision that compiles would otherwise take that long."""
     from vosc_mission.core.cones import relative_cones
-    from vosc_mission.core.guidance import RateLimiter, Tracker
     from vosc_mission.core.route_kernel import past_blockage_k
 
     route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
