@@ -37,8 +37,8 @@ def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> N
 
 @app.command("compile")
 def compile_kernel() -> None:
-    """Compile the planner's numba kernel into its cache (first run on a machine: ~25 s on
-    an x86 core, minutes on a Pi); later starts load it in well under a second."""
+    """Compile the planner's numba kernels into their cache (first run on a machine: ~35 s
+    on an x86 core, minutes on a Pi); later starts load them in about a second."""
     import time
 
     from vosc_mission.core.vosc import warm_up
