@@ -1,0 +1,153 @@
+"""PX4 SITL (SIH quadrotor) for tests: start an instance, record its true state, stop it.
+
+The flight stack lives outside the repository (`../shared/px4-sitl/run-sih.sh`, or the
+directory named by VOSC_PX4_SITL). Instance N has its own ports: MAVSDK listens on
+udpin://127.0.0.1:(14540+N); SIH's true state (HIL_STATE_QUATERNION, 25 Hz) goes to
+127.0.0.1:(19410+N). The truth, not the EKF estimate nor the service's own log, is what
+the tests judge a flight by.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius (flat-earth conversion near home)
+TRUTH_BASE_PORT = 19410  # SIH sends HIL_STATE_QUATERNION to 127.0.0.1:(19410 + instance)
+API_BASE_PORT = 14540  # PX4's offboard/API link sends to 127.0.0.1:(14540 + instance)
+
+
+def sitl_dir() -> Path | None:
+    """The PX4 SITL directory (holding run-sih.sh), or None where it is absent."""
+    env = os.environ.get("VOSC_PX4_SITL")
+    candidates = [Path(env)] if env else []
+    candidates += [ROOT.parent / "shared" / "px4-sitl", ROOT.parent.parent / "shared" / "px4-sitl"]
+    for c in candidates:
+        if (c / "run-sih.sh").is_file():
+            return c
+    return None
+
+
+SKIP_REASON = ("PX4 SITL not found: expected ../shared/px4-sitl/run-sih.sh next to the "
+               "repository (or set VOSC_PX4_SITL to its directory)")
+
+
+@dataclass
+class Sitl:
+    """One running PX4 SITL instance."""
+
+    pid: int
+    instance: int
+    mavsdk_url: str
+    workdir: Path
+
+    @property
+    def truth_port(self) -> int:
+        return TRUTH_BASE_PORT + self.instance
+
+    def stop(self) -> None:
+        """SIGTERM the PX4 process group, SIGKILL after 5 s."""
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 2.0)):
+            try:
+                os.killpg(self.pid, sig)
+            except ProcessLookupError:
+                return
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline:
+                try:
+                    os.kill(self.pid, 0)
+                except ProcessLookupError:
+                    return
+                time.sleep(0.05)
+
+
+def start_sitl(workdir: Path, instance: int) -> Sitl:
+    """Start PX4 SITL instance `instance` with fresh parameters in `workdir`."""
+    base = sitl_dir()
+    if base is None:
+        raise RuntimeError(SKIP_REASON)
+    out = subprocess.run([str(base / "run-sih.sh"), str(workdir), str(instance)],
+                         capture_output=True, text=True, timeout=60)
+    if out.returncode != 0:
+        raise RuntimeError(f"run-sih.sh failed: {out.stderr.strip()[-2000:]}")
+    info = json.loads(out.stdout.strip().splitlines()[-1])
+    return Sitl(int(info["pid"]), int(info["instance"]), str(info["mavsdk_url"]), Path(workdir))
+
+
+class TruthRecorder:
+    """Records SIH's true state (HIL_STATE_QUATERNION) as local ENU rows in a thread.
+
+    The local origin is the first sample's latitude/longitude/altitude (the vehicle stands
+    on its home point when the recorder starts, before arming). Rows: (unix time, x, y, z,
+    vx, vy, vz), metres and m/s ENU.
+    """
+
+    def __init__(self, port: int) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", port))
+        self._sock.settimeout(0.2)
+        self._rows: list[tuple[float, ...]] = []
+        self._origin: tuple[float, float, float] | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sih-truth", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except (TimeoutError, socket.timeout, ConnectionRefusedError):
+                continue
+            except OSError:
+                return
+            now = time.time()
+            for msg in self._mav.parse_buffer(data) or []:
+                if msg.get_type() == "HIL_STATE_QUATERNION":
+                    self._add(now, msg)
+
+    def _add(self, now: float, m) -> None:
+        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
+        if self._origin is None:
+            self._origin = (lat, lon, alt)
+        lat0, lon0, alt0 = self._origin
+        north = math.radians(lat - lat0) * EARTH_RADIUS_M
+        east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        row = (now, east, north, alt - alt0, m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
+        with self._lock:
+            self._rows.append(row)
+
+    def rows(self) -> np.ndarray:
+        """(N, 7) array: unix, x, y, z, vx, vy, vz (ENU)."""
+        with self._lock:
+            return np.array(self._rows, dtype=float).reshape(-1, 7)
+
+    def wait_for_samples(self, n: int, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if len(self._rows) >= n:
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._sock.close()
