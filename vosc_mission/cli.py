@@ -157,12 +157,16 @@ def fly_mission(
     tracks_timeout: float = typer.Option(
         1.0, "--tracks-timeout", help="End the mission if a heard track feed is silent this long, s (0 = never)"
     ),
+    virtual_obstacles: bool = typer.Option(
+        False, "--virtual-obstacles", help="Play the mission's obstacles as tracks on the mission "
+        "clock, merged with --tracks (tests on a real vehicle in an empty field, PX4 SITL)"
+    ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout))
+                             timeout, ready_timeout, tracks_timeout, virtual_obstacles))
 
 
 @app.command(

@@ -110,6 +110,12 @@ class _Base:
             self._done = True
         return p, v, None
 
+    @property
+    def route_flown(self) -> bool:
+        """The global trajectory has been followed to its final approach (or the goal latched)."""
+        g = self._global
+        return self._done or g.progress >= g.duration - FINAL_TIME
+
     def _hold(self, p: np.ndarray) -> np.ndarray:
         """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
         return approach_velocity(self.goal, p, self.cruise, self.limits.max_accel)

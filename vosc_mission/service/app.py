@@ -70,10 +70,15 @@ def fly_mission(
     connect_timeout: float = 10.0,
     mission_timeout: float | None = None,
     mock_args: Sequence[str] = (),
+    virtual_obstacles: bool = False,
     **overrides,
 ) -> FlightResult:
     """Fly one mission; returns the result (exit code, reason, summary). Raises
-    ServiceInputError or vosc_mission.mission.MissionError for bad input."""
+    ServiceInputError or vosc_mission.mission.MissionError for bad input.
+
+    `virtual_obstacles`: play the mission's obstacles as tracks on the mission clock
+    (service/virtual.py), merged with the real ones; meant for a real vehicle or PX4 SITL
+    (the built-in mock already plays them as a perception stack would)."""
     mission: Mission = load_mission(mission_path)
     if not 1.0 <= rate_hz <= 500.0:
         raise ServiceInputError(f"--rate: {rate_hz:g} Hz outside [1, 500]")
@@ -126,6 +131,11 @@ def fly_mission(
     except OSError as exc:
         receiver.close()
         raise ServiceInputError(f"--log: cannot write {log_dir}: {exc.strerror or exc}") from None
+    virtual = None
+    if virtual_obstacles:
+        from vosc_mission.service.virtual import VirtualObstacles
+
+        virtual = VirtualObstacles(mission.world(), log_dir / "virtual_obstacles.csv")
     try:
         with _vehicle(Path(mission_path), connect, port, log_dir, mock_args) as (url, _mock):
             cfg = ServiceConfig(
@@ -136,21 +146,23 @@ def fly_mission(
             switch = sys.getswitchinterval()
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
-                return asyncio.run(_run(mission, cfg, receiver, planner_obj, flight_log))
+                return asyncio.run(_run(mission, cfg, receiver, planner_obj, flight_log, virtual))
             finally:
                 sys.setswitchinterval(switch)
     finally:
         receiver.close()
         flight_log.close()
+        if virtual is not None:
+            virtual.close()
 
 
 async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, planner,
-               flight_log: FlightLog) -> FlightResult:
+               flight_log: FlightLog, virtual=None) -> FlightResult:
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 
     link = MavsdkLink()
     try:
-        service = FlightService(mission, cfg, link, receiver, planner, flight_log)
+        service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual)
         return await service.run()
     finally:
         await link.close()
@@ -159,7 +171,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Path | None,
             rate: float, on_exit: str, planner: str, connect_timeout: float,
             timeout: float | None, ready_timeout: float = 30.0,
-            tracks_timeout: float = 1.0) -> int:
+            tracks_timeout: float = 1.0, virtual_obstacles: bool = False) -> int:
     """The CLI's fly-mission: prints one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
 
@@ -168,7 +180,7 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     try:
         result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
                              connect_timeout, timeout, ready_timeout=ready_timeout,
-                             tracks_timeout=tracks_timeout)
+                             tracks_timeout=tracks_timeout, virtual_obstacles=virtual_obstacles)
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2
@@ -189,6 +201,10 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
         f"log {s.get('log_dir', '')}",
         file=stream,
     )
+    if s.get("min_clearance_m") is not None:
+        print(f"closest approach: {s['closest_obstacle']} at clearance {s['min_clearance_m']:.2f} m"
+              f"{' (CONTACT)' if s.get('contact') else ''}, from the vehicle's telemetry",
+              file=stream)
     if connect is None:
         print(_ground_truth_line(mission, Path(s.get("log_dir", ""))), file=stream)
     return int(result.code)

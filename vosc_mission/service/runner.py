@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from vosc_mission.core.clearance import ClearanceMonitor
 from vosc_mission.core.frames import enu_to_ned, ned_to_enu, yaw_ned_deg_from_enu_velocity
+from vosc_mission.core.goal import GoalMonitor, GoalRule
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.mission import Mission
@@ -38,6 +40,7 @@ from vosc_mission.service.timing import (
     PHASE_WINDOW_S,
     phase_shift,
 )
+from vosc_mission.service.virtual import VirtualObstacles, merge
 from vosc_mission.service.watchdog import LoopWatchdog
 from vosc_mission.vehicle.link import (
     ArmDenied,
@@ -54,7 +57,9 @@ from vosc_mission.vehicle.link import (
 log = logging.getLogger(__name__)
 
 SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
-MODE_GRACE_S = 1.0  # s after offboard start before a non-OFFBOARD mode counts as a takeover
+# s to wait for the vehicle to report OFFBOARD after offboard start was acknowledged: PX4
+# SITL shows it 0.65-1.0 s later (measured), MAVSDK gives up streaming after 3 s
+OFFBOARD_CONFIRM_S = 3.0
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
 MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 STATS_WINDOW = 1 << 18  # samples kept for the summary statistics (~1.5 h of setpoints at 50 Hz)
@@ -109,8 +114,14 @@ class FlightService:
     """Flies one mission through one VehicleLink; `await run()` returns a FlightResult."""
 
     def __init__(self, mission: Mission, cfg: ServiceConfig, link: VehicleLink,
-                 receiver: TrackReceiver, planner: Planner, flight_log: FlightLog) -> None:
+                 receiver: TrackReceiver, planner: Planner, flight_log: FlightLog,
+                 virtual: VirtualObstacles | None = None) -> None:
         self.mission = mission
+        self.virtual = virtual
+        self.clearance = ClearanceMonitor(mission.vehicle.body_radius)
+        self.arrival = GoalMonitor(mission.goal, GoalRule(
+            tolerance=mission.planner.goal_tolerance,
+            settle_radius=max(cfg.goal_settle_radius, mission.planner.goal_tolerance)))
         self.cfg = cfg
         self.link = link
         self.receiver = receiver
@@ -255,6 +266,12 @@ class FlightService:
             log.exception("unexpected error")
             code, reason = ExitCode.BUG, f"unexpected error: {exc.__class__.__name__}: {exc}"
         self.watchdog.disarm()
+        contact = self.clearance.first_contact
+        if contact is not None:  # never "ok" after flying through an obstacle
+            oid, t_c, c = contact
+            reason = (f"CONTACT with {oid} at t = {t_c:.2f} s (clearance {c:.2f} m); then: {reason}")
+            if code == ExitCode.OK:
+                code = ExitCode.FAILED
         self.log.event("end_of_mission", self._mission_t(), code=int(code), reason=reason)
         try:
             await self._finish(touch)
@@ -316,10 +333,11 @@ class FlightService:
             raise Abort(ExitCode.ARM_DENIED, str(exc)) from None
         self._armed_by_us = True
         self.log.event("armed", None)
-        if climb > 0.5:
-            await self._takeoff(climb, start)
-        else:
-            self.log.event("climb_in_offboard", None, climb_m=round(climb, 3))
+        # PX4's own takeoff first, also for a route that starts on the ground: an offboard
+        # climb from the ground is absorbed by PX4's takeoff ramp (~26 s near the ground on
+        # SITL, measured), so the vehicle climbs at least ground_takeoff_m.
+        target = max(climb, self.cfg.ground_takeoff_m)
+        await self._takeoff(target, pos + np.array([0.0, 0.0, target]))
         self._phase = "offboard_start"
         gc.collect()
         gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in flight
@@ -329,19 +347,33 @@ class FlightService:
             for _ in range(3):  # PX4 wants a recent setpoint before the mode switch
                 self.link.set_velocity_ned(0.0, 0.0, 0.0, self._last_yaw)
                 await self._guard(asyncio.sleep(0.05))
-            t_start = asyncio.get_running_loop().time()
             self._offboard_attempted = True
             await self._guard(self.link.start_offboard())
+            self._offboard = True
+            waited = await self._confirm_offboard()
         except OffboardDenied as exc:
             raise Abort(ExitCode.OFFBOARD_DENIED, str(exc)) from None
         except LinkCommandError as exc:
             raise Abort(ExitCode.OFFBOARD_DENIED, str(exc)) from None
-        self._t0 = t_start
-        self._offboard = True
+        self._t0 = asyncio.get_running_loop().time()
         self.watchdog.arm()
-        self.log.event("offboard_started", 0.0)
+        self.log.event("offboard_started", 0.0, confirmed_after_s=round(waited, 3))
         self.intake.process(0.05)
         self.intake.answered()  # latency counts from the first mission setpoint on
+
+    async def _confirm_offboard(self) -> float:
+        """Hover setpoints until the vehicle reports OFFBOARD; s waited. The mode shows up to
+        ~1 s after the acknowledged start on PX4: until then HOLD is not a takeover."""
+        loop = asyncio.get_running_loop()
+        t_ack = loop.time()
+        while self.link.state().flight_mode != "OFFBOARD":
+            waited = loop.time() - t_ack
+            if waited > OFFBOARD_CONFIRM_S:
+                raise OffboardDenied("offboard start", f"acknowledged, but the vehicle still "
+                                     f"reports {self.link.state().flight_mode} after {waited:.1f} s")
+            self.link.set_velocity_ned(0.0, 0.0, 0.0, self._last_yaw)
+            await self._guard(asyncio.sleep(self.period))
+        return loop.time() - t_ack
 
     async def _takeoff(self, climb: float, start: np.ndarray) -> None:
         self._phase = "takeoff"
@@ -413,7 +445,9 @@ class FlightService:
             self._send(cmd, late)
             if cmd.goal:
                 self._goal = True
-                self.log.event("goal_reached", cmd.t, position=np.round(cmd.pos, 3))
+                self.log.event("goal_reached", cmd.t, position=np.round(cmd.pos, 3),
+                               rule=self.arrival.how,
+                               distance_m=round(float(np.linalg.norm(self.mission.goal - cmd.pos)), 3))
                 return
             if cmd.t > timeout:
                 raise Abort(ExitCode.FAILED, f"goal not reached within {timeout:.0f} s of mission time")
@@ -468,10 +502,14 @@ class FlightService:
         pos, vel = self._enu_state(st)
         if self.watchdog.held:
             raise Abort(ExitCode.FAILED, "planning loop stalled: the watchdog switched to Hold")
-        if t > MODE_GRACE_S and st.flight_mode != "OFFBOARD":
+        if st.flight_mode != "OFFBOARD":  # offboard was confirmed: someone else took over
+            near = self._nearest_now(pos)
+            self.log.event("takeover", t, mode=st.flight_mode, **near)
+            where = (f"; nearest obstacle {near['nearest_id']} at clearance "
+                     f"{near['clearance_m']:.2f} m" if near else "")
             raise Abort(ExitCode.FAILED,
                         f"vehicle left offboard (now {st.flight_mode}): mission aborted, "
-                        "vehicle left to the autopilot", touch=False)
+                        f"vehicle left to the autopilot{where}", touch=False)
         if age > self.cfg.stale_hold:
             raise Abort(ExitCode.FAILED, f"no position for {age:.1f} s (link or telemetry lost)")
         self.table.set_reference(pos)
@@ -479,6 +517,11 @@ class FlightService:
         now_unix = time.time()
         self._check_feed(t, now_unix)
         obstacles = self.table.obstacles(now_unix)
+        self.clearance.update(t, pos, obstacles, "track")
+        if self.virtual is not None:
+            truth = self.virtual.at(t)
+            self.clearance.update(t, pos, truth, "virtual")
+            obstacles = merge(obstacles, truth)
         lim = self.mission.vehicle
         brake = False
         decision = None
@@ -551,9 +594,29 @@ class FlightService:
             threats=int(decision.threats) if decision is not None else 0,
             replanned=bool(decision.replanned) if decision is not None else False,
             obstacles=sensed, plan_s=plan_s, pos_age=age, answered=answered,
-            goal=bool(decision.goal_reached or decision.mode == "done") if decision is not None else False,
+            goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
             brake=brake, flight_mode=st.flight_mode,
         )
+
+    def _route_flown(self, decision: Any) -> bool:
+        """The planner flew its route to the end (its final approach, or its goal latch)."""
+        if decision is None:
+            return False
+        return bool(decision.goal_reached or decision.mode == "done"
+                    or getattr(self.planner, "route_flown", False))
+
+    def _nearest_now(self, pos: np.ndarray) -> dict[str, Any]:
+        """The nearest known obstacle (tracks and virtual) and its clearance now, or {}."""
+        t = self._mission_t() or 0.0
+        obs = self.table.obstacles(time.time())
+        if self.virtual is not None:
+            obs = merge(obs, self.virtual.world.at(t))
+        if len(obs) == 0:
+            return {}
+        c = (np.linalg.norm(obs.position - pos, axis=1) - obs.radius
+             - self.mission.vehicle.body_radius)
+        k = int(np.argmin(c))
+        return {"nearest_id": obs.ids[k], "clearance_m": round(float(c[k]), 3)}
 
     def _feed_degraded(self, now_unix: float) -> bool:
         """The kernel is dropping datagrams (a flood) and the feed's own messages stopped
@@ -616,6 +679,8 @@ class FlightService:
         if len(ob):
             self.log.obstacles(c.t, ob.ids, ob.position, ob.radius, ob.velocity, ob.covariance)
         self.log.flush()
+        if self.virtual is not None:
+            self.virtual.flush()
 
     def _count(self, name: str, t: float, **fields: Any) -> None:
         self._events[name] += 1
@@ -739,5 +804,8 @@ class FlightService:
             "events": dict(self._events),
             "watchdog_brakes": self.watchdog.brakes,
             "watchdog_hold": self.watchdog.held,
+            "goal_rule": self.arrival.how,
+            "virtual_obstacles": 0 if self.virtual is None else len(self.virtual),
         }
+        out.update(self.clearance.summary())
         return out
