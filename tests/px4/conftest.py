@@ -7,13 +7,22 @@ from pathlib import Path
 
 import pytest
 
-from tests.px4.sitl import SKIP_REASON, Sitl, TruthRecorder, sitl_dir, start_sitl
+from tests.px4.sitl import (
+    GCS_PORT,
+    SKIP_REASON,
+    EstimateRecorder,
+    Sitl,
+    TruthRecorder,
+    sitl_dir,
+    start_sitl,
+)
 
 
 @pytest.fixture
 def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecorder]]]:
-    """`start(instance)` -> (running PX4 SITL, its truth recorder); both stopped at the end,
-    pass or fail. Skips where PX4 SITL is absent."""
+    """`start(instance)` -> (running PX4 SITL, its truth recorder); `sitl.estimate` records
+    PX4's local position from the GCS link. All stopped at the end, pass or fail. Skips
+    where PX4 SITL is absent."""
     if sitl_dir() is None:
         pytest.skip(SKIP_REASON)
     started: list[tuple[Sitl, TruthRecorder]] = []
@@ -26,6 +35,7 @@ def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecord
             truth.close()
             raise
         started.append((sitl, truth))
+        sitl.estimate = EstimateRecorder(GCS_PORT, sysid=instance + 1)
         assert truth.wait_for_samples(5, 15.0), "no HIL_STATE_QUATERNION from SIH"
         return sitl, truth
 
@@ -35,3 +45,5 @@ def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecord
         for sitl, truth in started:
             sitl.stop()
             truth.close()
+            if sitl.estimate is not None:
+                sitl.estimate.close()

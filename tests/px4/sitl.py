@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius (flat-earth conversion near home)
 TRUTH_BASE_PORT = 19410  # SIH sends HIL_STATE_QUATERNION to 127.0.0.1:(19410 + instance)
 API_BASE_PORT = 14540  # PX4's offboard/API link sends to 127.0.0.1:(14540 + instance)
+GCS_PORT = 14550  # every instance's GCS link sends LOCAL_POSITION_NED here (sysid = instance + 1)
 
 
 def sitl_dir() -> Path | None:
@@ -51,6 +52,7 @@ class Sitl:
     instance: int
     mavsdk_url: str
     workdir: Path
+    estimate: EstimateRecorder | None = None  # PX4's LOCAL_POSITION_NED from the GCS link
 
     @property
     def truth_port(self) -> int:
@@ -85,28 +87,25 @@ def start_sitl(workdir: Path, instance: int) -> Sitl:
     return Sitl(int(info["pid"]), int(info["instance"]), str(info["mavsdk_url"]), Path(workdir))
 
 
-class TruthRecorder:
-    """Records SIH's true state (HIL_STATE_QUATERNION) as local ENU rows in a thread.
+class _Recorder:
+    """Records one MAVLink message type arriving on a local UDP port, in a thread."""
 
-    The local origin is the first sample's latitude/longitude/altitude (the vehicle stands
-    on its home point when the recorder starts, before arming). Rows: (unix time, x, y, z,
-    vx, vy, vz), metres and m/s ENU.
-    """
+    MESSAGE = ""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, sysid: int | None = None) -> None:
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink.dialects.v20 import common as mavlink
 
         self._mav = mavlink.MAVLink(None)
         self._mav.robust_parsing = True
+        self._sysid = sysid
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(("127.0.0.1", port))
         self._sock.settimeout(0.2)
         self._rows: list[tuple[float, ...]] = []
-        self._origin: tuple[float, float, float] | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="sih-truth", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"rec-{port}", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
@@ -119,22 +118,17 @@ class TruthRecorder:
                 return
             now = time.time()
             for msg in self._mav.parse_buffer(data) or []:
-                if msg.get_type() == "HIL_STATE_QUATERNION":
-                    self._add(now, msg)
+                if msg.get_type() == self.MESSAGE and (
+                        self._sysid is None or msg.get_srcSystem() == self._sysid):
+                    row = self._row(now, msg)
+                    with self._lock:
+                        self._rows.append(row)
 
-    def _add(self, now: float, m) -> None:
-        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
-        if self._origin is None:
-            self._origin = (lat, lon, alt)
-        lat0, lon0, alt0 = self._origin
-        north = math.radians(lat - lat0) * EARTH_RADIUS_M
-        east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-        row = (now, east, north, alt - alt0, m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
-        with self._lock:
-            self._rows.append(row)
+    def _row(self, now: float, m) -> tuple[float, ...]:
+        raise NotImplementedError
 
     def rows(self) -> np.ndarray:
-        """(N, 7) array: unix, x, y, z, vx, vy, vz (ENU)."""
+        """(N, 7) array: unix, x, y, z, vx, vy, vz (ENU, m and m/s)."""
         with self._lock:
             return np.array(self._rows, dtype=float).reshape(-1, 7)
 
@@ -151,3 +145,40 @@ class TruthRecorder:
         self._stop.set()
         self._thread.join(2.0)
         self._sock.close()
+
+
+class EstimateRecorder(_Recorder):
+    """PX4's own local position estimate (LOCAL_POSITION_NED on the GCS link, 50 Hz), ENU.
+
+    The frame missions are written in: the virtual obstacles live in it. Every instance
+    sends to 127.0.0.1:14550; rows are kept for one system id (instance + 1).
+    """
+
+    MESSAGE = "LOCAL_POSITION_NED"
+
+    def _row(self, now: float, m) -> tuple[float, ...]:
+        return (now, m.y, m.x, -m.z, m.vy, m.vx, -m.vz)
+
+
+class TruthRecorder(_Recorder):
+    """SIH's true state (HIL_STATE_QUATERNION) as local ENU rows.
+
+    The origin is the first sample's latitude/longitude/altitude (the vehicle stands on its
+    home point when the recorder starts, before arming). Its difference to the estimate is
+    the estimator's error, which a real obstacle at a surveyed position would add.
+    """
+
+    MESSAGE = "HIL_STATE_QUATERNION"
+
+    def __init__(self, port: int) -> None:
+        self._origin: tuple[float, float, float] | None = None
+        super().__init__(port)
+
+    def _row(self, now: float, m) -> tuple[float, ...]:
+        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
+        if self._origin is None:
+            self._origin = (lat, lon, alt)
+        lat0, lon0, alt0 = self._origin
+        north = math.radians(lat - lat0) * EARTH_RADIUS_M
+        east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        return (now, east, north, alt - alt0, m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)

@@ -131,7 +131,8 @@ class FakeLink:
         self.commands.append("hold")
         self.mode = "HOLD"
 
-    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float,
+                         accel_ned: tuple[float, float, float] | None = None) -> None:
         self.cmd = np.array([north, east, down])
         self.setpoints.append((time.monotonic(), self.cmd.copy()))
 

@@ -115,8 +115,13 @@ def fly_mission(
         warm_up()
         log.info("planner kernel ready in %.1f s (compiled on the first run, then cached)",
                  time.monotonic() - t0)
+    from vosc_mission.envelope import lift_ground_start
+
+    # PX4 takes off to at least ground_takeoff_m; the route starts there
+    flown = lift_ground_start(mission, float(overrides.get("ground_takeoff_m",
+                                                           ServiceConfig.ground_takeoff_m)))
     try:
-        planner_obj = make_planner(planner, mission)
+        planner_obj = make_planner(planner, flown)
     except (ValueError, RuntimeError) as exc:
         raise ServiceInputError(f"--planner: {exc}") from None
     receiver = TrackReceiver(host, port, queue_max=int(overrides.get("track_queue", ServiceConfig.track_queue)))
@@ -146,7 +151,7 @@ def fly_mission(
             switch = sys.getswitchinterval()
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
-                return asyncio.run(_run(mission, cfg, receiver, planner_obj, flight_log, virtual))
+                return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual))
             finally:
                 sys.setswitchinterval(switch)
     finally:
@@ -162,7 +167,10 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 
     link = MavsdkLink()
     try:
-        service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual)
+        from vosc_mission.planners import make_planner
+
+        service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
+                                make_planner=lambda m: make_planner(cfg.planner, m))
         return await service.run()
     finally:
         await link.close()

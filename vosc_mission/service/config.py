@@ -56,5 +56,6 @@ class ServiceConfig:
     track_queue: int = 256  # datagrams waiting at most (oldest dropped beyond): bounds the delay
     intake_budget_ms: float = 3.0  # ms of track decoding per wake-up at most
     planner: str = "vosc"
-    ground_takeoff_m: float = 1.0  # m, PX4 takeoff height at least, before offboard starts
+    ground_takeoff_m: float = 1.5  # m, PX4 takes off at least this high before offboard starts
+    accel_feedforward: bool = True  # send acceleration feed-forward with velocity (core/feedforward.py)
     goal_settle_radius: float = 1.0  # m, a settled hover this close to the goal arrives (core.goal)

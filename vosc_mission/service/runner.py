@@ -18,16 +18,19 @@ import math
 import signal
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from vosc_mission.core.clearance import ClearanceMonitor
+from vosc_mission.core.feedforward import AccelFeedforward, FeedforwardParams
 from vosc_mission.core.frames import enu_to_ned, ned_to_enu, yaw_ned_deg_from_enu_velocity
 from vosc_mission.core.goal import GoalMonitor, GoalRule
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Obstacles, Planner
+from vosc_mission.envelope import PX4_LIMIT_PARAMS, Envelope, fit_mission, into_box
 from vosc_mission.mission import Mission
 from vosc_mission.service import safety
 from vosc_mission.service.config import ExitCode, ServiceConfig
@@ -115,9 +118,14 @@ class FlightService:
 
     def __init__(self, mission: Mission, cfg: ServiceConfig, link: VehicleLink,
                  receiver: TrackReceiver, planner: Planner, flight_log: FlightLog,
-                 virtual: VirtualObstacles | None = None) -> None:
+                 virtual: VirtualObstacles | None = None,
+                 make_planner: Callable[[Mission], Planner] | None = None) -> None:
         self.mission = mission
         self.virtual = virtual
+        self.make_planner = make_planner  # rebuilds the planner for PX4's limits at connect
+        self.envelope = Envelope()
+        self.feedforward = (AccelFeedforward(FeedforwardParams(max_accel=mission.vehicle.max_accel))
+                            if cfg.accel_feedforward else None)
         self.clearance = ClearanceMonitor(mission.vehicle.body_radius)
         self.arrival = GoalMonitor(mission.goal, GoalRule(
             tolerance=mission.planner.goal_tolerance,
@@ -258,6 +266,7 @@ class FlightService:
                        rate_hz=self.cfg.rate_hz, on_exit=self.cfg.on_exit)
         try:
             await self._connect()
+            await self._fit_to_vehicle()
             await self._prepare()
             await self._fly()
         except Abort as exc:
@@ -313,6 +322,21 @@ class FlightService:
             raise Abort(ExitCode.ALREADY_ARMED,
                         f"vehicle already armed (mode {st.flight_mode}, in air {st.in_air}): "
                         "not taking control; fly it back by hand or land it first", touch=False)
+
+    async def _fit_to_vehicle(self) -> None:
+        """Read PX4's speed and acceleration limits; plan and send within them."""
+        reader = getattr(self.link, "read_params", None)
+        if reader is None:
+            return
+        params = await self._guard(reader(list(PX4_LIMIT_PARAMS)))
+        self.envelope = Envelope.from_params(params)
+        fitted, notes = fit_mission(self.mission, self.envelope)
+        self.log.event("vehicle_limits", None, params=params, notes=notes)
+        for note in notes:
+            log.warning("PX4 limits: %s", note)
+        if fitted is not self.mission and self.make_planner is not None:
+            self.mission = fitted
+            self.planner = self.make_planner(fitted)
 
     async def _prepare(self) -> None:
         """Arm, take off to the first waypoint (unless it is on the ground), start offboard."""
@@ -571,7 +595,7 @@ class FlightService:
         if brake:
             cmd = np.zeros(3)
         else:
-            cmd = safety.clamp_speed(planner_v, lim.max_speed)
+            cmd = into_box(safety.clamp_speed(planner_v, lim.max_speed), self.envelope)
             if not st.in_air:  # a route starting on the ground: lift off first
                 cmd = safety.liftoff(cmd, lim.max_speed)
             # the command goes out at the next slot, one period after the last one (or
@@ -656,7 +680,13 @@ class FlightService:
         yaw = self._yaw_for(c.cmd, self._last_yaw)
         ned = enu_to_ned(c.cmd)
         try:
-            self.link.set_velocity_ned(float(ned[0]), float(ned[1]), float(ned[2]), yaw)
+            if self.feedforward is None:
+                self.link.set_velocity_ned(float(ned[0]), float(ned[1]), float(ned[2]), yaw)
+            else:
+                dt = loop.time() - self._last_send if math.isfinite(self._last_send) else self.period
+                acc = enu_to_ned(self.feedforward(c.cmd, c.vel, min(dt, 2.0 * self.period)))
+                self.link.set_velocity_ned(float(ned[0]), float(ned[1]), float(ned[2]), yaw,
+                                           accel_ned=(float(acc[0]), float(acc[1]), float(acc[2])))
         except LinkCommandError as exc:
             self._count("setpoint_error", c.t, error=str(exc))
         sent = loop.time()

@@ -101,8 +101,10 @@ class VehicleLink(Protocol):
 
     async def hold(self) -> None: ...
 
-    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
-        """Send one velocity setpoint now (non-blocking, safe on the event loop)."""
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float,
+                         accel_ned: tuple[float, float, float] | None = None) -> None:
+        """Send one velocity setpoint now (non-blocking, safe on the event loop), with an
+        acceleration feed-forward (m/s^2 NED) when given."""
         ...
 
     async def start_offboard(self) -> None:

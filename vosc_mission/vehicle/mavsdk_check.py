@@ -24,9 +24,9 @@ from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.info import InfoError, InfoResult
-from mavsdk.plugins.param import ParamError, ParamResult
 
 from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport, assess, format_report
+from vosc_mission.vehicle.mavsdk_link import read_param
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger("vosc_mission.mavsdk")
@@ -99,27 +99,6 @@ async def _version(info: InfoAsync, timeout_s: float) -> tuple[str | None, str |
         return text, None
 
 
-async def _param(param: ParamAsync, name: str) -> tuple[float | int | None, str | None]:
-    """(value, error) of one parameter; tries the other type on WRONG_TYPE.
-
-    Not wrapped in a timeout on purpose: the call blocks a worker thread inside MAVSDK
-    and returns TIMEOUT on its own (after its retries); cancelling the await would leave
-    the thread running into a destroyed Mavsdk instance.
-    """
-    getters = [param.get_param_int, param.get_param_float]
-    if name not in INT_PARAMS:
-        getters.reverse()
-    error = "unknown"
-    for getter in getters:
-        try:
-            return await getter(name), None
-        except ParamError as e:
-            error = e.result.name
-            if e.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
-                return None, error
-    return None, error
-
-
 async def read_vehicle(
     url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0
 ) -> VehicleReport:
@@ -151,7 +130,7 @@ async def read_vehicle(
         health_msg, (firmware, fw_error), *values = await asyncio.gather(
             _first_health(telemetry, read_timeout_s),
             _version(info, read_timeout_s),
-            *(_param(param, n) for n in names),
+            *(read_param(param, n, n in INT_PARAMS) for n in names),
         )
         if fw_error:
             errors["firmware"] = fw_error

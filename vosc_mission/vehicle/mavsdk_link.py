@@ -23,11 +23,19 @@ import numpy as np
 from mavsdk import Configuration as SyncConfiguration
 from mavsdk import Mavsdk as SyncMavsdk
 from mavsdk.asyncio import ComponentType, System
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
 from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.action import Action, ActionError
-from mavsdk.plugins.offboard import Offboard, OffboardError, VelocityNedYaw
+from mavsdk.plugins.offboard import (
+    AccelerationNed,
+    Offboard,
+    OffboardError,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
+from mavsdk.plugins.param import ParamError, ParamResult
 
 from vosc_mission.vehicle.link import (
     ArmDenied,
@@ -81,6 +89,27 @@ def route_mavsdk_log() -> None:
 def _result_name(exc: BaseException) -> str:
     result = getattr(exc, "result", None)
     return getattr(result, "name", None) or str(exc) or exc.__class__.__name__
+
+
+async def read_param(param: ParamAsync, name: str, is_int: bool = False) -> tuple[float | int | None, str | None]:
+    """(value, error) of one PX4 parameter; tries the other type on WRONG_TYPE.
+
+    Not wrapped in a timeout on purpose: the call blocks a worker thread inside MAVSDK
+    and returns TIMEOUT on its own (after its retries); cancelling the await would leave
+    the thread running into a destroyed Mavsdk instance.
+    """
+    getters = [param.get_param_int, param.get_param_float]
+    if not is_int:
+        getters.reverse()
+    error = "unknown"
+    for getter in getters:
+        try:
+            return await getter(name), None
+        except ParamError as e:
+            error = e.result.name
+            if e.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
+                return None, error
+    return None, error
 
 
 class MavsdkLink:
@@ -146,6 +175,12 @@ class MavsdkLink:
         self._spawn(self._follow(self._telemetry.subscribe_flight_mode(), self._on_mode))
         self._spawn(self._follow(self._telemetry.subscribe_health(), self._on_health))
         self._spawn(self._follow(system.is_connected_state(), self._on_connected))
+
+    async def read_params(self, names: list[str]) -> dict[str, float | None]:
+        """PX4 float parameters by name (None where one could not be read)."""
+        param = ParamAsync(System(self._need(self._raw)))
+        values = await asyncio.gather(*(read_param(param, n) for n in names))
+        return {n: (None if v is None else float(v)) for n, (v, _) in zip(names, values, strict=True)}
 
     def _spawn(self, coro) -> None:
         task = asyncio.get_running_loop().create_task(coro)
@@ -252,11 +287,18 @@ class MavsdkLink:
     async def hold(self) -> None:
         await self._call(self._need(self._action).hold, "hold", LinkCommandError)
 
-    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+    def set_velocity_ned(self, north: float, east: float, down: float, yaw_deg: float,
+                         accel_ned: tuple[float, float, float] | None = None) -> None:
         offboard = self._need(self._offboard)
         self._last_yaw_deg = float(yaw_deg)
+        vel = VelocityNedYaw(float(north), float(east), float(down), float(yaw_deg))
         try:
-            offboard.set_velocity_ned(VelocityNedYaw(float(north), float(east), float(down), float(yaw_deg)))
+            if accel_ned is None:
+                offboard.set_velocity_ned(vel)
+            else:  # NaN position: PX4 controls velocity, the acceleration is feed-forward
+                offboard.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(math.nan, math.nan, math.nan, float(yaw_deg)), vel,
+                    AccelerationNed(*(float(a) for a in accel_ned)))
         except OffboardError as exc:
             raise LinkCommandError("set_velocity_ned", _result_name(exc)) from None
 

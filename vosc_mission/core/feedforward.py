@@ -1,0 +1,60 @@
+"""Acceleration feed-forward sent with each velocity setpoint, so PX4's velocity loop
+follows the commands closely instead of lagging behind them.
+
+PX4's multicopter velocity controller adds a setpoint's acceleration to the output of its
+velocity PID. Two terms go there (ENU, m/s^2):
+- the command's own rate of change, (v_k - v_(k-1)) / dt: a ramp is then flown without
+  the lag a pure P loop leaves (measured on PX4 SITL: p99 |commanded - flown| 2.35 m/s
+  velocity-only, 1.34 m/s with it, on the same 3 m/s^2 ramps);
+- an integral of the velocity error (commanded - flown), bounded: the steady deficit that
+  drag leaves and PX4's slow integrator takes seconds to remove (SIH flew 3.0-3.5 m/s of
+  4 m/s commanded). It only changes the acceleration; the velocity setpoint, which PX4
+  bounds and the cones were proven for, stays the planner's.
+Pure: dt is an argument.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FeedforwardParams:
+    """Gains and bounds. Units: 1/s, m/s^2, m/s."""
+
+    rate_gain: float = 1.0  # share of the command's rate of change sent as acceleration
+    integral_gain: float = 1.0  # 1/s, m/s^2 of feed-forward per m/s of error per second
+    integral_max: float = 2.0  # m/s^2 per axis, bound of the integral term
+    max_accel: float = 5.0  # m/s^2, bound of the whole feed-forward (norm)
+    deadband: float = 0.05  # m/s, errors below this do not integrate (hover noise)
+
+
+class AccelFeedforward:
+    """Per step: acceleration feed-forward (ENU, m/s^2) for the velocity setpoint `cmd`."""
+
+    def __init__(self, params: FeedforwardParams) -> None:
+        self.p = params
+        self._integral = np.zeros(3)
+        self._last: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._integral[:] = 0.0
+        self._last = None
+
+    def __call__(self, cmd: np.ndarray, flown: np.ndarray, dt: float) -> np.ndarray:
+        """cmd, flown: commanded and measured velocity (m/s); dt: s since the last setpoint."""
+        p = self.p
+        cmd = np.asarray(cmd, float)
+        dt = max(float(dt), 1e-3)
+        rate = np.zeros(3) if self._last is None else (cmd - self._last) / dt
+        self._last = cmd.copy()
+        err = cmd - np.asarray(flown, float)
+        if np.all(np.isfinite(err)):
+            err = np.where(np.abs(err) > p.deadband, err, 0.0)
+            self._integral = np.clip(self._integral + p.integral_gain * err * dt,
+                                     -p.integral_max, p.integral_max)
+        acc = p.rate_gain * rate + self._integral
+        n = float(np.linalg.norm(acc))
+        return acc * (p.max_accel / n) if n > p.max_accel else acc

@@ -1,0 +1,135 @@
+"""The mission as PX4 will fly it: per-axis speed and acceleration limits from PX4's
+parameters, the cruise speed that stays inside them, and a ground start lifted to the
+takeoff height. Pure: no I/O (the service and `vosc check` read the parameters).
+
+PX4 bounds horizontal and vertical motion separately (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP,
+MPC_Z_VEL_MAX_DN; MPC_ACC_HOR, MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX), while the planner plans
+in a sphere of radius vehicle.max_speed. A command outside PX4's box is clipped per axis,
+which turns it: an avoidance velocity proven clear would fly another direction. So:
+- the cruise along the route is lowered until every leg's velocity is inside the box
+  (`fit_mission`), so tracking never meets PX4's clip;
+- every command is scaled (direction kept) into the box before it is sent (`into_box`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vosc_mission.mission import Mission
+
+# PX4 parameters read at connect, and what each one bounds.
+PX4_LIMIT_PARAMS: dict[str, str] = {
+    "MPC_XY_VEL_MAX": "horizontal speed, m/s",
+    "MPC_Z_VEL_MAX_UP": "climb rate, m/s",
+    "MPC_Z_VEL_MAX_DN": "descent rate, m/s",
+    "MPC_ACC_HOR": "horizontal acceleration, m/s^2",
+    "MPC_ACC_HOR_MAX": "horizontal acceleration ceiling, m/s^2",
+    "MPC_ACC_UP_MAX": "upward acceleration, m/s^2",
+    "MPC_ACC_DOWN_MAX": "downward acceleration, m/s^2",
+}
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Per-axis bounds the vehicle will really fly (ENU; m/s, m/s^2); inf = unbounded."""
+
+    horizontal_speed: float = math.inf
+    up_speed: float = math.inf
+    down_speed: float = math.inf
+    horizontal_accel: float = math.inf
+    up_accel: float = math.inf
+    down_accel: float = math.inf
+    sources: tuple[tuple[str, str], ...] = ()  # (bound name, PX4 parameter that set it)
+
+    @staticmethod
+    def from_params(params: dict[str, float | None]) -> Envelope:
+        """Bounds from the PX4 parameters that could be read (missing ones: unbounded)."""
+        def val(name: str) -> float:
+            v = params.get(name)
+            return float(v) if v is not None and math.isfinite(float(v)) and v > 0 else math.inf
+
+        names = {"horizontal_speed": "MPC_XY_VEL_MAX", "up_speed": "MPC_Z_VEL_MAX_UP",
+                 "down_speed": "MPC_Z_VEL_MAX_DN", "horizontal_accel": "MPC_ACC_HOR",
+                 "up_accel": "MPC_ACC_UP_MAX", "down_accel": "MPC_ACC_DOWN_MAX"}
+        values = {k: val(p) for k, p in names.items()}
+        return Envelope(**values, sources=tuple((k, p) for k, p in names.items()
+                                                if math.isfinite(values[k])))
+
+    def source(self, bound: str) -> str:
+        return dict(self.sources).get(bound, bound)
+
+
+def into_box(v: np.ndarray, env: Envelope) -> np.ndarray:
+    """v (ENU, m/s) scaled down, direction kept, until every per-axis bound holds."""
+    v = np.asarray(v, float)
+    scale = 1.0
+    h = math.hypot(float(v[0]), float(v[1]))
+    if h > env.horizontal_speed:
+        scale = min(scale, env.horizontal_speed / h)
+    if v[2] > env.up_speed:
+        scale = min(scale, env.up_speed / float(v[2]))
+    elif -v[2] > env.down_speed:
+        scale = min(scale, env.down_speed / float(-v[2]))
+    return v * scale if scale < 1.0 else v
+
+
+def box_speed(direction: np.ndarray, env: Envelope, max_speed: float) -> float:
+    """The largest speed (m/s) along `direction` inside the sphere and the box."""
+    d = np.asarray(direction, float)
+    n = float(np.linalg.norm(d))
+    if n == 0.0:
+        return max_speed
+    d = d / n
+    return float(np.linalg.norm(into_box(d * max_speed, env)))
+
+
+def lift_ground_start(mission: Mission, takeoff_m: float) -> Mission:
+    """A route whose first waypoint lies below `takeoff_m` (m, above the local origin)
+    starts at the takeoff height instead: PX4's takeoff flies that part, and a route that
+    pulls the vehicle back to the ground makes PX4's land detector ignore it."""
+    route = np.array(mission.route, float)
+    if route[0, 2] >= takeoff_m:
+        return mission
+    route[0, 2] = takeoff_m
+    route.setflags(write=False)
+    return dataclasses.replace(mission, route=route)
+
+
+def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[str]]:
+    """(the mission with a cruise speed and acceleration PX4 will fly, one note per change).
+
+    Cruise: the smallest over the legs of the largest speed along the leg inside the box.
+    Acceleration: vehicle.max_accel, at most the horizontal acceleration bound (the
+    planner's acceleration is a norm bound).
+    """
+    notes: list[str] = []
+    lim = mission.vehicle
+    cruise = mission.planner.cruise_speed or lim.max_speed
+    legs = np.diff(np.asarray(mission.route, float), axis=0)
+    fitted = cruise
+    for k, leg in enumerate(legs, start=1):
+        if float(np.linalg.norm(leg)) == 0.0:
+            continue
+        along = box_speed(leg, env, cruise)
+        if along < fitted - 1e-9:
+            fitted = along
+            d = leg / np.linalg.norm(leg)
+            bound = "up_speed" if d[2] > 0 and along < cruise and abs(d[2]) * cruise > env.up_speed else (
+                "down_speed" if d[2] < 0 and abs(d[2]) * cruise > env.down_speed else "horizontal_speed")
+            what = {"up_speed": "climb", "down_speed": "descent", "horizontal_speed": "horizontal speed"}
+            notes.append(f"{what[bound]} capped at {getattr(env, bound):g} m/s by "
+                         f"{env.source(bound)}: cruise along leg {k} lowered from {cruise:g} "
+                         f"to {along:.2f} m/s")
+    accel = min(lim.max_accel, env.horizontal_accel)
+    if accel < lim.max_accel:
+        notes.append(f"acceleration capped at {accel:g} m/s^2 by {env.source('horizontal_accel')} "
+                     f"(mission: {lim.max_accel:g})")
+    if fitted == cruise and accel == lim.max_accel:
+        return mission, notes
+    planner = dataclasses.replace(mission.planner, cruise_speed=round(fitted, 6))
+    vehicle = dataclasses.replace(lim, max_accel=accel)
+    return dataclasses.replace(mission, planner=planner, vehicle=vehicle), notes
