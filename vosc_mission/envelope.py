@@ -83,8 +83,20 @@ def box_speed(direction: np.ndarray, env: Envelope, max_speed: float) -> float:
     n = float(np.linalg.norm(d))
     if n == 0.0:
         return max_speed
-    d = d / n
-    return float(np.linalg.norm(into_box(d * max_speed, env)))
+    return float(np.linalg.norm(into_box(d * (max_speed / n), env)))
+
+
+def _binding(direction: np.ndarray, env: Envelope, speed: float) -> str:
+    """Which speed bound limits a velocity `speed` (m/s) along `direction` most."""
+    d = np.asarray(direction, float) / float(np.linalg.norm(direction))
+    ratios = {"horizontal_speed": env.horizontal_speed / max(math.hypot(d[0], d[1]) * speed, 1e-12),
+              "up_speed": env.up_speed / max(d[2] * speed, 1e-12),
+              "down_speed": env.down_speed / max(-d[2] * speed, 1e-12)}
+    return min(ratios, key=ratios.__getitem__)
+
+
+BOUND_WORDS = {"horizontal_speed": "horizontal speed", "up_speed": "climb",
+               "down_speed": "descent", "horizontal_accel": "acceleration"}
 
 
 def lift_ground_start(mission: Mission, takeoff_m: float) -> Mission:
@@ -99,35 +111,34 @@ def lift_ground_start(mission: Mission, takeoff_m: float) -> Mission:
     return dataclasses.replace(mission, route=route)
 
 
-def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[str]]:
-    """(the mission with a cruise speed and acceleration PX4 will fly, one note per change).
+def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[str, str]]]:
+    """(the mission with a cruise speed and acceleration PX4 will fly, a note per change as
+    (PX4 parameter, one line)).
 
     Cruise: the smallest over the legs of the largest speed along the leg inside the box.
     Acceleration: vehicle.max_accel, at most the horizontal acceleration bound (the
     planner's acceleration is a norm bound).
     """
-    notes: list[str] = []
+    notes: list[tuple[str, str]] = []
     lim = mission.vehicle
     cruise = mission.planner.cruise_speed or lim.max_speed
-    legs = np.diff(np.asarray(mission.route, float), axis=0)
     fitted = cruise
-    for k, leg in enumerate(legs, start=1):
+    for k, leg in enumerate(np.diff(np.asarray(mission.route, float), axis=0), start=1):
         if float(np.linalg.norm(leg)) == 0.0:
             continue
         along = box_speed(leg, env, cruise)
         if along < fitted - 1e-9:
             fitted = along
-            d = leg / np.linalg.norm(leg)
-            bound = "up_speed" if d[2] > 0 and along < cruise and abs(d[2]) * cruise > env.up_speed else (
-                "down_speed" if d[2] < 0 and abs(d[2]) * cruise > env.down_speed else "horizontal_speed")
-            what = {"up_speed": "climb", "down_speed": "descent", "horizontal_speed": "horizontal speed"}
-            notes.append(f"{what[bound]} capped at {getattr(env, bound):g} m/s by "
-                         f"{env.source(bound)}: cruise along leg {k} lowered from {cruise:g} "
-                         f"to {along:.2f} m/s")
+            bound = _binding(leg, env, cruise)
+            notes.append((env.source(bound),
+                          f"{BOUND_WORDS[bound]} capped at {getattr(env, bound):g} m/s by "
+                          f"{env.source(bound)}: cruise along leg {k} lowered from {cruise:g} "
+                          f"to {along:.2f} m/s"))
     accel = min(lim.max_accel, env.horizontal_accel)
     if accel < lim.max_accel:
-        notes.append(f"acceleration capped at {accel:g} m/s^2 by {env.source('horizontal_accel')} "
-                     f"(mission: {lim.max_accel:g})")
+        notes.append((env.source("horizontal_accel"),
+                      f"acceleration capped at {accel:g} m/s^2 by "
+                      f"{env.source('horizontal_accel')} (mission: {lim.max_accel:g})"))
     if fitted == cruise and accel == lim.max_accel:
         return mission, notes
     planner = dataclasses.replace(mission.planner, cruise_speed=round(fitted, 6))

@@ -8,12 +8,11 @@ it to `assess`, which returns every reason not to fly (`fail`) and every thing w
   armable flag must be true (offboard velocity control needs a local position estimate);
   global and home position false only warn (the mission flies in a local ENU frame).
 - armed: an already armed vehicle fails (fly-mission arms it itself, from the ground).
-- MPC_XY_VEL_MAX (m/s): the planner commands velocities of norm up to
-  `mission.vehicle.max_speed` in any direction, so max_speed <= MPC_XY_VEL_MAX, and the
-  same against MPC_Z_VEL_MAX_UP and MPC_Z_VEL_MAX_DN (m/s): PX4 clips each axis on its
-  own, which turns an avoidance command into another direction.
-- MPC_ACC_HOR (m/s^2): max_speed changes planned with `max_accel` must be reachable:
-  max_accel <= MPC_ACC_HOR.
+- MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN (m/s), MPC_ACC_HOR (m/s^2): the
+  mission is flown inside them (vosc_mission/envelope.py): the cruise along each leg is
+  lowered into PX4's box and every command is scaled into it, direction kept. What that
+  costs is reported (`info`: "climb capped at 3 m/s by MPC_Z_VEL_MAX_UP: ..."); only a
+  route PX4 would fly slower than MIN_CRUISE along some leg fails.
 - COM_RCL_EXCEPT (bitmask): bit 2 (value 4) = Offboard ignores RC loss. Without it and
   without RC, PX4 leaves offboard at once (RC-loss failsafe).
 - COM_OF_LOSS_T (s): offboard-loss timeout, sane in [OF_LOSS_MIN_S, OF_LOSS_MAX_S].
@@ -23,6 +22,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from vosc_mission.mission import Mission
 
@@ -55,6 +56,7 @@ RCL_EXCEPT_OFFBOARD_BIT = 4  # COM_RCL_EXCEPT bit 2
 OF_LOSS_MIN_S = 0.2
 OF_LOSS_MAX_S = 3.0
 SPEED_TOLERANCE = 1e-6  # m/s (and m/s^2), float rounding of PARAM_VALUE
+MIN_CRUISE = 0.3  # m/s: a route PX4's limits leave slower than this along some leg cannot fly
 
 
 @dataclass(frozen=True)
@@ -192,36 +194,33 @@ def _check_offboard_params(report: VehicleReport, findings: list[Finding]) -> No
 
 
 def _check_mission(report: VehicleReport, mission: Mission, findings: list[Finding]) -> None:
+    from vosc_mission.envelope import Envelope, box_speed, fit_mission
+
     speed = float(mission.vehicle.max_speed)
-    accel = float(mission.vehicle.max_accel)
-    speed_limits = (
-        ("MPC_XY_VEL_MAX", "horizontal"),
-        ("MPC_Z_VEL_MAX_UP", "climb"),
-        ("MPC_Z_VEL_MAX_DN", "descent"),
-    )
-    for name, what in speed_limits:
-        limit = _num(report, name, findings)
-        if limit is not None and speed > limit + SPEED_TOLERANCE:
-            findings.append(
-                Finding(
-                    "fail",
-                    name,
-                    f"mission {mission.source}: vehicle.max_speed {speed:g} m/s exceeds the "
-                    f"{what} limit {limit:g} m/s: PX4 clips the avoidance commands "
-                    f"(lower max_speed or raise {name})",
-                )
-            )
-    acc_limit = _num(report, "MPC_ACC_HOR", findings)
-    if acc_limit is not None and accel > acc_limit + SPEED_TOLERANCE:
-        findings.append(
-            Finding(
-                "fail",
-                "MPC_ACC_HOR",
-                f"mission {mission.source}: vehicle.max_accel {accel:g} m/s^2 exceeds "
-                f"MPC_ACC_HOR {acc_limit:g} m/s^2: the vehicle brakes and turns slower than "
-                "the planner assumes (lower max_accel or raise MPC_ACC_HOR)",
-            )
-        )
+    limits = {name: _num(report, name, findings)
+              for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR")}
+    if any(v is None for v in limits.values()):
+        return  # an unreadable limit already fails
+    env = Envelope.from_params(limits)
+    fitted, notes = fit_mission(mission, env)
+    for param, note in notes:
+        findings.append(Finding("info", param, note))
+    legs = np.diff(np.asarray(mission.route, float), axis=0)
+    cruise = fitted.planner.cruise_speed or fitted.vehicle.max_speed
+    slowest = min((box_speed(leg, env, cruise) for leg in legs if np.linalg.norm(leg) > 0),
+                  default=cruise)
+    if slowest < MIN_CRUISE:
+        findings.append(Finding(
+            "fail", "MPC_Z_VEL_MAX_DN" if env.down_speed < env.up_speed else "MPC_Z_VEL_MAX_UP",
+            f"mission {mission.source}: PX4's limits leave {slowest:.2f} m/s along the route "
+            f"(under {MIN_CRUISE:g} m/s): raise the limit or flatten the route"))
+    for name, what, limit in (("MPC_XY_VEL_MAX", "horizontal", env.horizontal_speed),
+                              ("MPC_Z_VEL_MAX_UP", "climb", env.up_speed),
+                              ("MPC_Z_VEL_MAX_DN", "descent", env.down_speed)):
+        if speed > limit + SPEED_TOLERANCE:
+            findings.append(Finding(
+                "info", name, f"avoidance velocities faster than {limit:g} m/s {what} are "
+                f"slowed, direction kept (mission max_speed {speed:g} m/s)"))
     loss = report.params.get("COM_OF_LOSS_T")
     if loss is not None and math.isfinite(float(loss)) and float(loss) > 0:
         blind = speed * float(loss)

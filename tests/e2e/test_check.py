@@ -71,7 +71,7 @@ def test_check_reports_what_the_mock_vehicle_says(tmp_path: Path) -> None:
     assert vehicle["errors"] == {}
 
 
-def test_check_with_mission_exceeding_the_limits_is_not_ready(tmp_path: Path) -> None:
+def test_check_with_mission_exceeding_the_limits_says_what_it_gets(tmp_path: Path) -> None:
     mission = mission_file(tmp_path, max_speed=4.0, max_accel=5.0)
     with mock_vehicle("--param", "COM_RCL_EXCEPT=0") as port:
         code, doc, text = vosc_check(
@@ -80,9 +80,12 @@ def test_check_with_mission_exceeding_the_limits_is_not_ready(tmp_path: Path) ->
     assert code == 3, text
     assert doc is not None and doc["ready"] is False
     failing = {f["item"] for f in doc["findings"] if f["level"] == "fail"}
-    # 4 m/s > MPC_Z_VEL_MAX_UP 3 and MPC_Z_VEL_MAX_DN 1.5; 5 > MPC_ACC_HOR 3; no RC and
-    # COM_RCL_EXCEPT without the offboard bit.
-    assert failing == {"MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR", "COM_RCL_EXCEPT"}
+    # 4 m/s > MPC_Z_VEL_MAX_UP 3 and MPC_Z_VEL_MAX_DN 1.5, 5 > MPC_ACC_HOR 3: flown within
+    # them and said so; no RC and COM_RCL_EXCEPT without the offboard bit: refused.
+    assert failing == {"COM_RCL_EXCEPT"}
+    info = {f["item"]: f["message"] for f in doc["findings"] if f["level"] == "info"}
+    assert "capped at 3 m/s^2" in info["MPC_ACC_HOR"]
+    assert "3 m/s climb" in info["MPC_Z_VEL_MAX_UP"] and "1.5 m/s descent" in info["MPC_Z_VEL_MAX_DN"]
 
 
 def test_check_with_mission_within_raised_limits_is_ready(tmp_path: Path) -> None:

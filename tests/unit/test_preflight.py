@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from vosc_mission.core.types import VehicleLimits
 from vosc_mission.mission import Mission
 from vosc_mission.preflight import (
+    MIN_CRUISE,
     ADVISORY_HEALTH,
     OF_LOSS_MAX_S,
     OF_LOSS_MIN_S,
@@ -49,14 +50,14 @@ def with_params(**values: float | int | None) -> VehicleReport:
     return good_report(params={**PX4_DEFAULTS, **values})
 
 
-def mission(max_speed: float = 1.5, max_accel: float = 2.0) -> Mission:
+def mission(max_speed: float = 1.5, max_accel: float = 2.0, route=None) -> Mission:
     return Mission(
         name="t",
         frame="local_enu",
         vehicle=VehicleLimits(
             max_speed=max_speed, max_accel=max_accel, body_radius=0.3, sensing_range=10.0
         ),
-        route=np.array([[0.0, 0.0, 2.0], [10.0, 0.0, 2.0]]),
+        route=np.array(route if route is not None else [[0.0, 0.0, 2.0], [10.0, 0.0, 2.0]], float),
         source="t.yaml",
     )
 
@@ -141,18 +142,35 @@ def test_offboard_loss_timeout_range(loss: float, ready: bool) -> None:
     ("param", "speed"),
     [("MPC_XY_VEL_MAX", 12.5), ("MPC_Z_VEL_MAX_UP", 2.9), ("MPC_Z_VEL_MAX_DN", 1.6)],
 )
-def test_mission_speed_above_a_velocity_limit_blocks(param: str, speed: float) -> None:
+def test_mission_speed_above_a_velocity_limit_is_flown_slower_not_refused(param: str, speed: float) -> None:
     limits = {"MPC_XY_VEL_MAX": 20.0, "MPC_Z_VEL_MAX_UP": 20.0, "MPC_Z_VEL_MAX_DN": 20.0}
     limits[param] = speed - 0.1
     result = assess(with_params(**limits), mission(max_speed=speed, max_accel=1.0))
-    assert failing(result) == {param}
-    assert f"max_speed {speed:g} m/s" in result.reasons[0]
-    assert "t.yaml" in result.reasons[0]
+    assert result.ready
+    said = [f for f in result.findings if f.item == param]
+    assert said and f"{speed - 0.1:g} m/s" in said[0].message
 
 
-def test_mission_accel_above_mpc_acc_hor_blocks() -> None:
+def test_a_climb_above_the_limit_says_what_the_route_gets() -> None:
+    steep = mission(max_speed=8.0, max_accel=1.0, route=[[0, 0, 0], [10, 0, 10]])
+    result = assess(with_params(MPC_Z_VEL_MAX_UP=3.0), steep)
+    assert result.ready
+    notes = [f.message for f in result.findings if f.item == "MPC_Z_VEL_MAX_UP"]
+    # 45 degrees up at most 3 m/s vertical: 3 * sqrt(2) = 4.24 m/s along the leg
+    assert any("climb capped at 3 m/s by MPC_Z_VEL_MAX_UP" in n and "4.24 m/s" in n for n in notes)
+
+
+def test_a_route_px4_would_crawl_along_is_refused() -> None:
+    vertical = mission(max_speed=5.0, max_accel=1.0, route=[[0, 0, 20], [0, 0.1, 0]])
+    result = assess(with_params(MPC_Z_VEL_MAX_DN=0.1), vertical)
+    assert not result.ready
+    assert any("along the route" in r for r in result.reasons)
+
+
+def test_mission_accel_above_mpc_acc_hor_is_capped() -> None:
     result = assess(with_params(MPC_ACC_HOR=2.0), mission(max_speed=1.0, max_accel=2.5))
-    assert failing(result) == {"MPC_ACC_HOR"}
+    assert result.ready
+    assert any(f.item == "MPC_ACC_HOR" and "capped at 2 m/s^2" in f.message for f in result.findings)
 
 
 def test_speed_exactly_at_the_limit_passes() -> None:
@@ -180,26 +198,17 @@ speeds = st.floats(0.1, 20.0, allow_nan=False)
 
 
 @given(speed=speeds, xy=speeds, up=speeds, dn=speeds, acc=speeds, accel=speeds)
-def test_ready_iff_mission_within_every_limit(
+def test_ready_iff_px4_leaves_the_route_a_usable_speed(
     speed: float, xy: float, up: float, dn: float, acc: float, accel: float
 ) -> None:
     report = with_params(
         MPC_XY_VEL_MAX=xy, MPC_Z_VEL_MAX_UP=up, MPC_Z_VEL_MAX_DN=dn, MPC_ACC_HOR=acc
     )
     result = assess(report, mission(max_speed=speed, max_accel=accel))
-    within = speed <= min(xy, up, dn) + 1e-6 and accel <= acc + 1e-6
-    assert result.ready is within
-    expected = {
-        name
-        for name, limit, value in [
-            ("MPC_XY_VEL_MAX", xy, speed),
-            ("MPC_Z_VEL_MAX_UP", up, speed),
-            ("MPC_Z_VEL_MAX_DN", dn, speed),
-            ("MPC_ACC_HOR", acc, accel),
-        ]
-        if value > limit + 1e-6
-    }
-    assert failing(result) == expected
+    # the test mission's route is level: only the horizontal bound matters along it
+    assert result.ready is (min(speed, xy) >= MIN_CRUISE)
+    capped = {f.item for f in result.findings if f.level == "info" and "capped" in f.message}
+    assert ("MPC_ACC_HOR" in capped) is (accel > acc + 1e-9)
 
 
 def test_format_report_lists_every_param_and_the_verdict() -> None:

@@ -331,8 +331,8 @@ class FlightService:
         params = await self._guard(reader(list(PX4_LIMIT_PARAMS)))
         self.envelope = Envelope.from_params(params)
         fitted, notes = fit_mission(self.mission, self.envelope)
-        self.log.event("vehicle_limits", None, params=params, notes=notes)
-        for note in notes:
+        self.log.event("vehicle_limits", None, params=params, notes=[n for _, n in notes])
+        for _, note in notes:
             log.warning("PX4 limits: %s", note)
         if fitted is not self.mission and self.make_planner is not None:
             self.mission = fitted
