@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from vosc_mission.core.types import VehicleLimits
 from vosc_mission.mission import Mission
 from vosc_mission.preflight import (
-    MIN_CRUISE,
     ADVISORY_HEALTH,
+    MIN_CRUISE,
     OF_LOSS_MAX_S,
     OF_LOSS_MIN_S,
     PARAMS,
