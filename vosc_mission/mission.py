@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from vosc_mission.core.route import WaypointSpec
 from vosc_mission.core.types import PlannerParams, VehicleLimits
 from vosc_mission.core.world import World
 
@@ -39,6 +40,8 @@ MAX_RANGE = 10000.0  # m, sensing range bound
 MAX_WAYPOINTS = 10000
 MAX_OBSTACLES = 1000  # listed obstacles, and random obstacles, each
 MIN_LEG = 0.01  # m, consecutive waypoints closer than this are a mistake
+MAX_HOLD_S = 3600.0  # s, hold time at one waypoint
+MAX_ACCEPTANCE = 100.0  # m, acceptance radius of one waypoint
 RANDOM_CLEARANCE = 0.5  # m, extra gap between random obstacles and start/goal at t = 0
 MIN_FREE_FRACTION = 0.02  # random box: share of it that must be away from start/goal
 FRAMES = ("local_enu",)
@@ -143,6 +146,7 @@ class Mission:
     frame: str  # always "local_enu"
     vehicle: VehicleLimits
     route: np.ndarray  # (M, 3) m ENU, M >= 2, first = start
+    waypoints: tuple[WaypointSpec, ...] = ()  # one per route point; () = all defaults
     obstacles: tuple[ObstacleSpec, ...] = ()
     random_obstacles: RandomObstacles | None = None
     planner: PlannerParams = field(default_factory=PlannerParams)
@@ -565,8 +569,9 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         raise v.fail("frame", f"must be one of {', '.join(FRAMES)}, got {_show(frame)}")
 
     vehicle = _vehicle(v, d["vehicle"])
-    route = _route(v, d["route"])
+    route, specs = _route(v, d["route"])
     planner = _planner(v, d.get("planner"), vehicle)
+    waypoints = _waypoint_specs(v, specs, vehicle, planner)
     obstacles = _obstacles(v, d.get("obstacles"))
     perception = _perception(v, d.get("perception"))
     geofence = _geofence(v, d.get("geofence"))
@@ -586,6 +591,7 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         frame=frame,
         vehicle=vehicle,
         route=route,
+        waypoints=waypoints,
         obstacles=obstacles,
         random_obstacles=random_obstacles,
         planner=planner,
@@ -606,17 +612,63 @@ def _vehicle(v: _V, value: Any) -> VehicleLimits:
     )
 
 
-def _route(v: _V, value: Any) -> np.ndarray:
+_WAYPOINT_REQUIRED = ("position",)
+_WAYPOINT_OPTIONAL = ("hold_s", "speed", "acceptance_radius")
+
+
+def _route(v: _V, value: Any) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """(route (M, 3) m, the attribute mapping of each waypoint ({} for [x, y, z]))."""
     pts = v.listing(value, "route", MAX_WAYPOINTS)
     if len(pts) < 2:
         raise v.fail("route", f"needs at least 2 waypoints (start and goal), got {len(pts)}")
-    route = np.array([v.vector(p, f"route[{i}]", MAX_COORD, "m") for i, p in enumerate(pts)])
+    specs: list[dict[str, Any]] = []
+    coords = []
+    for i, item in enumerate(pts):
+        path = f"route[{i}]"
+        if isinstance(item, dict):
+            d = v.mapping(item, path, _WAYPOINT_REQUIRED, _WAYPOINT_OPTIONAL)
+            coords.append(v.vector(d["position"], path + ".position", MAX_COORD, "m"))
+            specs.append(d)
+        else:
+            coords.append(v.vector(item, path, MAX_COORD, "m"))
+            specs.append({})
+    pts = [s.get("position", p) for s, p in zip(specs, pts, strict=True)]
+    route = np.array(coords)
     legs = np.linalg.norm(np.diff(route, axis=0), axis=1)
     if (legs < MIN_LEG).any():
         k = int(np.argmax(legs < MIN_LEG)) + 1
         raise v.fail(f"route[{k}]", f"waypoint {_show(pts[k])} coincides with route[{k - 1}] "
                      f"(closer than {MIN_LEG} m)")
-    return _frozen(route)
+    return _frozen(route), specs
+
+
+def _waypoint_specs(v: _V, specs: list[dict[str, Any]], vehicle: VehicleLimits,
+                    planner: PlannerParams) -> tuple[WaypointSpec, ...]:
+    """The waypoints' attributes, validated; () when every waypoint is a plain [x, y, z]."""
+    if not any(specs):
+        return ()
+    cruise = min(planner.cruise_speed or vehicle.max_speed, vehicle.max_speed)
+    out = []
+    for i, d in enumerate(specs):
+        path = f"route[{i}]."
+        hold = v.number(d.get("hold_s", 0.0), path + "hold_s", "s", ge=0, le=MAX_HOLD_S)
+        speed = d.get("speed")
+        if speed is not None:
+            speed = v.number(speed, path + "speed", "m/s", gt=0, le=MAX_SPEED)
+            if speed > cruise:
+                raise v.fail(path + "speed", f"must be <= the cruise speed ({cruise:g} m/s: "
+                             f"planner.cruise_speed, else vehicle.max_speed), got {_show(speed)}")
+            if i == len(specs) - 1:
+                raise v.fail(path + "speed", "the goal starts no leg: a speed there means "
+                             f"nothing, got {_show(speed)}")
+        radius = d.get("acceptance_radius")
+        if radius is not None:
+            radius = v.number(radius, path + "acceptance_radius", "m", gt=0, le=MAX_ACCEPTANCE)
+        if hold > 0 and i == len(specs) - 1:
+            raise v.fail(path + "hold_s", "the goal ends the mission: hold at an earlier "
+                         f"waypoint, got {_show(d['hold_s'])}")
+        out.append(WaypointSpec(hold_s=hold, speed=speed, acceptance_radius=radius))
+    return () if all(w == WaypointSpec() for w in out) else tuple(out)
 
 
 def _planner(v: _V, value: Any, vehicle: VehicleLimits) -> PlannerParams:
@@ -782,6 +834,20 @@ def _floats(a: np.ndarray) -> list[float]:
     return [float(x) for x in np.asarray(a).ravel()]
 
 
+def _waypoint_dict(position: np.ndarray, spec: WaypointSpec | None) -> Any:
+    """[x, y, z], or {position, ...} with the attributes that differ from the defaults."""
+    if spec is None or spec == WaypointSpec():
+        return _floats(position)
+    out: dict[str, Any] = {"position": _floats(position)}
+    if spec.hold_s:
+        out["hold_s"] = float(spec.hold_s)
+    if spec.speed is not None:
+        out["speed"] = float(spec.speed)
+    if spec.acceptance_radius is not None:
+        out["acceptance_radius"] = float(spec.acceptance_radius)
+    return out
+
+
 def mission_to_dict(mission: Mission) -> dict[str, Any]:
     """Plain-data form of a mission (what dump_mission writes)."""
     veh = mission.vehicle
@@ -794,7 +860,9 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
             "body_radius": float(veh.body_radius),
             "sensing_range": float(veh.sensing_range),
         },
-        "route": [_floats(p) for p in mission.route],
+        "route": [_waypoint_dict(p, w) for p, w in
+                  zip(mission.route, mission.waypoints or [None] * len(mission.route),
+                      strict=True)],
         "obstacles": [
             {"id": o.id, "position": _floats(o.position), "velocity": _floats(o.velocity),
              "radius": float(o.radius)}

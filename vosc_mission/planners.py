@@ -66,4 +66,6 @@ def make_planner(name: str, mission: Mission) -> Planner:
     dependency (rvo23d for "orca") is missing.
     """
     cls = planner_class(name)
+    if getattr(cls, "takes_waypoints", False):  # hold times, leg speeds, acceptance radii
+        return cls(mission.route, mission.vehicle, mission.planner, mission.waypoints)
     return cls(mission.route, mission.vehicle, mission.planner)

@@ -1,8 +1,9 @@
 """Trajectory tracking shared by the VOSC planner and the plain B-spline follower.
 
 Progress-based: the reference is the trajectory point nearest to the vehicle (searched
-only ahead of the previous one, so progress never goes back), not the point "now" on a
-clock, so delays or detours never make the vehicle chase a running schedule. Desired
+only ahead of the previous one, so progress never goes back; with `reach` set, only as far
+ahead as the vehicle can have flown, so progress stays on its leg where a route comes back
+on itself), not the point "now" on a clock, so delays or detours never make the vehicle chase a running schedule. Desired
 velocity = feed-forward trajectory velocity a short lead ahead + a bounded position
 correction toward the nearest point, capped by the cruise speed and by the speed from
 which the vehicle can still stop at the goal. The last stretch (and any return to the goal
@@ -17,7 +18,7 @@ import math
 
 import numpy as np
 
-from vosc_mission.core.guidance_kernel import nearest_k, rate_limit_k, reference_k
+from vosc_mission.core.guidance_kernel import follow_k, nearest_k, rate_limit_k, reference_k
 
 _F8 = np.dtype(float)
 
@@ -102,14 +103,22 @@ class Tracker:
     nearest point is searched per call; max_correction (m/s): cap on the correction;
     constant_speed: follow the path geometry at the cruise speed instead of the
     trajectory's own timing (used for local replanning splines).
+    reach (m) and speed_bound (m/s): when reach is given, progress follows the route
+    instead (`follow`): per call it looks ahead at most reach + speed_bound x the time since
+    the previous call (clamped to MAX_STEP_S) along the path and stops at the first
+    minimum of the distance (FOLLOW_RISE), so it never jumps to another leg of a route that
+    comes back (out-and-back, loops, figure eights, hairpins).
     """
 
     MAX_SAMPLES = 200_000
+    MAX_STEP_S = 1.0  # s, longest gap between calls the look-ahead grows with
+    FOLLOW_RISE = 0.2  # m, the distance growing this much past a minimum ends the search
 
     def __init__(self, traj, cruise: float, max_accel: float, gain: float = 1.2,
                  lead: float = 0.3, window: float = 2.0, max_correction: float | None = None,
                  progress: float = 0.0, constant_speed: bool = False,
-                 sample_dt: float = 0.02) -> None:
+                 sample_dt: float = 0.02, reach: float | None = None,
+                 speed_bound: float | None = None) -> None:
         self.traj = traj
         self.duration = float(traj.duration)
         self.cruise = float(cruise)
@@ -132,16 +141,57 @@ class Tracker:
         # per-trajectory constants of the nearest-point search: segments and their |ab|^2
         self._ab = self.pos[1:] - self.pos[:-1]
         self._den = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
+        # arc length (m) of the polyline at each sample
+        self.arc = np.concatenate(([0.0], np.cumsum(np.sqrt(
+            np.einsum("ij,ij->i", self._ab, self._ab)))))
+        self.reach = -1.0 if reach is None else float(reach)  # < 0: the time window instead
+        self.speed_bound = float(cruise if speed_bound is None else speed_bound)
+        self._t_prev: float | None = None
 
     @property
     def finished(self) -> bool:
         """Progress reached the end of the trajectory."""
         return self.progress >= self.duration - 1e-9
 
-    def nearest(self, position: np.ndarray) -> float:
-        """Time (s) of the sampled point nearest to `position`, within the search window."""
+    def nearest(self, position: np.ndarray, t: float | None = None) -> float:
+        """Time (s) of the sampled point nearest to `position`, within the search window
+        (ahead of the progress along the route within `_reach(t)` m when `reach` is set;
+        t: the caller's clock, s)."""
         lo = self.progress
+        if self.reach >= 0.0:
+            return self.follow(position, lo, self._reach(t))
         return self.nearest_between(position, lo, min(lo + self.window, self.duration))
+
+    def _reach(self, t: float | None) -> float:
+        """Look-ahead (m) for a call at time t (s): reach + speed_bound x the time since the
+        previous call (clamped to [0, MAX_STEP_S]); remembers t."""
+        if t is None or not math.isfinite(t):
+            return self.reach
+        dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), self.MAX_STEP_S)
+        if self._t_prev is None or t > self._t_prev:
+            self._t_prev = float(t)
+        return self.reach + self.speed_bound * dt
+
+    def follow(self, position: np.ndarray, lo: float, reach: float,
+               rise: float | None = None) -> float:
+        """Time (s) >= lo of the point nearest to `position` on the route ahead of lo:
+        within `reach` m along the path, the first minimum (the distance growing by `rise`
+        m past it ends the search; FOLLOW_RISE by default). Compiled: guidance_kernel.follow_k.
+        """
+        q = _vec3(position)
+        if self.duration <= 0.0:
+            return 0.0
+        return follow_k(self.pos, self._ab, self._den, self.times, self.arc, float(lo),
+                        float(reach), self.FOLLOW_RISE if rise is None else float(rise),
+                        q[0], q[1], q[2])
+
+    def arc_at(self, t: float) -> float:
+        """Arc length (m) along the sampled path at time t (s)."""
+        if self.duration <= 0.0:
+            return 0.0
+        x = min(max(t, 0.0), self.duration) / self._dt
+        i = min(int(x), len(self.times) - 2)
+        return float(self.arc[i] + (x - i) * (self.arc[i + 1] - self.arc[i]))
 
     def nearest_between(self, position: np.ndarray, lo: float, hi: float) -> float:
         """Time (s) in [lo, hi] of the point nearest to `position` on the polyline through
@@ -171,16 +221,20 @@ class Tracker:
         (a0, a1, a2), (b0, b1, b2) = arr[i : i + 2].tolist()
         return [a0 + f * (b0 - a0), a1 + f * (b1 - a1), a2 + f * (b2 - a2)]
 
-    def reference(self, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress.
+    def reference(self, position: np.ndarray,
+                  t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(desired velocity (3,) m/s, nearest trajectory point (3,) m); advances progress
+        (t: the caller's clock, s, for the look-ahead when `reach` is set).
 
         Feed-forward velocity `lead` s past the nearest point (at the cruise speed when
         constant_speed) plus gain x the offset to it, capped at max_correction, all
         capped at the cruise speed (compiled: guidance_kernel.reference_k)."""
+        reach = self._reach(t) if self.reach >= 0.0 else -1.0
         self.progress, v, near = reference_k(
-            self.pos, self.vel, self._ab, self._den, self.times, self.duration, self._dt,
-            self.progress, self.window, self.lead, self.gain, self.max_correction,
-            self.cruise, self.constant_speed, _vec3(position))
+            self.pos, self.vel, self._ab, self._den, self.times, self.arc, self.duration,
+            self._dt, self.progress, self.window, reach, self.FOLLOW_RISE, self.lead,
+            self.gain, self.max_correction, self.cruise, self.constant_speed,
+            _vec3(position))
         return v, near
 
     def stop_cap(self, v: np.ndarray, goal: np.ndarray, position: np.ndarray) -> np.ndarray:

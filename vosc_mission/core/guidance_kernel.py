@@ -1,5 +1,6 @@
 """Compiled steps of the trajectory tracking in core.guidance (numba, cached on disk): the
-nearest point on the sampled trajectory, the tracking reference and the rate limiter.
+nearest point on the sampled trajectory (over a time window, or following the route ahead
+of the progress), the tracking reference and the rate limiter.
 
 Same formulas as the Python definitions they replaced (the nearest-point search,
 Tracker.reference, RateLimiter), summed in numpy's einsum order where those summed with
@@ -48,6 +49,55 @@ def nearest_k(pos, ab, den, times, lo, hi, qx, qy, qz) -> float:
 
 
 @_jit
+def _foot(pos, ab, den, j, f_min, qx, qy, qz):
+    """(f, distance m) of the point of segment j nearest to q, f clamped to [f_min, 1]."""
+    f = _dot3(qx - pos[j, 0], qy - pos[j, 1], qz - pos[j, 2],
+              ab[j, 0], ab[j, 1], ab[j, 2]) / den[j]
+    f = min(max(f, f_min), 1.0)
+    fx = pos[j, 0] + f * ab[j, 0] - qx
+    fy = pos[j, 1] + f * ab[j, 1] - qy
+    fz = pos[j, 2] + f * ab[j, 2] - qz
+    return f, math.sqrt(_dot3(fx, fy, fz, fx, fy, fz))
+
+
+@_jit
+def follow_k(pos, ab, den, times, arc, lo, reach, rise, qx, qy, qz) -> float:
+    """Time (s) >= lo of the point nearest to q on the polyline ahead of lo, searched so
+    that progress stays on its leg where the route comes back (loops, out-and-back,
+    hairpins): only the stretch from lo to arc length arc(lo) + reach (m) is searched, and
+    the search stops at the first minimum nearer than the point at lo once the distance
+    grows again by more than `rise` (m). While the distance only grows from lo (the
+    vehicle is behind lo, e.g. just past a cusp where the route turns back on itself) the
+    search runs on to the end of the stretch. pos (N, 3) m, times (N,) s, arc (N,) m."""
+    n = times.shape[0]
+    if n < 2:
+        return times[0]
+    i0 = min(max(int(np.searchsorted(times, lo, side="right")) - 1, 0), n - 2)
+    span = times[i0 + 1] - times[i0]
+    f0 = min(max((lo - times[i0]) / span, 0.0), 1.0) if span > 0.0 else 0.0
+    s_end = arc[i0] + f0 * (arc[i0 + 1] - arc[i0]) + reach
+    f_best, best = _foot(pos, ab, den, i0, f0, qx, qy, qz)
+    fx = pos[i0, 0] + f0 * ab[i0, 0] - qx
+    fy = pos[i0, 1] + f0 * ab[i0, 1] - qy
+    fz = pos[i0, 2] + f0 * ab[i0, 2] - qz
+    d_lo = math.sqrt(_dot3(fx, fy, fz, fx, fy, fz))
+    j_best = i0
+    stop = best + rise if best < d_lo else np.inf
+    for j in range(i0 + 1, n - 1):
+        if arc[j] > s_end:
+            break
+        f, d = _foot(pos, ab, den, j, 0.0, qx, qy, qz)
+        if d < best:
+            best, f_best, j_best = d, f, j
+            if best < d_lo:
+                stop = best + rise
+        elif d > stop:
+            break
+    t = times[j_best] + f_best * (times[j_best + 1] - times[j_best])
+    return min(max(t, lo), times[n - 1])
+
+
+@_jit
 def clip3_k(x, y, z, limit):
     """(x, y, z) scaled down to norm <= limit; zeros when not finite (guidance.clip_norm
     of the vector). The norm is only taken when the plain sum of squares does not
@@ -77,14 +127,19 @@ def _at(arr, duration, dt, t):
 
 
 @_jit
-def reference_k(pos, vel, ab, den, times, duration, dt, progress, window, lead, gain,
-                max_correction, cruise, constant_speed, q):
+def reference_k(pos, vel, ab, den, times, arc, duration, dt, progress, window, reach, rise,
+                lead, gain, max_correction, cruise, constant_speed, q):
     """(progress s, desired velocity (3,) m/s, nearest point (3,) m) of Tracker.reference
-    for the vehicle at q (3,) m."""
+    for the vehicle at q (3,) m. Progress: follow_k within `reach` m when reach >= 0, else
+    the nearest point within `window` s (nearest_k)."""
     qx, qy, qz = q[0], q[1], q[2]
     if duration > 0.0:
-        progress = max(progress, nearest_k(pos, ab, den, times, progress,
-                                           min(progress + window, duration), qx, qy, qz))
+        if reach >= 0.0:
+            near_t = follow_k(pos, ab, den, times, arc, progress, reach, rise, qx, qy, qz)
+        else:
+            near_t = nearest_k(pos, ab, den, times, progress, min(progress + window, duration),
+                               qx, qy, qz)
+        progress = max(progress, near_t)
     n0, n1, n2 = _at(pos, duration, dt, progress)
     f0, f1, f2 = _at(vel, duration, dt, progress + lead)
     c0, c1, c2 = clip3_k(gain * (n0 - qx), gain * (n1 - qy), gain * (n2 - qz),

@@ -1,6 +1,10 @@
 """The VOSC planner (paper Algorithm 1): global B-spline tracking + VOSC velocity filter +
 local B-spline replanning around threatening obstacles.
 
+The route is flown in full: progress follows the global trajectory leg by leg
+(core.route), the goal counts only once the progress has reached the end of the
+trajectory, waypoints may hold the vehicle (hover N s) and set the speed of their leg.
+
 Pure: time is an argument, no clocks, no I/O. ENU, m, s, m/s, m/s^2.
 """
 
@@ -21,6 +25,14 @@ from vosc_mission.core.guidance import (
     norm3,
     sensing_speed_limit,
 )
+from vosc_mission.core.route import (
+    SpeedPlan,
+    WaypointSpec,
+    acceptance_radii,
+    global_tracker,
+    specs_for,
+    waypoint_times,
+)
 from vosc_mission.core.route_kernel import past_blockage_k
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
 from vosc_mission.core.vosc import Avoidance, avoid, decide, decide_params, tangent_basis
@@ -40,6 +52,7 @@ SENSING_LIMIT = True  # cap the desired speed to what the sensing range can stil
 MIN_SAFE_SPEED = 0.5  # m/s, floor of that cap (sensing range shorter than an obstacle)
 ESCAPE = True  # static pockets: back off and go around the whole cluster (core.escape)
 BACKOFF_SPEED = 0.6  # share of the cruise speed flown while backing out of a pocket
+HOLD_APPROACH = 0.5  # m along the path before a hold waypoint: from there, straight at it
 
 
 def _sq(a: np.ndarray) -> float:
@@ -75,9 +88,16 @@ def _cruise(limits: VehicleLimits, params: PlannerParams) -> float:
 
 
 class _Base:
-    """Route tracking and output limiting shared by VoscPlanner and BsplineFollower."""
+    """Route tracking and output limiting shared by VoscPlanner and BsplineFollower.
 
-    def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None):
+    waypoints: one WaypointSpec per route point (hold time, leg speed, acceptance
+    radius), or None for the defaults (no holds, cruise speed, goal_tolerance at the goal).
+    """
+
+    takes_waypoints = True  # planners.make_planner passes the mission's waypoint specs
+
+    def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None,
+                 waypoints: tuple[WaypointSpec, ...] | None = None):
         self.route = _check_route(route)
         self.limits = limits
         self.params = params if params is not None else PlannerParams()
@@ -86,15 +106,33 @@ class _Base:
             self.route, self.cruise, limits.max_accel, self.params.spacing
         )
         self.goal = self.route[-1].copy()
-        self._global = Tracker(self.trajectory, self.cruise, limits.max_accel)
+        self._global = global_tracker(self.trajectory, self.cruise, limits)
         self._limit = RateLimiter(limits.max_speed, limits.max_accel)
         self._done = False
+        specs = specs_for(waypoints, len(self.route))
+        g = self._global
+        self.waypoint_t = waypoint_times(g, self.route)  # s along the global trajectory
+        self._radii = acceptance_radii(specs, self.params.goal_tolerance)
+        self.goal_tolerance = float(self._radii[-1])
+        s_wp = np.array([g.arc_at(x) for x in self.waypoint_t])
+        legs = np.array([self.cruise if w.speed is None else min(w.speed, self.cruise)
+                         for w in specs])
+        self._speeds = SpeedPlan(s_wp, legs, limits.max_accel, self.cruise)
+        self._holds = [(i, float(w.hold_s)) for i, w in enumerate(specs[:-1]) if w.hold_s > 0]
+        self._hold_since: float | None = None  # s, arrival at the pending hold
+
+    def _pending_hold(self) -> tuple[int, float] | None:
+        """(waypoint index, hold s) of the next hold not yet flown, or None."""
+        return self._holds[0] if self._holds else None
 
     def _pre(self, t: float, position, velocity):
         """(p, v, early decision or None): sanitised state; unusable input brakes.
 
-        Within goal_tolerance of the goal the planner latches `done`; `_done_decision`
-        then holds the goal (final approach velocity, ramped within max_accel).
+        Once the progress has reached the end of the global trajectory (its last
+        FINAL_TIME s, every hold flown) and the vehicle is within the goal's acceptance
+        radius (goal_tolerance), the planner latches `done`; `_done_decision` then holds
+        the goal (final approach velocity, ramped within max_accel). Being near the goal
+        earlier (a route that ends where it starts) is not the goal.
         """
         p = np.asarray(position, float).reshape(3)
         v = np.asarray(velocity, float).reshape(3)
@@ -106,7 +144,9 @@ class _Base:
         if not (fin(p0) and fin(p1) and fin(p2)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
-        if norm3(self.goal - p) <= self.params.goal_tolerance:
+        g = self._global
+        if (not self._holds and g.progress >= g.duration - FINAL_TIME
+                and norm3(self.goal - p) <= self.goal_tolerance):
             self._done = True
         return p, v, None
 
@@ -120,9 +160,22 @@ class _Base:
         return PlanDecision(cmd, mode="done", goal_reached=True,
                             detail={"goal_distance": float(np.linalg.norm(self.goal - p))})
 
-    def _final(self, p: np.ndarray) -> np.ndarray | None:
-        """Final-approach velocity (m/s) once less than FINAL_TIME s of the global trajectory
-        is left (advances the global progress), else None.
+    def _cap(self, v: np.ndarray) -> np.ndarray:
+        """`v` capped at the speed the route allows at the progress (core.route.SpeedPlan:
+        the leg's speed, braking at half of max_accel for slower legs, holds and the goal)."""
+        g = self._global
+        hold = self._pending_hold()
+        cap = self._speeds.cap(g.arc_at(g.progress), None if hold is None else hold[0])
+        return clip_norm(v, cap + 1e-9)
+
+    def _final(self, t: float, p: np.ndarray) -> np.ndarray | None:
+        """Direct-approach velocity (m/s) at a hold waypoint or at the goal, else None;
+        advances the global progress (never past a hold not yet flown).
+
+        A hold: from HOLD_APPROACH m (along the path) before the waypoint, straight at it;
+        the hold time runs from the first moment within its acceptance radius; once over,
+        tracking goes on. The goal: once less than FINAL_TIME s of the global trajectory
+        is left.
 
         Tracking alone stalls short of the goal: the trajectory ends at rest, so its
         feed-forward read `lead` s ahead is zero in the last `lead` s (0.5 a lead^2, about
@@ -131,18 +184,36 @@ class _Base:
         brings the vehicle back when an avoidance pushed it off after the end.
         """
         g = self._global
+        hold = self._pending_hold()
         if g.duration > 0.0:
-            g.progress = max(g.progress, g.nearest(p))
+            near = g.nearest(p, t)
+            if hold is not None:
+                near = min(near, float(self.waypoint_t[hold[0]]))
+            g.progress = max(g.progress, near)
+        if hold is not None:
+            i, hold_s = hold
+            wp = self.route[i]
+            close = norm3(wp - p) <= self._radii[i]
+            to_go = g.arc_at(float(self.waypoint_t[i])) - g.arc_at(g.progress)
+            if close or self._hold_since is not None or to_go <= HOLD_APPROACH:
+                if self._hold_since is None and close:
+                    self._hold_since = float(t)
+                if self._hold_since is None or t - self._hold_since < hold_s:
+                    return approach_velocity(wp, p, self.cruise, self.limits.max_accel)
+                self._holds.pop(0)  # held: go on along the route
+                self._hold_since = None
+                return None
+            return None
         if g.progress >= g.duration - FINAL_TIME:
             return self._hold(p)
         return None
 
-    def _track(self, p: np.ndarray) -> np.ndarray:
-        fin = self._final(p)
+    def _track(self, t: float, p: np.ndarray) -> np.ndarray:
+        fin = self._final(t, p)
         if fin is not None:
             return fin
-        v_ref, _ = self._global.reference(p)
-        return self._global.stop_cap(v_ref, self.goal, p)
+        v_ref, _ = self._global.reference(p, t)
+        return self._cap(v_ref)
 
 
 class BsplineFollower(_Base):
@@ -157,7 +228,7 @@ class BsplineFollower(_Base):
             return early
         if self._done:
             return self._done_decision(t, p, v)
-        v_ref = self._track(p)
+        v_ref = self._track(t, p)
         cmd = self._limit(t, v_ref, v)
         return PlanDecision(cmd, mode="track",
                             detail={"progress": self._global.progress,
@@ -178,8 +249,9 @@ class VoscPlanner(_Base):
 
     name = "vosc"
 
-    def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None):
-        super().__init__(route, limits, params)
+    def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None,
+                 waypoints: tuple[WaypointSpec, ...] | None = None):
+        super().__init__(route, limits, params, waypoints)
         self._z = risk_quantile(self.params.risk)
         lim, prm = self.limits, self.params
         # _past_blockage's look-ahead (step, points, lead): every 0.2 s over 2 ranges
@@ -231,6 +303,9 @@ class VoscPlanner(_Base):
         inside = np.linalg.norm(g.pos - centre, axis=1) < radius + BUFFER
         inside &= g.times >= g.progress
         hits = np.flatnonzero(inside)
+        if len(hits):  # the first stretch inside: a route may come back through it later
+            gaps = np.flatnonzero(np.diff(hits) > 1)
+            hits = hits[: gaps[0] + 1] if len(gaps) else hits
         exit_s = float(g.times[hits[-1]]) + g._dt if len(hits) else math.inf
         self._trap.trap(t, p, (centre, radius), exit_s)
         return True
@@ -266,7 +341,7 @@ class VoscPlanner(_Base):
         (1.5 x its duration + 1 s) or when its point just ahead runs into an obstacle.
         """
         g = self._global
-        fin = self._final(p)
+        fin = self._final(t, p)
         if fin is not None:
             self._local = None
             return fin, False, False
@@ -282,17 +357,16 @@ class VoscPlanner(_Base):
                 blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
             if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
                     and t <= self._local_deadline and not blocked):
-                return g.stop_cap(v_ref, self.goal, p), True, False
+                return self._cap(v_ref), True, False
             self._local = None
-        v_ref, _ = g.reference(p)
+        v_ref, _ = g.reference(p, t)
         target = self._past_blockage(obstacles)
         if target is not None:
             d = target - p
             n = norm3(d)
             if n > 1e-6:
-                return (g.stop_cap(d * (self.cruise / n), self.goal, p),
-                        False, True)
-        return g.stop_cap(v_ref, self.goal, p), False, False
+                return self._cap(d * (self.cruise / n)), False, True
+        return self._cap(v_ref), False, False
 
     def _past_blockage(self, obstacles: Obstacles) -> np.ndarray | None:
         """First global-trajectory point past a blocked stretch starting near the progress.
@@ -414,8 +488,11 @@ class VoscPlanner(_Base):
         q = vias[len(vias) // 2]
         g, gt = self.trajectory, self._global
         s0 = gt.progress
-        t_c = gt.nearest_between(centres[len(vias) // 2], s0, g.duration)
-        t_q = gt.nearest_between(vias[-1], s0, g.duration)
+        # where the obstacle and the last via lie along the route: the first stretch ahead
+        # within two sensing ranges (a route that comes back must not rejoin its return leg)
+        reach = 2.0 * self.limits.sensing_range + 2.0 * k * radius
+        t_c = gt.follow(centres[len(vias) // 2], s0, reach, rise=k * radius)
+        t_q = gt.follow(vias[-1], s0, reach, rise=k * radius)
         if max(t_c, t_q) <= s0 + 1e-3:
             return False  # nothing ahead to go around: leave it to the velocity filter
         obs_now = p + cones.d
@@ -499,7 +576,8 @@ class VoscPlanner(_Base):
         if ESCAPE:
             g = self._global
             stuck = self._trap.update(t, p, g.progress, norm3(v))
-            if stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME:
+            if (stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME
+                    and self._hold_since is None):  # hovering at a hold is not stuck
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
             target = self._trap.backoff_target(t, p)
         if target is not None:  # back out of a pocket along the way we came

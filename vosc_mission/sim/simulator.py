@@ -7,8 +7,11 @@ a velocity command (its wall-clock decision time is measured); the point-mass pl
 (core.plant.point_mass_step, mission max_accel, lag PLANT_LAG_S) tracks that command,
 clipped to max_speed as an autopilot would.
 
-The run stops when the goal is reached (the planner says so, or the vehicle is within
-planner.goal_tolerance of the last waypoint) or at the time budget
+The run stops when the goal is reached (the planner says so, or the route monitor
+core.route.RouteMonitor, which follows the vehicle's progress along the route, saw every
+waypoint passed or missed in order and then the vehicle within the goal's acceptance
+radius: being near the last waypoint before the route is flown does not count) or at the
+time budget
 TIMEOUT_FACTOR x (route length / cruise speed) + TIMEOUT_EXTRA_S. Contact and clearance are
 judged between samples too (sim.metrics.clearance). Frame ENU, units m, s.
 """
@@ -25,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from vosc_mission.core.plant import point_mass_step
+from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.core.world import World
 from vosc_mission.mission import Mission
@@ -78,6 +82,7 @@ class SimSummary:
     rate_hz: float
     time_budget_s: float
     geofence_violation_m: float | None  # farthest centre excursion outside the geofence
+    waypoints: tuple[dict, ...] = ()  # per waypoint, in order: status, t_s, closest_m
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -144,7 +149,7 @@ def run_simulation(
 
     limits = mission.vehicle
     goal = np.asarray(mission.route[-1], float)
-    tol = float(mission.planner.goal_tolerance)
+    monitor = RouteMonitor(mission.route, limits, mission.planner, mission.waypoints)
     noise = float(mission.perception.position_noise)
     budget = time_budget(mission)
     max_steps = int(math.ceil(budget * rate_hz)) + 1
@@ -189,7 +194,8 @@ def run_simulation(
         threats[k], replanned[k], sensed_n[k] = decision.threats, decision.replanned, len(sensed)
         modes.append(decision.mode)
         k += 1
-        if float(np.linalg.norm(p - goal)) <= tol:
+        monitor.update(t, p)
+        if monitor.goal_reached:
             end_reason = "goal"
             break
         if decision.goal_reached:
@@ -205,7 +211,7 @@ def run_simulation(
     t_log, pos_log, vel_log, cmd_log = t_log[:k], pos_log[:k], vel_log[:k], cmd_log[:k]
     obs_log = obs_log[:k]
     clear = metrics.clearance(t_log, pos_log, obs_log, world.radius, limits.body_radius)
-    reached = metrics.goal_reached_index(pos_log, goal, tol) is not None
+    reached = monitor.goal_reached
     p50, p99, pmax = metrics.percentiles_ms(plan_s[:k])
     summary = SimSummary(
         success=reached and not clear.contact,
@@ -241,6 +247,7 @@ def run_simulation(
             None if mission.geofence is None
             else metrics.box_violation(pos_log, mission.geofence[0], mission.geofence[1])
         ),
+        waypoints=tuple(monitor.records()),
     )
     if out_dir is not None:
         write_run(
