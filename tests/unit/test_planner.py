@@ -69,7 +69,8 @@ def test_protocol_and_goal():
         assert planner.name == name
         d = planner.plan(0.0, np.zeros(3), np.zeros(3), Obstacles.empty())
         assert isinstance(d, PlanDecision) and d.mode == "track" and not d.goal_reached
-        done = planner.plan(0.02, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty())
+        # flown there (19.9 m at 5 m/s takes 4 s): progress follows what can have been flown
+        done = planner.plan(4.0, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty())
         assert done.goal_reached and done.mode == "done"
         # holds the goal: a slow settle onto it (gain x 0.1 m), not a stop 0.1 m short
         assert np.linalg.norm(done.velocity) <= APPROACH_GAIN * 0.1 + 1e-9

@@ -105,13 +105,13 @@ class Tracker:
     trajectory's own timing (used for local replanning splines).
     reach (m) and speed_bound (m/s): when reach is given, progress follows the route
     instead (`follow`): per call it looks ahead at most reach + speed_bound x the time since
-    the previous call (clamped to MAX_STEP_S) along the path and stops at the first
+    the previous call (what the vehicle can have flown) along the path and stops at the first
     minimum of the distance (FOLLOW_RISE), so it never jumps to another leg of a route that
-    comes back (out-and-back, loops, figure eights, hairpins).
+    comes back (out-and-back, loops, figure eights, hairpins). The first call (no previous
+    time) locates the vehicle: the first minimum along the whole route.
     """
 
     MAX_SAMPLES = 200_000
-    MAX_STEP_S = 1.0  # s, longest gap between calls the look-ahead grows with
     FOLLOW_RISE = 0.2  # m, the distance growing this much past a minimum ends the search
 
     def __init__(self, traj, cruise: float, max_accel: float, gain: float = 1.2,
@@ -159,31 +159,35 @@ class Tracker:
         t: the caller's clock, s)."""
         lo = self.progress
         if self.reach >= 0.0:
+            if self._t_prev is None and t is not None and math.isfinite(t):
+                self._t_prev = float(t)  # the first call: where along the route is it?
+                return self.follow(position, lo, math.inf, anchored=True)
             return self.follow(position, lo, self._reach(t))
         return self.nearest_between(position, lo, min(lo + self.window, self.duration))
 
     def _reach(self, t: float | None) -> float:
         """Look-ahead (m) for a call at time t (s): reach + speed_bound x the time since the
-        previous call (clamped to [0, MAX_STEP_S]); remembers t."""
+        previous call (>= 0); remembers t."""
         if t is None or not math.isfinite(t):
             return self.reach
-        dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), self.MAX_STEP_S)
+        dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
         if self._t_prev is None or t > self._t_prev:
             self._t_prev = float(t)
         return self.reach + self.speed_bound * dt
 
     def follow(self, position: np.ndarray, lo: float, reach: float,
-               rise: float | None = None) -> float:
+               rise: float | None = None, anchored: bool = False) -> float:
         """Time (s) >= lo of the point nearest to `position` on the route ahead of lo:
         within `reach` m along the path, the first minimum (the distance growing by `rise`
-        m past it ends the search; FOLLOW_RISE by default). Compiled: guidance_kernel.follow_k.
+        m past it ends the search; FOLLOW_RISE by default; anchored: a minimum at lo
+        counts too). Compiled: guidance_kernel.follow_k.
         """
         q = _vec3(position)
         if self.duration <= 0.0:
             return 0.0
         return follow_k(self.pos, self._ab, self._den, self.times, self.arc, float(lo),
                         float(reach), self.FOLLOW_RISE if rise is None else float(rise),
-                        q[0], q[1], q[2])
+                        bool(anchored), q[0], q[1], q[2])
 
     def arc_at(self, t: float) -> float:
         """Arc length (m) along the sampled path at time t (s)."""

@@ -61,14 +61,16 @@ def _foot(pos, ab, den, j, f_min, qx, qy, qz):
 
 
 @_jit
-def follow_k(pos, ab, den, times, arc, lo, reach, rise, qx, qy, qz) -> float:
+def follow_k(pos, ab, den, times, arc, lo, reach, rise, anchored, qx, qy, qz) -> float:
     """Time (s) >= lo of the point nearest to q on the polyline ahead of lo, searched so
     that progress stays on its leg where the route comes back (loops, out-and-back,
     hairpins): only the stretch from lo to arc length arc(lo) + reach (m) is searched, and
     the search stops at the first minimum nearer than the point at lo once the distance
     grows again by more than `rise` (m). While the distance only grows from lo (the
     vehicle is behind lo, e.g. just past a cusp where the route turns back on itself) the
-    search runs on to the end of the stretch. pos (N, 3) m, times (N,) s, arc (N,) m."""
+    search runs on to the end of the stretch, unless `anchored` (a minimum at lo counts
+    too: locating the vehicle on the route the first time). pos (N, 3) m, times (N,) s,
+    arc (N,) m."""
     n = times.shape[0]
     if n < 2:
         return times[0]
@@ -82,14 +84,14 @@ def follow_k(pos, ab, den, times, arc, lo, reach, rise, qx, qy, qz) -> float:
     fz = pos[i0, 2] + f0 * ab[i0, 2] - qz
     d_lo = math.sqrt(_dot3(fx, fy, fz, fx, fy, fz))
     j_best = i0
-    stop = best + rise if best < d_lo else np.inf
+    stop = best + rise if (anchored or best < d_lo) else np.inf
     for j in range(i0 + 1, n - 1):
         if arc[j] > s_end:
             break
         f, d = _foot(pos, ab, den, j, 0.0, qx, qy, qz)
         if d < best:
             best, f_best, j_best = d, f, j
-            if best < d_lo:
+            if anchored or best < d_lo:
                 stop = best + rise
         elif d > stop:
             break
@@ -135,7 +137,8 @@ def reference_k(pos, vel, ab, den, times, arc, duration, dt, progress, window, r
     qx, qy, qz = q[0], q[1], q[2]
     if duration > 0.0:
         if reach >= 0.0:
-            near_t = follow_k(pos, ab, den, times, arc, progress, reach, rise, qx, qy, qz)
+            near_t = follow_k(pos, ab, den, times, arc, progress, reach, rise, False,
+                              qx, qy, qz)
         else:
             near_t = nearest_k(pos, ab, den, times, progress, min(progress + window, duration),
                                qx, qy, qz)

@@ -53,6 +53,7 @@ MIN_SAFE_SPEED = 0.5  # m/s, floor of that cap (sensing range shorter than an ob
 ESCAPE = True  # static pockets: back off and go around the whole cluster (core.escape)
 BACKOFF_SPEED = 0.6  # share of the cruise speed flown while backing out of a pocket
 HOLD_APPROACH = 0.5  # m along the path before a hold waypoint: from there, straight at it
+HOLD_SPEED = 0.3  # m/s: a hold's time runs once the vehicle is this slow within its radius
 
 
 def _sq(a: np.ndarray) -> float:
@@ -144,11 +145,24 @@ class _Base:
         if not (fin(p0) and fin(p1) and fin(p2)):
             cmd = self._limit(t, np.zeros(3), v)
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
+        self._advance(t, p)
         g = self._global
         if (not self._holds and g.progress >= g.duration - FINAL_TIME
                 and norm3(self.goal - p) <= self.goal_tolerance):
             self._done = True
         return p, v, None
+
+    def _advance(self, t: float, p: np.ndarray) -> None:
+        """Global progress: the nearest point ahead along the route (Tracker.follow),
+        never past a hold not yet flown."""
+        g = self._global
+        if g.duration <= 0.0:
+            return
+        near = g.nearest(p, t)
+        hold = self._pending_hold()
+        if hold is not None:
+            near = min(near, float(self.waypoint_t[hold[0]]))
+        g.progress = max(g.progress, near)
 
     def _hold(self, p: np.ndarray) -> np.ndarray:
         """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
@@ -168,13 +182,12 @@ class _Base:
         cap = self._speeds.cap(g.arc_at(g.progress), None if hold is None else hold[0])
         return clip_norm(v, cap + 1e-9)
 
-    def _final(self, t: float, p: np.ndarray) -> np.ndarray | None:
-        """Direct-approach velocity (m/s) at a hold waypoint or at the goal, else None;
-        advances the global progress (never past a hold not yet flown).
+    def _final(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """Direct-approach velocity (m/s) at a hold waypoint or at the goal, else None.
 
         A hold: from HOLD_APPROACH m (along the path) before the waypoint, straight at it;
-        the hold time runs from the first moment within its acceptance radius; once over,
-        tracking goes on. The goal: once less than FINAL_TIME s of the global trajectory
+        the hold time runs from the first moment within its acceptance radius at less than
+        HOLD_SPEED (hovering); once over, tracking goes on. The goal: once less than FINAL_TIME s of the global trajectory
         is left.
 
         Tracking alone stalls short of the goal: the trajectory ends at rest, so its
@@ -185,18 +198,13 @@ class _Base:
         """
         g = self._global
         hold = self._pending_hold()
-        if g.duration > 0.0:
-            near = g.nearest(p, t)
-            if hold is not None:
-                near = min(near, float(self.waypoint_t[hold[0]]))
-            g.progress = max(g.progress, near)
         if hold is not None:
             i, hold_s = hold
             wp = self.route[i]
             close = norm3(wp - p) <= self._radii[i]
             to_go = g.arc_at(float(self.waypoint_t[i])) - g.arc_at(g.progress)
             if close or self._hold_since is not None or to_go <= HOLD_APPROACH:
-                if self._hold_since is None and close:
+                if self._hold_since is None and close and norm3(v) <= HOLD_SPEED:
                     self._hold_since = float(t)
                 if self._hold_since is None or t - self._hold_since < hold_s:
                     return approach_velocity(wp, p, self.cruise, self.limits.max_accel)
@@ -208,8 +216,8 @@ class _Base:
             return self._hold(p)
         return None
 
-    def _track(self, t: float, p: np.ndarray) -> np.ndarray:
-        fin = self._final(t, p)
+    def _track(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        fin = self._final(t, p, v)
         if fin is not None:
             return fin
         v_ref, _ = self._global.reference(p, t)
@@ -228,7 +236,7 @@ class BsplineFollower(_Base):
             return early
         if self._done:
             return self._done_decision(t, p, v)
-        v_ref = self._track(t, p)
+        v_ref = self._track(t, p, v)
         cmd = self._limit(t, v_ref, v)
         return PlanDecision(cmd, mode="track",
                             detail={"progress": self._global.progress,
@@ -328,7 +336,7 @@ class VoscPlanner(_Base):
 
     # -- reference ------------------------------------------------------------------------
 
-    def _reference(self, t: float, p: np.ndarray,
+    def _reference(self, t: float, p: np.ndarray, v: np.ndarray,
                    obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
         """(desired velocity, local trajectory active, skipped a blocked stretch).
 
@@ -341,7 +349,7 @@ class VoscPlanner(_Base):
         (1.5 x its duration + 1 s) or when its point just ahead runs into an obstacle.
         """
         g = self._global
-        fin = self._final(t, p)
+        fin = self._final(t, p, v)
         if fin is not None:
             self._local = None
             return fin, False, False
@@ -589,7 +597,7 @@ class VoscPlanner(_Base):
         else:
             if ESCAPE:
                 obstacles, n_virtual = self._with_virtual(obstacles)
-            v_ref, local, skipped = self._reference(t, p, obstacles)
+            v_ref, local, skipped = self._reference(t, p, v, obstacles)
         # obstacles are already limited to the sensing range; virtual spheres may lie beyond.
         # One compiled call: SURPRISE radii, v_ref capped at safe_speed(sensed, surprise=True)
         # (SENSING_LIMIT), the cones for it and the VOSC search (self._cones_for: the same)

@@ -324,6 +324,10 @@ def warm_up() -> None:
     tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0)
     tracker.nearest(np.array([1.0, 0.1, 0.0]))
     tracker.reference(np.array([1.0, 0.1, 0.0]))
+    tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0, reach=0.5)  # follows a route
+    tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.0)
+    tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.02)
+    tracker.reference(np.array([1.0, 0.1, 0.0]), 0.02)
     RateLimiter(5.0, 5.0)(0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3))
 
     obs = Obstacles(("a", "b"), np.array([[6.0, 0.3, 0.0], [7.0, -0.4, 0.2]]),
