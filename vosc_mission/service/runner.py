@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from vosc_mission.core.frames import enu_to_ned, ned_to_enu, yaw_ned_deg_from_enu_velocity
+from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.mission import Mission
@@ -116,6 +117,9 @@ class FlightService:
         self.receiver = receiver
         self.planner = planner
         self.log = flight_log
+        # waypoint passage along the route (progress-based), listed in the summary
+        self.route_monitor = RouteMonitor(mission.route, mission.vehicle, mission.planner,
+                                          mission.waypoints)
         noise = mission.perception.position_noise
         self.table = TrackTable(TrackingParams(
             capacity=cfg.track_capacity, max_age=cfg.track_max_age,
@@ -486,6 +490,7 @@ class FlightService:
         plan_s = 0.0
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             raise Abort(ExitCode.FAILED, "non-finite vehicle state")
+        self.route_monitor.update(t, pos)
         sensed = obstacles.within(pos, lim.sensing_range) if len(obstacles) else obstacles
         if age > self.cfg.stale_brake:
             brake = True
@@ -739,5 +744,6 @@ class FlightService:
             "events": dict(self._events),
             "watchdog_brakes": self.watchdog.brakes,
             "watchdog_hold": self.watchdog.held,
+            "waypoints": self.route_monitor.records(),
         }
         return out
