@@ -66,15 +66,17 @@ DEFAULT = [
     ("cases/head_on.yaml", 1),
     ("paper_random_indoor.yaml", 2),
 ]
+# PX4 SITL instances 0-9 only (run-sih.sh's port scheme); tests run one after the other
+# and each stops its instance, so the slow set shares them with the default pair.
 SLOW = [
-    ("paper_single_dynamic.yaml", 11),
-    ("paper_multi_dynamic.yaml", 12),
-    ("cases/converging.yaml", 13),
-    ("cases/crossing.yaml", 14),
-    ("cases/fast_obstacle.yaml", 15),
-    ("cases/from_above.yaml", 16),
-    ("cases/overtaking.yaml", 17),
-    ("cases/static_cluster.yaml", 18),
+    ("paper_single_dynamic.yaml", 3),
+    ("paper_multi_dynamic.yaml", 4),
+    ("cases/converging.yaml", 8),
+    ("cases/crossing.yaml", 9),
+    ("cases/fast_obstacle.yaml", 0),
+    ("cases/from_above.yaml", 5),
+    ("cases/overtaking.yaml", 6),
+    ("cases/static_cluster.yaml", 7),
 ]
 
 

@@ -28,6 +28,7 @@ from vosc_mission.core.clearance import ClearanceMonitor
 from vosc_mission.core.feedforward import AccelFeedforward, FeedforwardParams
 from vosc_mission.core.frames import enu_to_ned, ned_to_enu, yaw_ned_deg_from_enu_velocity
 from vosc_mission.core.goal import GoalMonitor, GoalRule
+from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.envelope import PX4_LIMIT_PARAMS, Envelope, fit_mission, into_box
@@ -135,6 +136,9 @@ class FlightService:
         self.receiver = receiver
         self.planner = planner
         self.log = flight_log
+        # waypoint passage along the route (progress-based), listed in the summary
+        self.route_monitor = RouteMonitor(mission.route, mission.vehicle, mission.planner,
+                                          mission.waypoints)
         noise = mission.perception.position_noise
         self.table = TrackTable(TrackingParams(
             capacity=cfg.track_capacity, max_age=cfg.track_max_age,
@@ -553,6 +557,7 @@ class FlightService:
         plan_s = 0.0
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             raise Abort(ExitCode.FAILED, "non-finite vehicle state")
+        self.route_monitor.update(t, pos)
         sensed = obstacles.within(pos, lim.sensing_range) if len(obstacles) else obstacles
         if age > self.cfg.stale_brake:
             brake = True
@@ -836,6 +841,7 @@ class FlightService:
             "watchdog_hold": self.watchdog.held,
             "goal_rule": self.arrival.how,
             "virtual_obstacles": 0 if self.virtual is None else len(self.virtual),
+            "waypoints": self.route_monitor.records(),
         }
         out.update(self.clearance.summary())
         return out
