@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from vosc_mission.kernel_cache import configure
+
+configure()  # before any test compiles a kernel: the per-user cache, as the CLI uses
+
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 

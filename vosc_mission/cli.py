@@ -20,6 +20,9 @@ app = typer.Typer(
 @app.callback()
 def main() -> None:
     """VOSC: 3D avoidance of moving obstacles for PX4 drones, through MAVSDK."""
+    from vosc_mission.kernel_cache import configure
+
+    configure()  # before any kernel compiles: the cache goes to the per-user directory
 
 
 @app.command()
@@ -36,16 +39,31 @@ def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> N
 
 
 @app.command("compile")
-def compile_kernel() -> None:
-    """Compile the planner's numba kernels into their cache (first run on a machine: ~35 s
-    on an x86 core, minutes on a Pi); later starts load them in about a second."""
+def compile_kernel(
+    clean: bool = typer.Option(
+        False, "--clean", help="Delete the kernel cache (every version) instead; the next run compiles"
+    ),
+) -> None:
+    """Compile the planner's numba kernels into their per-user cache (first run on a machine:
+    ~35 s on an x86 core, minutes on a Pi); later starts load them in about a second."""
     import time
 
+    from vosc_mission import kernel_cache
+
+    if clean:
+        gone = kernel_cache.clean()
+        root = kernel_cache.cache_root()
+        typer.echo(f"removed {len(gone)} kernel cache director{'y' if len(gone) == 1 else 'ies'}"
+                   f" under {root}" if gone else f"no kernel cache under {root}")
+        return
+    setting = kernel_cache.configure()
+    typer.echo(f"vosc: {kernel_cache.compile_notice(setting)}", err=True)
     from vosc_mission.core.vosc import warm_up
 
     t0 = time.monotonic()
     warm_up()
-    typer.echo(f"planner kernel ready in {time.monotonic() - t0:.1f} s")
+    where = f"cache {setting.path}" if setting.active else "not cached"
+    typer.echo(f"planner kernel ready in {time.monotonic() - t0:.1f} s ({where})")
 
 
 @app.command()

@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-_jit = njit(cache=True, error_model="numpy")
+from vosc_mission.core.kernel_jit import kernel as _jit
+
 INSIDE = 1.0 - 1e-12  # plain |v|^2 below this share of limit^2: |v| < limit for sure
 
 

@@ -5,10 +5,10 @@ inside an obstacle's inflated radius. ENU, m.
 
 from __future__ import annotations
 
-from numba import njit
+from vosc_mission.core.kernel_jit import kernel
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _point_blocked(pos, i, centres, radius, extra) -> bool:
     x, y, z = pos[i, 0], pos[i, 1], pos[i, 2]
     for j in range(centres.shape[0]):
@@ -19,7 +19,7 @@ def _point_blocked(pos, i, centres, radius, extra) -> bool:
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def past_blockage_k(pos, i0, stop, step, centres, radius, extra, lead) -> int:
     """Index k into the look-ahead points pos[i0:stop:step] (m) of the first clear point
     after a blocked stretch that starts within the first `lead` + 1 points (the last

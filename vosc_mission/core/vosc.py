@@ -313,9 +313,10 @@ class _Line:
 def warm_up() -> None:
     """Ready the planner's compiled kernels (this search, the cones, the route-blockage
     scan and the tracking steps of core.guidance): compiled on the first run on a machine
-    (about 35 s on an x86 laptop core, cached on disk next to the modules, or in
-    NUMBA_CACHE_DIR), loaded from that cache (~0.3-0.9 s) afterwards. Call before
-    flying: a first decision that compiles would otherwise take that long."""
+    (about 35 s on an x86 laptop core), then loaded (~0.3-0.9 s) from the per-user cache
+    that `vosc_mission.kernel_cache.configure()` names (without it: compiled in memory at
+    every start). Call before flying: a first decision that compiles would otherwise
+    take that long."""
     from vosc_mission.core.cones import relative_cones
     from vosc_mission.core.route_kernel import past_blockage_k
 

@@ -18,7 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+# Kernels keep the GIL (no nogil): a call lasts microseconds, and releasing it would let the MAVSDK
+# threads take it, so getting it back could cost up to a switch interval (1 ms).
+from vosc_mission.core.kernel_jit import kernel as _jit
 
 TINY = 1e-12  # same as core.cones.TINY
 INSIDE_TOL = 1e-9  # accepted cos^2(beta) - cos^2(alpha): this close counts as outside
@@ -43,10 +46,6 @@ FREE, AVOID, SPEED, BRAKE, ESCAPE = 0, 1, 2, 3, 4
 _R = math.sqrt(0.5)
 DODGE = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0],
                   [0.0, 0.0, -1.0], [-_R, _R, 0.0], [-_R, -_R, 0.0], [-_R, 0.0, _R]])
-
-# The GIL is kept: a call lasts microseconds, and releasing it would let the MAVSDK
-# threads take it, so getting it back could cost up to a switch interval (1 ms).
-_jit = njit(cache=True, error_model="numpy")
 
 
 @_jit

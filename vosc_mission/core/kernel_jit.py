@@ -1,0 +1,76 @@
+"""The decorator of the planner's compiled kernels, and where numba caches them on disk.
+
+`kernel` is numba's ``njit(error_model="numpy")`` with no disk cache until `cache_to`
+names a directory; from then on every kernel, decorated before or after that call, keeps
+its compiled code there. numba binds a function's cache directory when caching is enabled
+on it, so enabling it here at run time, from a directory handed in by the caller
+(`vosc_mission.kernel_cache` chooses it), is what keeps the cache out of the installed
+package: nothing is ever written next to the sources, and without a directory the kernels
+still compile, in memory. Every kernel lives in a module named ``*_kernel.py`` (the cache
+key hashes those files).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+_KERNELS: list[Any] = []  # every dispatcher made by `kernel`, in decoration order
+_DIR: list[str] = []  # [directory] once cache_to named one
+
+
+def kernel(fn: Callable[..., Any]) -> Any:
+    """``njit(error_model="numpy")`` of fn; cached on disk once `cache_to` named a directory."""
+    from numba import njit
+
+    disp = njit(error_model="numpy")(fn)
+    _KERNELS.append(disp)
+    if _DIR:
+        _enable(disp, _DIR[0])
+    return disp
+
+
+def cache_to(path: str) -> bool:
+    """Cache every kernel, decorated already or later, in the directory path (which must
+    exist and be writable). False if numba could not use it for some kernel: those keep
+    compiling in memory at every start."""
+    _DIR[:] = [path]
+    return all([_enable(d, path) for d in _KERNELS])
+
+
+def cache_dir() -> str | None:
+    """The directory given to `cache_to`, or None (no disk cache)."""
+    return _DIR[0] if _DIR else None
+
+
+def kernels() -> tuple[Any, ...]:
+    """Every kernel dispatcher decorated so far."""
+    return tuple(_KERNELS)
+
+
+def _enable(disp: Any, path: str) -> bool:
+    """Turn on disk caching of one dispatcher in path only (numba's other places, the
+    package directory among them, are never tried)."""
+    from numba.core import caching, config
+
+    if str(getattr(disp._cache, "cache_path", "")).startswith(path):
+        return True  # already there
+    locator = (getattr(caching, "UserProvidedCacheLocator", None)  # newer numba
+               or caching._UserProvidedCacheLocator)
+    saved = config.CACHE_DIR, getattr(config, "CACHE_LOCATOR_CLASSES", None)
+    config.CACHE_DIR = path
+    if hasattr(config, "CACHE_LOCATOR_CLASSES"):  # where numba has it: only this directory
+        config.CACHE_LOCATOR_CLASSES = f"{locator.__module__}.{locator.__qualname__}"
+    try:
+        disp.enable_caching()
+    except RuntimeError:  # no locator could write there
+        disp._cache = caching.NullCache()
+        return False
+    finally:
+        config.CACHE_DIR = saved[0]
+        if hasattr(config, "CACHE_LOCATOR_CLASSES"):
+            config.CACHE_LOCATOR_CLASSES = saved[1]
+    if not str(disp._cache.cache_path).startswith(path):  # an older numba fell back elsewhere
+        disp._cache = caching.NullCache()
+        return False
+    return True
