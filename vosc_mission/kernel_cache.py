@@ -128,15 +128,18 @@ def is_warm(path: Path | None, core_dir: Path = CORE_DIR) -> bool:
 
 def clean(env: Mapping[str, str] | None = None) -> list[Path]:
     """Delete every kernel cache under the root (all versions and keys); the removed
-    directories. Only ``<version>-<hash>`` directories are touched."""
+    directories that held anything. Only ``<version>-<hash>`` directories are touched."""
     import shutil
 
     root = cache_root(env)
     if root is None or not root.is_dir():
         return []
-    gone = [p for p in sorted(root.iterdir()) if p.is_dir() and _KEY.match(p.name)]
-    for p in gone:
-        shutil.rmtree(p)
+    gone = []
+    for p in sorted(root.iterdir()):
+        if p.is_dir() and _KEY.match(p.name):
+            if any(p.iterdir()):
+                gone.append(p)
+            shutil.rmtree(p)
     return gone
 
 

@@ -10,6 +10,7 @@ Format and limits: docs/missions.md.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import math
@@ -386,6 +387,21 @@ def _decode(raw: bytes, source: str) -> str:
         ) from None
 
 
+def _near_misses(path: Path) -> str:
+    """'; did you mean A?' naming the mission file whose name is closest to path's, from its
+    directory, ./missions and ./missions/cases; '' when none is close."""
+    found: dict[str, Path] = {}
+    for folder in (path.parent, Path("missions"), Path("missions") / "cases"):
+        with contextlib.suppress(OSError):
+            for f in sorted(folder.iterdir()):
+                if f.suffix in (".yaml", ".yml") and f.is_file():
+                    found.setdefault(f.name, f)
+    names = difflib.get_close_matches(path.name, list(found), n=1, cutoff=0.6)
+    if not names:
+        return ""
+    return "; did you mean " + " or ".join(str(found[n]) for n in names) + "?"
+
+
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission YAML file. Raises MissionError (never another error)."""
     source = str(path)
@@ -405,7 +421,7 @@ def load_mission(path: str | Path) -> Mission:
     except MissionError:
         raise
     except FileNotFoundError:
-        raise MissionError(source, "<file>", "no such file") from None
+        raise MissionError(source, "<file>", "no such file" + _near_misses(p)) from None
     except PermissionError:
         raise MissionError(source, "<file>", "permission denied") from None
     except IsADirectoryError:

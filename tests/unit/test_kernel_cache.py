@@ -101,6 +101,8 @@ def test_clean_removes_only_cache_directories(tmp_path: Path) -> None:
     env = {"VOSC_CACHE_DIR": str(tmp_path)}
     (tmp_path / "0.1.0-0123456789ab" / "core_x").mkdir(parents=True)
     (tmp_path / "0.0.9-ba9876543210").mkdir()
+    (tmp_path / "0.0.9-ba9876543210" / "x.nbi").write_text("")
+    (tmp_path / "0.0.8-000000000000").mkdir()  # empty: removed, not counted
     (tmp_path / "notes").mkdir()
     (tmp_path / "file.txt").write_text("kept")
     gone = kernel_cache.clean(env)
@@ -113,3 +115,25 @@ def test_is_warm_needs_an_index_for_every_kernel_module(tmp_path: Path) -> None:
     assert not kernel_cache.is_warm(None) and not kernel_cache.is_warm(tmp_path)
     notice = kernel_cache.compile_notice(kernel_cache.CacheSetting(tmp_path, True))
     assert "first run on this machine" in notice
+
+
+def test_compile_says_it_loads_the_cache_then_how_long_it_took() -> None:
+    from typer.testing import CliRunner
+
+    from vosc_mission.cli import app
+
+    res = CliRunner().invoke(app, ["compile"])
+    assert res.exit_code == 0, res.output
+    setting = kernel_cache.configure()
+    assert f"vosc: loading cached kernels from {setting.path}..." in res.stderr
+    assert res.stdout.startswith("planner kernel ready in ") and str(setting.path) in res.stdout
+
+
+def test_compile_clean_deletes_the_cache(tmp_path: Path) -> None:
+    (tmp_path / "0.1.0-0123456789ab" / "core_x").mkdir(parents=True)
+    env = {**os.environ, "VOSC_CACHE_DIR": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-m", "vosc_mission.cli", "compile", "--clean"],
+                          env=env, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"removed 1 kernel cache directory under {tmp_path}"
+    assert list(tmp_path.iterdir()) == []

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import logging
 import socket
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from vosc_mission.mission import Mission, load_mission
-from vosc_mission.service.config import DEFAULT_TRACKS_URL, ServiceConfig
+from vosc_mission.service.config import DEFAULT_TRACKS_URL, ExitCode, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog, existing_flight_log
 from vosc_mission.service.receiver import TrackReceiver, parse_udp_url
 from vosc_mission.service.runner import FlightResult, FlightService
@@ -59,6 +60,42 @@ def _vehicle(mission_path: Path, connect: str | None, tracks_port: int, log_dir:
         yield f"udpin://127.0.0.1:{sdk_port}", mock
 
 
+def _bind_error(host: str, port: int, exc: OSError) -> str:
+    """One line: the track listener's address cannot be bound, and what to give instead."""
+    line = f"--tracks: cannot bind udp://{host}:{port}: {exc.strerror or exc}"
+    if exc.errno == errno.EADDRINUSE:
+        other = _free_port_near(host, port)
+        shown = f"[{host}]" if ":" in host else host
+        line += (f" (another program, perhaps another vosc, listens there): give another port,"
+                 f" e.g. --tracks udp://{shown}:{other or 'OTHER'}, and send the tracks there")
+    return line
+
+
+def _free_port_near(host: str, port: int) -> int | None:
+    """A UDP port above port that host can bind now, or None."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    for candidate in range(port + 1, min(port + 50, 65536)):
+        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind((host, candidate))
+            except OSError:
+                continue
+            return candidate
+    return None
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """Raise ServiceInputError now if udp://host:port cannot be bound (port 0: any)."""
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ServiceInputError(_bind_error(host, port, exc)) from None
+
+
 def fly_mission(
     mission_path: Path,
     connect: str | None = None,
@@ -70,10 +107,12 @@ def fly_mission(
     connect_timeout: float = 10.0,
     mission_timeout: float | None = None,
     mock_args: Sequence[str] = (),
+    progress: Callable[[str], None] | None = None,
     **overrides,
 ) -> FlightResult:
     """Fly one mission; returns the result (exit code, reason, summary). Raises
-    ServiceInputError or vosc_mission.mission.MissionError for bad input."""
+    ServiceInputError or vosc_mission.mission.MissionError for bad input. progress, if
+    given, is told in one line what a long step (the kernel compile) is about to do."""
     mission: Mission = load_mission(mission_path)
     if not 1.0 <= rate_hz <= 500.0:
         raise ServiceInputError(f"--rate: {rate_hz:g} Hz outside [1, 500]")
@@ -101,11 +140,15 @@ def fly_mission(
     if found is not None:
         raise ServiceInputError(f"--log: {log_dir} already holds a flight log ({found}); "
                                 "give a new directory (nothing was overwritten)")
+    _check_port_free(host, port)  # now, not after a compile of half a minute
     from vosc_mission.planners import make_planner
 
     if planner == "vosc":  # before connecting: the first run on a machine compiles
+        from vosc_mission import kernel_cache
         from vosc_mission.core.vosc import warm_up
 
+        if progress is not None:
+            progress(kernel_cache.compile_notice(kernel_cache.configure()))
         t0 = time.monotonic()
         warm_up()
         log.info("planner kernel ready in %.1f s (compiled on the first run, then cached)",
@@ -118,7 +161,7 @@ def fly_mission(
     try:
         host, port = receiver.bind()
     except OSError as exc:
-        raise ServiceInputError(f"--tracks: cannot bind udp://{host}:{port}: {exc.strerror or exc}") from None
+        raise ServiceInputError(_bind_error(host, port, exc)) from None
     if host not in ("127.0.0.1", "::1", "localhost"):
         log.warning("track listener bound to %s:%d: reachable from other machines", host, port)
     try:
@@ -168,7 +211,7 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     try:
         result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
                              connect_timeout, timeout, ready_timeout=ready_timeout,
-                             tracks_timeout=tracks_timeout)
+                             tracks_timeout=tracks_timeout, progress=_say)
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2
@@ -178,6 +221,10 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     except RuntimeError as exc:  # the built-in mock did not start (MockError)
         print(f"vosc fly-mission: built-in mock vehicle: {exc}", file=sys.stderr)
         return 3
+    if result.code == ExitCode.CONNECT_TIMEOUT:
+        print(f"vosc fly-mission: {result.reason} (exit 4): {connect_hint(connect or '')}",
+              file=sys.stderr)
+        return int(result.code)
     s = result.summary
     jitter = s.get("interval_jitter", {})
     latency = s.get("track_to_setpoint", {})
@@ -192,6 +239,27 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     if connect is None:
         print(_ground_truth_line(mission, Path(s.get("log_dir", ""))), file=stream)
     return int(result.code)
+
+
+def connect_hint(url: str) -> str:
+    """What to check when no autopilot answered on the MAVSDK URL url (one clause)."""
+    scheme, _, rest = url.partition("://")
+    port = rest.rpartition(":")[2]
+    if scheme == "serial":
+        device, _, baud = rest.rpartition(":")
+        return (f"is the flight controller on {device or rest} at {baud or 'its'} baud, with "
+                "MAV_1_CONFIG = TELEM2 and MAV_1_MODE = Onboard? (docs/hardware.md)")
+    if scheme == "udpin":
+        return (f"is PX4 running and sending MAVLink to UDP port {port}? PX4 SITL sends to "
+                "14540 + instance (--connect udpin://0.0.0.0:14540 for instance 0)")
+    if scheme == "udpout":
+        return (f"is PX4 running and listening on {rest}? PX4 SITL sends to 14540 + "
+                "instance: prefer --connect udpin://0.0.0.0:14540")
+    return "is PX4 running, and is this the address it talks to? (vosc check --connect URL)"
+
+
+def _say(line: str) -> None:
+    print(f"vosc fly-mission: {line}", file=sys.stderr, flush=True)
 
 
 def _ground_truth_line(mission_path: Path, log_dir: Path) -> str:
