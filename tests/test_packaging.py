@@ -376,3 +376,74 @@ def test_arm64_dependencies_all_come_as_binary_wheels(wheel_dir: Path, tmp_path:
     would = next(ln for ln in proc.stdout.splitlines() if ln.startswith("Would install"))
     for dep in ("numpy", "scipy", "mavsdk", "pymavlink", "matplotlib", "filterpy"):
         assert f" {dep}-" in would.lower(), dep
+
+
+# ------------------------------------------------- the newcomer sequence, kernel cache
+
+
+def _newcomer_source(dest: Path) -> Path:
+    """What `pip install .` needs from the repository, copied (no build files left here)."""
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, dest / name)
+    for name in ("vosc_mission", "missions"):
+        shutil.copytree(ROOT / name, dest / name, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+def _package_files(site: Path) -> set[str]:
+    pkg = site / "vosc_mission"
+    return {p.relative_to(pkg).as_posix() for p in pkg.rglob("*")} if pkg.exists() else set()
+
+
+@pytest.mark.slow
+def test_install_compile_then_editable_install_and_read_only_cache(tmp_path: Path) -> None:
+    """pip install . ; vosc compile (read-only package: compiles once, then loads its
+    cache; nothing written into the package) ; pip install -e . ; vosc validate and
+    vosc simulate work (numba's files once left the old package directory behind as a
+    namespace package that shadowed the editable install)."""
+    (tmp_path / "src").mkdir()
+    src = _newcomer_source(tmp_path / "src")
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    py, vosc = str(venv / "bin" / "python"), str(venv / "bin" / "vosc")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "NUMBA_CACHE_DIR")}  # fmt: skip
+    env["VOSC_CACHE_DIR"] = str(tmp_path / "user-cache")
+
+    def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+        proc = subprocess.run(list(args), cwd=tmp_path, env=env, capture_output=True,
+                              text=True, timeout=timeout)  # fmt: skip
+        assert proc.returncode == 0, f"{shlex.join(args)}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        return proc
+
+    run(py, "-m", "pip", "install", "--quiet", str(src), timeout=900)
+    site = Path(run(py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])")
+                .stdout.strip())  # fmt: skip
+    before = _package_files(site)
+    assert "core/vosc_kernel.py" in before
+    for p in (site / "vosc_mission").rglob("*"):  # a read-only install (binding for non-root)
+        p.chmod(p.stat().st_mode & ~0o222)
+    try:
+        first = run(vosc, "compile")
+        assert "first run on this machine" in first.stderr, first.stderr
+        second = run(vosc, "compile")
+        assert "loading cached kernels" in second.stderr, second.stderr
+        took = float(second.stdout.split(" in ")[1].split(" s")[0])
+        assert took < 10.0, second.stdout
+        assert _package_files(site) == before  # numba wrote nothing into the package
+        assert list((tmp_path / "user-cache").glob("*/core_*/vosc_kernel.*.nbi"))
+    finally:
+        for p in (site / "vosc_mission").rglob("*"):
+            p.chmod(p.stat().st_mode | 0o200)
+
+    run(py, "-m", "pip", "install", "--quiet", "-e", str(src), timeout=900)
+    assert not (site / "vosc_mission").exists(), sorted(_package_files(site))[:10]
+    where = run(py, "-c", "import vosc_mission.core.types as t; print(t.__file__)").stdout
+    assert Path(where.strip()).is_relative_to(src), where
+    ok = run(vosc, "validate", str(src / "missions" / "paper_single_dynamic.yaml"))
+    assert ok.stdout.startswith("ok: ")
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(SMALL_MISSION)
+    run(vosc, "simulate", str(mission), "--out", str(tmp_path / "run"), "--quiet")
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["success"] is True
+    assert not list((src / "vosc_mission").rglob("*.nbi"))
