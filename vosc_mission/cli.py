@@ -45,7 +45,7 @@ def compile_kernel(
     ),
 ) -> None:
     """Compile the planner's numba kernels into their per-user cache (first run on a machine:
-    ~35 s on an x86 core, minutes on a Pi); later starts load them in about a second."""
+    ~50 s on an x86 core, minutes on a Pi); later starts load them in about a second."""
     import time
 
     from vosc_mission import kernel_cache

@@ -146,9 +146,9 @@ def clean(env: Mapping[str, str] | None = None) -> list[Path]:
 def compile_notice(setting: CacheSetting) -> str:
     """One line for the command layer: what warming the kernels is about to do."""
     if not setting.active:
-        return (f"compiling the planner's kernels in memory (~35 s, again at every start: "
+        return (f"compiling the planner's kernels in memory (~50 s, again at every start: "
                 f"{setting.reason}; set {ENV_VAR} to a writable directory)...")
     if is_warm(setting.path):
         return f"loading cached kernels from {setting.path}..."
-    return ("compiling the planner's kernels (first run on this machine, ~35 s; "
+    return ("compiling the planner's kernels (first run on this machine, ~50 s; "
             f"cached in {setting.path})...")

@@ -313,7 +313,7 @@ class _Line:
 def warm_up() -> None:
     """Ready the planner's compiled kernels (this search, the cones, the route-blockage
     scan and the tracking steps of core.guidance): compiled on the first run on a machine
-    (about 35 s on an x86 laptop core), then loaded (~0.3-0.9 s) from the per-user cache
+    (about 50 s of one x86 core), then loaded (~0.3-0.9 s) from the per-user cache
     that `vosc_mission.kernel_cache.configure()` names (without it: compiled in memory at
     every start). Call before flying: a first decision that compiles would otherwise
     take that long."""
