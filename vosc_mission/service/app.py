@@ -140,7 +140,7 @@ def fly_mission(
     if found is not None:
         raise ServiceInputError(f"--log: {log_dir} already holds a flight log ({found}); "
                                 "give a new directory (nothing was overwritten)")
-    _check_port_free(host, port)  # now, not after a compile of half a minute
+    _check_port_free(host, port)  # now, not after the first run's compile (~50 s)
     from vosc_mission.planners import make_planner
 
     if planner == "vosc":  # before connecting: the first run on a machine compiles
