@@ -2,9 +2,12 @@
 parameters, the cruise speed that stays inside them, and a ground start lifted to the
 takeoff height. Pure: no I/O (the service and `vosc check` read the parameters).
 
-PX4 bounds horizontal and vertical motion separately (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP,
-MPC_Z_VEL_MAX_DN; MPC_ACC_HOR, MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX), while the planner plans
-in a sphere of radius vehicle.max_speed. A command outside PX4's box is clipped per axis,
+In offboard PX4 bounds the velocity setpoint per axis (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP,
+MPC_Z_VEL_MAX_DN: PX4's mc_pos_control sets them as the controller's velocity limits in
+offboard), while the planner plans in a sphere of radius vehicle.max_speed. The horizontal
+acceleration in offboard is bounded by the tilt limit MPC_TILTMAX_AIR (g tan(tilt)), not by
+MPC_ACC_HOR, which shapes PX4's own position and mission modes only; it is read and
+reported (`vosc check`), not planned with. A command outside PX4's box is clipped per axis,
 which turns it: an avoidance velocity proven clear would fly another direction. So:
 - the cruise along the route is lowered until every leg's velocity is inside the box
   (`fit_mission`), so tracking never meets PX4's clip;
@@ -26,11 +29,10 @@ PX4_LIMIT_PARAMS: dict[str, str] = {
     "MPC_XY_VEL_MAX": "horizontal speed, m/s",
     "MPC_Z_VEL_MAX_UP": "climb rate, m/s",
     "MPC_Z_VEL_MAX_DN": "descent rate, m/s",
-    "MPC_ACC_HOR": "horizontal acceleration, m/s^2",
-    "MPC_ACC_HOR_MAX": "horizontal acceleration ceiling, m/s^2",
-    "MPC_ACC_UP_MAX": "upward acceleration, m/s^2",
-    "MPC_ACC_DOWN_MAX": "downward acceleration, m/s^2",
+    "MPC_TILTMAX_AIR": "tilt limit in flight, deg (bounds offboard acceleration)",
+    "MPC_ACC_HOR": "horizontal acceleration of PX4's own modes, m/s^2 (not offboard)",
 }
+GRAVITY = 9.81  # m/s^2
 
 
 @dataclass(frozen=True)
@@ -40,9 +42,7 @@ class Envelope:
     horizontal_speed: float = math.inf
     up_speed: float = math.inf
     down_speed: float = math.inf
-    horizontal_accel: float = math.inf
-    up_accel: float = math.inf
-    down_accel: float = math.inf
+    horizontal_accel: float = math.inf  # from the tilt limit
     sources: tuple[tuple[str, str], ...] = ()  # (bound name, PX4 parameter that set it)
 
     @staticmethod
@@ -53,9 +53,11 @@ class Envelope:
             return float(v) if v is not None and math.isfinite(float(v)) and v > 0 else math.inf
 
         names = {"horizontal_speed": "MPC_XY_VEL_MAX", "up_speed": "MPC_Z_VEL_MAX_UP",
-                 "down_speed": "MPC_Z_VEL_MAX_DN", "horizontal_accel": "MPC_ACC_HOR",
-                 "up_accel": "MPC_ACC_UP_MAX", "down_accel": "MPC_ACC_DOWN_MAX"}
+                 "down_speed": "MPC_Z_VEL_MAX_DN", "horizontal_accel": "MPC_TILTMAX_AIR"}
         values = {k: val(p) for k, p in names.items()}
+        tilt = values["horizontal_accel"]
+        values["horizontal_accel"] = (GRAVITY * math.tan(math.radians(tilt))
+                                      if tilt < 89.0 else math.inf)
         return Envelope(**values, sources=tuple((k, p) for k, p in names.items()
                                                 if math.isfinite(values[k])))
 
@@ -137,7 +139,7 @@ def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[st
     accel = min(lim.max_accel, env.horizontal_accel)
     if accel < lim.max_accel:
         notes.append((env.source("horizontal_accel"),
-                      f"acceleration capped at {accel:g} m/s^2 by "
+                      f"acceleration capped at {accel:.3g} m/s^2 by "
                       f"{env.source('horizontal_accel')} (mission: {lim.max_accel:g})"))
     if fitted == cruise and accel == lim.max_accel:
         return mission, notes

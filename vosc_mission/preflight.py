@@ -8,7 +8,7 @@ it to `assess`, which returns every reason not to fly (`fail`) and every thing w
   armable flag must be true (offboard velocity control needs a local position estimate);
   global and home position false only warn (the mission flies in a local ENU frame).
 - armed: an already armed vehicle fails (fly-mission arms it itself, from the ground).
-- MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN (m/s), MPC_ACC_HOR (m/s^2): the
+- MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN (m/s), MPC_TILTMAX_AIR (deg): the
   mission is flown inside them (vosc_mission/envelope.py): the cruise along each leg is
   lowered into PX4's box and every command is scaled into it, direction kept. What that
   costs is reported (`info`: "climb capped at 3 m/s by MPC_Z_VEL_MAX_UP: ..."); only a
@@ -32,7 +32,8 @@ PARAMS: dict[str, str] = {
     "MPC_XY_VEL_MAX": "m/s, horizontal velocity limit",
     "MPC_Z_VEL_MAX_UP": "m/s, climb velocity limit",
     "MPC_Z_VEL_MAX_DN": "m/s, descent velocity limit",
-    "MPC_ACC_HOR": "m/s^2, horizontal acceleration limit",
+    "MPC_ACC_HOR": "m/s^2, horizontal acceleration of PX4's own modes (not offboard)",
+    "MPC_TILTMAX_AIR": "deg, tilt limit (bounds the offboard acceleration)",
     "COM_OF_LOSS_T": "s, offboard setpoint loss timeout",
     "COM_RCL_EXCEPT": "bitmask, modes that ignore RC loss (4 = Offboard)",
 }
@@ -198,7 +199,7 @@ def _check_mission(report: VehicleReport, mission: Mission, findings: list[Findi
 
     speed = float(mission.vehicle.max_speed)
     limits = {name: _num(report, name, findings)
-              for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR")}
+              for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TILTMAX_AIR")}
     if any(v is None for v in limits.values()):
         return  # an unreadable limit already fails
     env = Envelope.from_params(limits)
@@ -221,6 +222,16 @@ def _check_mission(report: VehicleReport, mission: Mission, findings: list[Findi
             findings.append(Finding(
                 "info", name, f"avoidance velocities faster than {limit:g} m/s {what} are "
                 f"slowed, direction kept (mission max_speed {speed:g} m/s)"))
+    acc_hor = report.params.get("MPC_ACC_HOR")
+    if acc_hor is None:
+        findings.append(Finding("warn", "MPC_ACC_HOR", "could not read the parameter "
+                                f"({report.errors.get('MPC_ACC_HOR', 'not reported')}); "
+                                "it does not bound offboard flight"))
+    elif math.isfinite(float(acc_hor)) and mission.vehicle.max_accel > float(acc_hor):
+        findings.append(Finding(
+            "info", "MPC_ACC_HOR", f"{float(acc_hor):g} m/s^2 shapes PX4's own modes; in offboard "
+            f"the avoidance uses up to {fitted.vehicle.max_accel:.3g} m/s^2 (mission max_accel, "
+            "within the tilt limit)"))
     loss = report.params.get("COM_OF_LOSS_T")
     if loss is not None and math.isfinite(float(loss)) and float(loss) > 0:
         blind = speed * float(loss)
@@ -243,7 +254,8 @@ def assess(report: VehicleReport, mission: Mission | None = None) -> PreflightRe
     if mission is not None:
         _check_mission(report, mission, findings)
     else:
-        for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR"):
+        for name in ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR",
+                     "MPC_TILTMAX_AIR"):
             if report.params.get(name) is None:
                 why = report.errors.get(name, "not reported")
                 findings.append(Finding("warn", name, f"could not read the parameter ({why})"))

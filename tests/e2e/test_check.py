@@ -84,7 +84,7 @@ def test_check_with_mission_exceeding_the_limits_says_what_it_gets(tmp_path: Pat
     # them and said so; no RC and COM_RCL_EXCEPT without the offboard bit: refused.
     assert failing == {"COM_RCL_EXCEPT"}
     info = {f["item"]: f["message"] for f in doc["findings"] if f["level"] == "info"}
-    assert "capped at 3 m/s^2" in info["MPC_ACC_HOR"]
+    assert "up to 5 m/s^2" in info["MPC_ACC_HOR"]  # PX4's own modes only, not offboard
     assert "3 m/s climb" in info["MPC_Z_VEL_MAX_UP"] and "1.5 m/s descent" in info["MPC_Z_VEL_MAX_DN"]
 
 

@@ -13,7 +13,7 @@ from vosc_mission.envelope import Envelope, box_speed, fit_mission, into_box, li
 from vosc_mission.mission import Mission
 
 PX4 = Envelope.from_params({"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0,
-                            "MPC_Z_VEL_MAX_DN": 1.5, "MPC_ACC_HOR": 3.0})
+                            "MPC_Z_VEL_MAX_DN": 1.5, "MPC_TILTMAX_AIR": 45.0})
 
 
 def mission(route, max_speed=8.66, max_accel=5.0) -> Mission:
@@ -40,9 +40,9 @@ def test_experiment_1_climb_is_capped_by_mpc_z_vel_max_up() -> None:
     fitted, notes = fit_mission(m, PX4)
     # along (1, 1, 1)/sqrt(3) the vertical part is 3 m/s at 3 sqrt(3) = 5.196 m/s
     assert math.isclose(fitted.planner.cruise_speed, 3.0 * math.sqrt(3.0), rel_tol=1e-6)
-    assert fitted.vehicle.max_accel == 3.0
+    assert fitted.vehicle.max_accel == 5.0  # 45 degrees of tilt allow 9.81 m/s^2
     params = [p for p, _ in notes]
-    assert params == ["MPC_Z_VEL_MAX_UP", "MPC_ACC_HOR"]
+    assert params == ["MPC_Z_VEL_MAX_UP"]
     assert "lowered from 8.66 to 5.20 m/s" in notes[0][1]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -29,6 +30,7 @@ PX4_DEFAULTS = {
     "MPC_Z_VEL_MAX_UP": 3.0,
     "MPC_Z_VEL_MAX_DN": 1.5,
     "MPC_ACC_HOR": 3.0,
+    "MPC_TILTMAX_AIR": 45.0,
     "COM_OF_LOSS_T": 1.0,
     "COM_RCL_EXCEPT": 4,
 }
@@ -167,10 +169,19 @@ def test_a_route_px4_would_crawl_along_is_refused() -> None:
     assert any("along the route" in r for r in result.reasons)
 
 
-def test_mission_accel_above_mpc_acc_hor_is_capped() -> None:
+def test_mission_accel_above_mpc_acc_hor_is_flown_and_said() -> None:
+    # MPC_ACC_HOR shapes PX4's own modes, not offboard: reported, not planned with
     result = assess(with_params(MPC_ACC_HOR=2.0), mission(max_speed=1.0, max_accel=2.5))
     assert result.ready
-    assert any(f.item == "MPC_ACC_HOR" and "capped at 2 m/s^2" in f.message for f in result.findings)
+    assert any(f.item == "MPC_ACC_HOR" and "up to 2.5 m/s^2" in f.message for f in result.findings)
+
+
+def test_mission_accel_above_the_tilt_limit_is_capped() -> None:
+    # 20 degrees of tilt: 9.81 tan(20 deg) = 3.57 m/s^2 horizontally at most
+    result = assess(with_params(MPC_TILTMAX_AIR=20.0), mission(max_speed=1.0, max_accel=5.0))
+    assert result.ready
+    assert any(f.item == "MPC_TILTMAX_AIR" and "capped at 3.57 m/s^2" in f.message
+               for f in result.findings)
 
 
 def test_speed_exactly_at_the_limit_passes() -> None:
@@ -179,12 +190,21 @@ def test_speed_exactly_at_the_limit_passes() -> None:
     assert result.ready
 
 
-@pytest.mark.parametrize("name", list(PARAMS))
+@pytest.mark.parametrize("name", [n for n in PARAMS if n != "MPC_ACC_HOR"])
 def test_an_unreadable_param_blocks_a_mission(name: str) -> None:
     report = good_report(params={**PX4_DEFAULTS, name: None}, errors={name: "TIMEOUT"})
     result = assess(report, mission(max_speed=1.0, max_accel=1.0))
     assert failing(result) == {name}
     assert "TIMEOUT" in result.reasons[0]
+
+
+def test_an_unreadable_mpc_acc_hor_only_warns() -> None:
+    # it shapes PX4's own modes, not offboard flight
+    report = good_report(params={**PX4_DEFAULTS, "MPC_ACC_HOR": None}, errors={"MPC_ACC_HOR": "TIMEOUT"})
+    result = assess(report, mission(max_speed=1.0, max_accel=1.0))
+    assert result.ready
+    assert any(f.item == "MPC_ACC_HOR" and f.level == "warn" and "TIMEOUT" in f.message
+               for f in result.findings)
 
 
 def test_blind_distance_is_reported() -> None:
@@ -201,14 +221,15 @@ speeds = st.floats(0.1, 20.0, allow_nan=False)
 def test_ready_iff_px4_leaves_the_route_a_usable_speed(
     speed: float, xy: float, up: float, dn: float, acc: float, accel: float
 ) -> None:
+    tilt = 10.0 + 3.0 * acc  # deg, 10.3-70
     report = with_params(
-        MPC_XY_VEL_MAX=xy, MPC_Z_VEL_MAX_UP=up, MPC_Z_VEL_MAX_DN=dn, MPC_ACC_HOR=acc
+        MPC_XY_VEL_MAX=xy, MPC_Z_VEL_MAX_UP=up, MPC_Z_VEL_MAX_DN=dn, MPC_TILTMAX_AIR=tilt
     )
     result = assess(report, mission(max_speed=speed, max_accel=accel))
     # the test mission's route is level: only the horizontal bound matters along it
     assert result.ready is (min(speed, xy) >= MIN_CRUISE)
     capped = {f.item for f in result.findings if f.level == "info" and "capped" in f.message}
-    assert ("MPC_ACC_HOR" in capped) is (accel > acc + 1e-9)
+    assert ("MPC_TILTMAX_AIR" in capped) is (accel > 9.81 * math.tan(math.radians(tilt)) + 1e-9)
 
 
 def test_format_report_lists_every_param_and_the_verdict() -> None:

@@ -60,6 +60,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, PARAM_REAL32, 0.5, 8.0, "max climb rate, m/s"),
     ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, PARAM_REAL32, 0.5, 4.0, "max descent rate, m/s"),
     ParamSpec("MPC_ACC_HOR", 3.0, PARAM_REAL32, 0.5, 15.0, "max acceleration, m/s^2"),
+    ParamSpec("MPC_TILTMAX_AIR", 45.0, PARAM_REAL32, 20.0, 89.0, "tilt limit in flight, deg"),
     ParamSpec("MPC_TKO_SPEED", 1.5, PARAM_REAL32, 1.0, 5.0, "takeoff climb rate, m/s"),
     ParamSpec("MPC_LAND_SPEED", 0.7, PARAM_REAL32, 0.6, 4.0, "landing descent rate, m/s"),
     ParamSpec("MPC_LAND_ALT1", 10.0, PARAM_REAL32, 0.0, 122.0, "slow-down start altitude, m"),
