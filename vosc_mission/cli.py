@@ -179,12 +179,16 @@ def fly_mission(
         False, "--virtual-obstacles", help="Play the mission's obstacles as tracks on the mission "
         "clock, merged with --tracks (tests on a real vehicle in an empty field, PX4 SITL)"
     ),
+    quiet: bool = typer.Option(
+        False, "--quiet", "-q", help="No status on stderr (phase, goal, speed, nearest obstacle, "
+        "rates: a live line on a terminal, otherwise a line per phase and every 5 s)"
+    ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout, virtual_obstacles))
+                             timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet))
 
 
 @app.command(

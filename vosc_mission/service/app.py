@@ -22,6 +22,9 @@ from vosc_mission.service.config import DEFAULT_TRACKS_URL, ExitCode, ServiceCon
 from vosc_mission.service.flightlog import FlightLog, existing_flight_log
 from vosc_mission.service.receiver import TrackReceiver, parse_udp_url
 from vosc_mission.service.runner import FlightResult, FlightService
+from vosc_mission.service.status import FlightStatus
+
+STATUS_EVERY_S = 0.25  # s between two status snapshots (~4 Hz)
 
 log = logging.getLogger(__name__)
 
@@ -109,11 +112,14 @@ def fly_mission(
     mock_args: Sequence[str] = (),
     virtual_obstacles: bool = False,
     progress: Callable[[str], None] | None = None,
+    on_status: Callable[[FlightStatus], None] | None = None,
     **overrides,
 ) -> FlightResult:
     """Fly one mission; returns the result (exit code, reason, summary). Raises
     ServiceInputError or vosc_mission.mission.MissionError for bad input. progress, if
-    given, is told in one line what a long step (the kernel compile) is about to do.
+    given, is told in one line what a long step (the kernel compile) is about to do;
+    on_status, if given, gets a snapshot of the flight every STATUS_EVERY_S seconds (on the
+    event loop: it must be quick) and a last one at the end.
 
     `virtual_obstacles`: play the mission's obstacles as tracks on the mission clock
     (service/virtual.py), merged with the real ones; meant for a real vehicle or PX4 SITL
@@ -194,7 +200,8 @@ def fly_mission(
             switch = sys.getswitchinterval()
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
-                return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual))
+                return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual,
+                                        on_status))
             finally:
                 sys.setswitchinterval(switch)
     finally:
@@ -205,34 +212,79 @@ def fly_mission(
 
 
 async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, planner,
-               flight_log: FlightLog, virtual=None) -> FlightResult:
+               flight_log: FlightLog, virtual=None,
+               on_status: Callable[[FlightStatus], None] | None = None) -> FlightResult:
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 
     link = MavsdkLink()
+    reporter = None
     try:
         from vosc_mission.planners import make_planner
 
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
                                 make_planner=lambda m: make_planner(cfg.planner, m))
+        if on_status is not None:
+            def tell() -> None:  # at each phase change too: no short phase goes unseen
+                with contextlib.suppress(Exception):
+                    on_status(service.status())
+
+            service.on_phase = tell
+            reporter = asyncio.create_task(report_status(service.status, on_status))
         return await service.run()
     finally:
+        if reporter is not None:
+            reporter.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await reporter
+            with contextlib.suppress(Exception):
+                on_status(service.status())  # the last phase, even if it was short
         await link.close()
+
+
+async def report_status(snapshot: Callable[[], FlightStatus],
+                        on_status: Callable[[FlightStatus], None],
+                        every: float = STATUS_EVERY_S) -> None:
+    """Hand a snapshot to on_status every `every` s until cancelled. A failing reporter
+    stops reporting; it never touches the flight."""
+    while True:
+        try:
+            on_status(snapshot())
+        except Exception:
+            log.exception("status reporting failed: no more status lines")
+            return
+        await asyncio.sleep(every)
 
 
 def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Path | None,
             rate: float, on_exit: str, planner: str, connect_timeout: float,
             timeout: float | None, ready_timeout: float = 30.0,
-            tracks_timeout: float = 1.0, virtual_obstacles: bool = False) -> int:
-    """The CLI's fly-mission: prints one result line (stdout) or one error line (stderr)."""
+            tracks_timeout: float = 1.0, virtual_obstacles: bool = False,
+            quiet: bool = False) -> int:
+    """The CLI's fly-mission: the flight's status on stderr while it flies (unless quiet),
+    then one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
+    from vosc_mission.service.status import AboveStatus, StatusPrinter
 
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+    printer = None
+    if not quiet:
+        import shutil
+
+        printer = StatusPrinter(sys.stderr, tty=_is_tty(sys.stderr), on_exit=on_exit,
+                                width=shutil.get_terminal_size((120, 24)).columns)
+    logging.basicConfig(level=logging.WARNING,
+                        stream=AboveStatus(printer) if printer is not None else sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
-                             connect_timeout, timeout, ready_timeout=ready_timeout,
-                             tracks_timeout=tracks_timeout, virtual_obstacles=virtual_obstacles,
-                             progress=_say)
+        try:
+            result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
+                                 connect_timeout, timeout, ready_timeout=ready_timeout,
+                                 tracks_timeout=tracks_timeout,
+                                 virtual_obstacles=virtual_obstacles,
+                                 progress=None if quiet else _say,
+                                 on_status=None if printer is None else printer.update)
+        finally:
+            if printer is not None:
+                printer.close()  # the last status line stays; what follows goes below it
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2
@@ -281,6 +333,13 @@ def connect_hint(url: str) -> str:
         return (f"is PX4 running and listening on {rest}? PX4 SITL sends to 14540 + "
                 "instance: prefer --connect udpin://0.0.0.0:14540")
     return "is PX4 running, and is this the address it talks to? (vosc check --connect URL)"
+
+
+def _is_tty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def _say(line: str) -> None:

@@ -37,6 +37,7 @@ from vosc_mission.service import safety
 from vosc_mission.service.config import ExitCode, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog, stats_ms
 from vosc_mission.service.receiver import TrackIntake, TrackReceiver
+from vosc_mission.service.status import FlightStatus
 from vosc_mission.service.timing import (
     PHASE_EVERY,
     PHASE_MIN_SAMPLES,
@@ -162,6 +163,7 @@ class FlightService:
         self._armed_by_us = False
         self._arm_attempted = False
         self._last_cmd = np.zeros(3)
+        self._last_sent: _Cmd | None = None  # for status()
         self._last_send = -math.inf
         self._last_yaw = 0.0
         self._planner_failures = 0
@@ -182,10 +184,35 @@ class FlightService:
         self._cycles = 0
         self._late = 0
         self._pulled = 0
+        self.on_phase: Callable[[], None] | None = None  # told at each phase change
         self._phase = "init"
         self._goal = False
         self._last_counters: dict[str, int] = {}
         self._last_counter_log = -math.inf
+
+    @property
+    def _phase(self) -> str:
+        return self._phase_name
+
+    @_phase.setter
+    def _phase(self, name: str) -> None:
+        self._phase_name = name
+        if self.on_phase is not None:
+            self.on_phase()
+
+    def status(self) -> FlightStatus:
+        """A read-only snapshot for the command layer's status line (cheap; prints nothing).
+        In the mission: what the last setpoint was computed from; before and after it, the
+        latest telemetry."""
+        c = self._last_sent
+        if c is not None and self._phase == "mission":
+            pos, vel, mode, seen = c.pos, c.vel, c.mode, c.obstacles
+        else:
+            (pos, vel), mode, seen = self._enu_state(self.link.state()), None, None
+        return FlightStatus.of(
+            time.monotonic(), self._phase, self._mission_t(), pos, vel, self.mission.goal,
+            mode, seen, self.clearance.body_radius, self._sent_total,
+            self.receiver.counters["tracks_ok"])
 
     # ---- helpers ----------------------------------------------------------------
     def _mission_t(self) -> float | None:
@@ -698,6 +725,7 @@ class FlightService:
         sent_unix = time.time()
         self.watchdog.kick()
         self._last_cmd, self._last_send, self._last_yaw = c.cmd, sent, yaw
+        self._last_sent = c
         self._send_times.append(sent)
         self._sent_total += 1
         self._cycles += 1
