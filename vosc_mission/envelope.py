@@ -99,6 +99,43 @@ BOUND_WORDS = {"horizontal_speed": "horizontal speed", "up_speed": "climb",
                "down_speed": "descent", "horizontal_accel": "acceleration"}
 
 
+@dataclass(frozen=True)
+class SlowLeg:
+    """The leg of a route PX4's limits leave slowest, and the limit that does it."""
+
+    leg: int  # 1-based: leg k runs from waypoint k-1 to waypoint k
+    speed: float  # m/s, the fastest PX4 will fly along it
+    param: str  # the PX4 parameter that binds (or the bound's name if none set it)
+    value: float  # that parameter's value
+
+
+def slowest_leg(mission: Mission, env: Envelope) -> SlowLeg | None:
+    """The leg along which PX4's box and the mission's cruise leave the least speed;
+    None for a route without a leg of non-zero length."""
+    cruise = mission.planner.cruise_speed or mission.vehicle.max_speed
+    worst: SlowLeg | None = None
+    for k, leg in enumerate(np.diff(np.asarray(mission.route, float), axis=0), start=1):
+        if float(np.linalg.norm(leg)) == 0.0:
+            continue
+        along = box_speed(leg, env, cruise)
+        if worst is None or along < worst.speed:
+            bound = _binding(leg, env, cruise)
+            worst = SlowLeg(k, along, env.source(bound), float(getattr(env, bound)))
+    return worst
+
+
+def unflyable(mission: Mission, env: Envelope, min_speed: float) -> str | None:
+    """One line naming the fix when PX4's limits leave some leg slower than min_speed
+    (m/s), else None."""
+    slow = slowest_leg(mission, env)
+    cruise = mission.planner.cruise_speed or mission.vehicle.max_speed
+    if slow is None or slow.speed >= min_speed or slow.speed >= cruise - 1e-9:
+        return None  # fast enough, or slow by the mission's own choice, not PX4's
+    fix = "raise it or flatten the route" if slow.param.startswith("MPC_Z_") else "raise it"
+    return (f"mission {mission.source}: PX4's limits leave {slow.speed:.2f} m/s along leg "
+            f"{slow.leg} ({slow.param} {slow.value:g}, under {min_speed:g} m/s): {fix}")
+
+
 def lift_ground_start(mission: Mission, takeoff_m: float) -> Mission:
     """A route whose first waypoint lies below `takeoff_m` (m, above the local origin)
     starts at the takeoff height instead: PX4's takeoff flies that part, and a route that

@@ -294,6 +294,9 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     except RuntimeError as exc:  # the built-in mock did not start (MockError)
         print(f"vosc fly-mission: built-in mock vehicle: {exc}", file=sys.stderr)
         return 3
+    if result.code == ExitCode.UNFLYABLE:  # the reason names the fix; nothing was flown
+        print(f"vosc fly-mission: {result.reason} (exit {int(result.code)})", file=sys.stderr)
+        return int(result.code)
     if result.code == ExitCode.CONNECT_TIMEOUT:
         print(f"vosc fly-mission: {result.reason} (exit 4): {connect_hint(connect or '')}",
               file=sys.stderr)

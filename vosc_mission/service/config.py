@@ -21,6 +21,7 @@ class ExitCode(IntEnum):
     OFFBOARD_DENIED = 8  # the vehicle refused offboard mode
     ALREADY_ARMED = 9  # found the vehicle armed at start: not taking control (restart safety)
     INTERRUPTED = 10  # SIGINT / SIGTERM: offboard stopped, then held or landed
+    UNFLYABLE = 11  # PX4's speed limits leave the route unflyable: not armed, nothing commanded
 
 
 DEFAULT_TRACKS_URL = "udp://127.0.0.1:14640"

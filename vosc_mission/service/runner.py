@@ -31,8 +31,9 @@ from vosc_mission.core.goal import GoalMonitor, GoalRule
 from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Obstacles, Planner
-from vosc_mission.envelope import PX4_LIMIT_PARAMS, Envelope, fit_mission, into_box
+from vosc_mission.envelope import PX4_LIMIT_PARAMS, Envelope, fit_mission, into_box, unflyable
 from vosc_mission.mission import Mission
+from vosc_mission.preflight import MIN_CRUISE
 from vosc_mission.service import safety
 from vosc_mission.service.config import ExitCode, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog, stats_ms
@@ -363,6 +364,9 @@ class FlightService:
         self.envelope = Envelope.from_params(params)
         fitted, notes = fit_mission(self.mission, self.envelope)
         self.log.event("vehicle_limits", None, params=params, notes=[n for _, n in notes])
+        why = unflyable(self.mission, self.envelope, MIN_CRUISE)
+        if why is not None:  # before arming: nothing was commanded
+            raise Abort(ExitCode.UNFLYABLE, why)
         for _, note in notes:
             log.warning("PX4 limits: %s", note)
         if fitted is not self.mission and self.make_planner is not None:
