@@ -16,6 +16,58 @@ def _err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def _verdict(row: dict) -> str:
+    if row.get("end_reason") == "error":
+        return "ERROR " + row.get("error", "")
+    if str(row["success"]) == "1":
+        return "ok"
+    if str(row["contact"]) == "1":
+        return "CONTACT"
+    return "TIME-OUT"
+
+
+def progress_line(done: int, total: int, elapsed_s: float, row: dict) -> str:
+    """One line of `vosc bench paper` progress: runs done / total, time so far and the time
+    left at the pace so far, and the run that just ended with its verdict."""
+    left = elapsed_s / done * (total - done) if done else float("nan")
+    return (f"[{done}/{total} {100.0 * done / max(total, 1):3.0f} % {elapsed_s:6.1f} s, "
+            f"~{left:.0f} s left] {row['experiment']} {row['planner']} n={row['obstacles']} "
+            f"seed={row['seed']}: {_verdict(row)}")
+
+
+class _Progress:
+    """Progress on stderr: on a terminal one line rewritten in place, failed and erroneous
+    runs kept on lines of their own; otherwise a line per run."""
+
+    def __init__(self, stream=None) -> None:
+        import shutil
+
+        self.stream = stream or sys.stderr
+        try:
+            self.tty = bool(self.stream.isatty())
+        except (AttributeError, ValueError):
+            self.tty = False
+        self.width = shutil.get_terminal_size((120, 24)).columns
+        self.live = False
+
+    def __call__(self, line: str, ok: bool) -> None:
+        if not self.tty:
+            print(line, file=self.stream, flush=True)
+        elif ok:
+            self.stream.write("\r" + line[: self.width - 1] + "\x1b[K")
+            self.live = True
+        else:
+            self.stream.write("\r" + line + "\x1b[K\n")
+            self.live = False
+        self.stream.flush()
+
+    def end(self) -> None:
+        if self.tty and self.live:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.live = False
+
+
 def _split(names: str | None, default: tuple[str, ...]) -> tuple[str, ...]:
     if not names:
         return default
@@ -68,24 +120,18 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
     plan = Plan.quick(seeds) if quick else Plan(seeds=seeds)
     jobs = jobs or os.cpu_count() or 1
     start = time.monotonic()
+    show = _Progress()
 
     def progress(done: int, total: int, row: dict) -> None:
-        if row.get("end_reason") == "error":
-            verdict = "ERROR " + row.get("error", "")
-        elif str(row["success"]) == "1":
-            verdict = "ok"
-        elif str(row["contact"]) == "1":
-            verdict = "CONTACT"
-        else:
-            verdict = "TIME-OUT"
-        _err(f"[{done}/{total} {time.monotonic() - start:6.1f} s] {row['experiment']} "
-             f"{row['planner']} n={row['obstacles']} seed={row['seed']}: {verdict}")
+        show(progress_line(done, total, time.monotonic() - start, row), _verdict(row) == "ok")
 
     try:
         rows = run_paper(out, missions_dir, names, plan, jobs, progress)
     except MissionError as exc:
+        show.end()
         _err(str(exc))
         return EXIT_BAD_INPUT
+    show.end()
     failed = sum(str(r["success"]) != "1" for r in rows)
     errors = sum(r.get("end_reason") == "error" for r in rows)
     _err(f"{len(rows)} runs in {time.monotonic() - start:.1f} s, {failed} failed "
