@@ -23,8 +23,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from vosc_mission.mission import Mission
 
 # Parameters `vosc check` reads, and what they are for.
@@ -195,7 +193,7 @@ def _check_offboard_params(report: VehicleReport, findings: list[Finding]) -> No
 
 
 def _check_mission(report: VehicleReport, mission: Mission, findings: list[Finding]) -> None:
-    from vosc_mission.envelope import Envelope, box_speed, fit_mission
+    from vosc_mission.envelope import Envelope, fit_mission, slowest_leg, unflyable
 
     speed = float(mission.vehicle.max_speed)
     limits = {name: _num(report, name, findings)
@@ -206,15 +204,10 @@ def _check_mission(report: VehicleReport, mission: Mission, findings: list[Findi
     fitted, notes = fit_mission(mission, env)
     for param, note in notes:
         findings.append(Finding("info", param, note))
-    legs = np.diff(np.asarray(mission.route, float), axis=0)
-    cruise = fitted.planner.cruise_speed or fitted.vehicle.max_speed
-    slowest = min((box_speed(leg, env, cruise) for leg in legs if np.linalg.norm(leg) > 0),
-                  default=cruise)
-    if slowest < MIN_CRUISE:
-        findings.append(Finding(
-            "fail", "MPC_Z_VEL_MAX_DN" if env.down_speed < env.up_speed else "MPC_Z_VEL_MAX_UP",
-            f"mission {mission.source}: PX4's limits leave {slowest:.2f} m/s along the route "
-            f"(under {MIN_CRUISE:g} m/s): raise the limit or flatten the route"))
+    slow = slowest_leg(mission, env)
+    why = unflyable(mission, env, MIN_CRUISE)
+    if why is not None and slow is not None:
+        findings.append(Finding("fail", slow.param, why))
     for name, what, limit in (("MPC_XY_VEL_MAX", "horizontal", env.horizontal_speed),
                               ("MPC_Z_VEL_MAX_UP", "climb", env.up_speed),
                               ("MPC_Z_VEL_MAX_DN", "descent", env.down_speed)):

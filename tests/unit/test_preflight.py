@@ -166,7 +166,7 @@ def test_a_route_px4_would_crawl_along_is_refused() -> None:
     vertical = mission(max_speed=5.0, max_accel=1.0, route=[[0, 0, 20], [0, 0.1, 0]])
     result = assess(with_params(MPC_Z_VEL_MAX_DN=0.1), vertical)
     assert not result.ready
-    assert any("along the route" in r for r in result.reasons)
+    assert any("along leg 1" in r and "MPC_Z_VEL_MAX_DN" in r for r in result.reasons)
 
 
 def test_mission_accel_above_mpc_acc_hor_is_flown_and_said() -> None:
@@ -226,8 +226,9 @@ def test_ready_iff_px4_leaves_the_route_a_usable_speed(
         MPC_XY_VEL_MAX=xy, MPC_Z_VEL_MAX_UP=up, MPC_Z_VEL_MAX_DN=dn, MPC_TILTMAX_AIR=tilt
     )
     result = assess(report, mission(max_speed=speed, max_accel=accel))
-    # the test mission's route is level: only the horizontal bound matters along it
-    assert result.ready is (min(speed, xy) >= MIN_CRUISE)
+    # the test mission's route is level: only the horizontal bound matters along it; a
+    # mission slow by its own choice is not PX4's doing and is not refused
+    assert result.ready is (xy >= MIN_CRUISE or speed <= xy)
     capped = {f.item for f in result.findings if f.level == "info" and "capped" in f.message}
     assert ("MPC_TILTMAX_AIR" in capped) is (accel > 9.81 * math.tan(math.radians(tilt)) + 1e-9)
 
