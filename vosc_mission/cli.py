@@ -157,12 +157,15 @@ def fly_mission(
     tracks_timeout: float = typer.Option(
         1.0, "--tracks-timeout", help="End the mission if a heard track feed is silent this long, s (0 = never)"
     ),
+    mock_plant: Optional[str] = typer.Option(
+        None, "--mock-plant", help="Built-in mock only: px4 (default, PX4 SITL's measured response) | ideal"
+    ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout))
+                             timeout, ready_timeout, tracks_timeout, mock_plant))
 
 
 @app.command(

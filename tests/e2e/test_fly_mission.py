@@ -41,10 +41,12 @@ def free_udp_port() -> int:
 
 @contextmanager
 def mock_vehicle(log_dir: Path, tracks_port: int, *args: str, mission: Path = MISSION) -> Iterator[dict]:
-    """The mock on free loopback ports with the mission's world; yields its ready line."""
+    """The mock on free loopback ports with the mission's world; yields its ready line.
+    Ideal plant: these tests judge the service's rules, not PX4's loop (tests/px4 does)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "vosc_mission.vehicle.mock", "--mission", str(mission),
-         "--tracks-to", f"127.0.0.1:{tracks_port}", "--log", str(log_dir), *args],
+         "--tracks-to", f"127.0.0.1:{tracks_port}", "--log", str(log_dir), "--plant", "ideal",
+         *args],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True,
     )
     try:

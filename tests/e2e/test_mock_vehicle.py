@@ -38,7 +38,7 @@ from vosc_mission.vehicle.mock.process import start_mock
 
 pytestmark = pytest.mark.e2e
 
-FAST = {"health_delay": 0.0}
+FAST = {"health_delay": 0.0, "plant": "ideal"}  # protocol tests: no spool-up, ideal tracking
 
 
 def _gone(pid: int) -> bool:

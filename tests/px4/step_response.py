@@ -2,6 +2,7 @@
 
     python -m tests.px4.step_response --instance 5 --out DIR [--modes velocity,posvel]
     python -m tests.px4.step_response --report DIR
+    python -m tests.px4.step_response --instance 5 --reference tests/data/px4_sitl_conformance.json
 
 The first form starts one PX4 SITL (SIH) per mode, on instances 5, 6, ... (own ports),
 takes off with `action.takeoff()` to 10 m, starts offboard and flies stepfit.IDENT_SCRIPT
@@ -9,6 +10,8 @@ with velocity-only setpoints (`set_velocity_ned`) or position + velocity feed-fo
 setpoints (`set_position_velocity_ned`, the position integrated along the commanded
 velocity), records SIH's true state, writes DIR/MODE-*.csv and DIR/fits.json, and kills
 every PX4 it started. The second form reprints the tables of docs/px4-response.md from DIR.
+The third flies the conformance script on one PX4 and stores what the mock-only half of
+tests/px4/test_conformance.py compares the mock with.
 """
 
 from __future__ import annotations
@@ -30,6 +33,11 @@ from tests.px4.sitl import TRUTH_BASE_PORT, TruthRecorder, sitl_dir, start_sitl
 
 TICK = 0.05  # s, setpoint period (MAVSDK re-sends the last one every 50 ms anyway)
 MODES = ("velocity", "posvel")
+CONFORMANCE_TAKEOFF_ALT = 5.0  # m
+CONFORMANCE_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR",
+                      "MPC_ACC_HOR_MAX", "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "MPC_JERK_AUTO",
+                      "MPC_TILTMAX_AIR", "MIS_TAKEOFF_ALT")
+REFERENCE_DT = 0.1  # s, grid of the stored reference velocity
 
 
 @dataclass
@@ -42,6 +50,7 @@ class Flight:
     t0: float = math.nan  # script start (offboard started)
     cmd: list[tuple[float, ...]] = field(default_factory=list)  # t, vn, ve, vd, pn, pe, pd
     telem: list[tuple[float, ...]] = field(default_factory=list)  # t, pn, pe, pd, vn, ve, vd
+    params: dict[str, float] = field(default_factory=dict)  # read before arming
 
     def record(self, flown: np.ndarray) -> stepfit.Record:
         """stepfit.Record of this flight; flown: (N, 4) time, NED velocity."""
@@ -64,11 +73,14 @@ def _wait(pred, timeout: float, what: str) -> None:
 
 
 def fly(url: str, script: tuple[stepfit.Segment, ...], mode: str, takeoff_alt: float = 10.0,
-        connect_timeout: float = 30.0) -> Flight:
-    """Connect to `url`, take off to `takeoff_alt` m, fly `script` in offboard, then Hold."""
+        connect_timeout: float = 30.0, params: tuple[str, ...] = ()) -> Flight:
+    """Connect to `url`, read the float parameters `params`, take off to `takeoff_alt` m
+    (done when the altitude is within 0.3 m or the vehicle holds), fly `script` in
+    offboard, then Hold."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw, VelocityNedYaw
+    from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import Telemetry
 
     from vosc_mission.vehicle.mavsdk_link import route_mavsdk_log
@@ -82,6 +94,7 @@ def fly(url: str, script: tuple[stepfit.Segment, ...], mode: str, takeoff_alt: f
     if system is None:
         raise TimeoutError(f"no autopilot on {url}")
     action, offboard, telem = Action(system), Offboard(system), Telemetry(system)
+    param = Param(system)
     out = Flight(mode)
 
     def sample() -> tuple[float, ...]:
@@ -95,13 +108,16 @@ def fly(url: str, script: tuple[stepfit.Segment, ...], mode: str, takeoff_alt: f
         telem.set_rate_position_velocity_ned(50.0)
         _wait(lambda: (h := telem.health()).is_armable and h.is_local_position_ok, 60.0,
               "vehicle not armable")
+        for name in params:
+            out.params[name] = float(param.get_param_float(name))
         action.set_takeoff_altitude(float(takeoff_alt))
         action.arm()
         action.takeoff()
         out.takeoff_cmd_time = time.time()
         while True:
             row = sample()
-            if out.takeoff_done_time != out.takeoff_done_time and -row[3] > takeoff_alt - 0.3:
+            holding = "HOLD" in str(telem.flight_mode()) and row[0] - out.takeoff_cmd_time > 3.0
+            if math.isnan(out.takeoff_done_time) and (-row[3] > takeoff_alt - 0.3 or holding):
                 out.takeoff_done_time = row[0]
             if row[0] - out.takeoff_cmd_time > 60.0:
                 raise TimeoutError("takeoff not done within 60 s")
@@ -137,7 +153,7 @@ def fly(url: str, script: tuple[stepfit.Segment, ...], mode: str, takeoff_alt: f
         offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         action.hold()
     finally:
-        for plugin in (offboard, action, telem):
+        for plugin in (offboard, action, telem, param):
             plugin.destroy()
         sdk.destroy()
     return out
@@ -219,6 +235,40 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+def summary(flight: Flight, flown: np.ndarray) -> dict:
+    """What the conformance test compares: the flown velocity on the script-time grid,
+    the step fits, the takeoff figures and the parameters. flown: (N, 7) NED rows."""
+    rec = flight.record(flown[:, [0, 4, 5, 6]])
+    t, v = stepfit.resample(rec, REFERENCE_DT)
+    meta = {"t0": flight.t0, "takeoff_cmd_time": flight.takeoff_cmd_time}
+    return {"t": np.round(t, 3).tolist(), "v": np.round(v, 3).tolist(),
+            "steps": [f.row() for f in stepfit.step_fits(rec)],
+            "takeoff": takeoff_profile(flown, meta), "params": flight.params}
+
+
+def fly_conformance(url: str) -> Flight:
+    """The conformance flight (velocity-only setpoints) on a vehicle at `url`."""
+    return fly(url, stepfit.CONFORMANCE_SCRIPT, "velocity", CONFORMANCE_TAKEOFF_ALT,
+               params=CONFORMANCE_PARAMS)
+
+
+def record_reference(instance: int, path: Path) -> dict:
+    """Fly the conformance script on PX4 SITL `instance` and store its summary at `path`."""
+    truth = TruthRecorder(TRUTH_BASE_PORT + instance)
+    sitl = None
+    try:
+        sitl = start_sitl(Path(tempfile.mkdtemp(prefix=f"px4-{instance}-")), instance)
+        flight = fly_conformance(sitl.mavsdk_url)
+        time.sleep(0.5)
+        ref = summary(flight, truth_ned(truth.rows()))
+    finally:
+        if sitl is not None:
+            sitl.stop()
+        truth.close()
+    path.write_text(json.dumps(ref, separators=(",", ":")) + "\n")
+    return ref
+
+
 def _fly_sitl(instance: int, mode: str, out_dir: Path, results: dict) -> None:
     truth = TruthRecorder(TRUTH_BASE_PORT + instance)
     sitl = None
@@ -243,7 +293,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--modes", default=",".join(MODES), help="velocity,posvel (one PX4 each)")
     p.add_argument("--out", type=Path, help="output directory")
     p.add_argument("--report", type=Path, metavar="DIR", help="only re-analyse DIR")
+    p.add_argument("--reference", type=Path, metavar="JSON",
+                   help="fly the conformance script on one PX4 and store it in JSON")
     ns = p.parse_args(argv)
+    if ns.reference is not None:
+        ref = record_reference(ns.instance, ns.reference)
+        print(json.dumps({"takeoff": ref["takeoff"], "params": ref["params"]}))
+        return 0
     modes = [m for m in ns.modes.split(",") if m]
     if ns.report is not None:
         print(markdown(analyse(ns.report, [m for m in modes

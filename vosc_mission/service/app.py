@@ -159,7 +159,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Path | None,
             rate: float, on_exit: str, planner: str, connect_timeout: float,
             timeout: float | None, ready_timeout: float = 30.0,
-            tracks_timeout: float = 1.0) -> int:
+            tracks_timeout: float = 1.0, mock_plant: str | None = None) -> int:
     """The CLI's fly-mission: prints one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
 
@@ -168,7 +168,8 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
     try:
         result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
                              connect_timeout, timeout, ready_timeout=ready_timeout,
-                             tracks_timeout=tracks_timeout)
+                             tracks_timeout=tracks_timeout,
+                             mock_args=("--plant", mock_plant) if mock_plant else ())
     except (MissionError, ServiceInputError) as exc:
         print(f"vosc fly-mission: {exc}", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ class MockConfig:
     mission: Path | None = None
     seed: int | None = None
     home: tuple[float, float, float] = DEFAULT_HOME
-    plant: str = "point"  # "point" (core.plant) or "quad" (rotorpy)
+    plant: str = "px4"  # "px4" (response.py, PX4 SITL's measured loop), "ideal" or "quad"
     rate: float = 100.0  # Hz, physics
     lag: float = 0.1  # s, velocity response
     max_accel: float | None = None  # m/s^2 (default: mission's, else MPC_ACC_HOR 3.0)
@@ -141,8 +141,11 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
     g.add_argument("--track-frame", choices=("local_enu", "local_ned"), default="local_enu")
     g.add_argument("--track-velocity", action="store_true", help="include true velocities")
     g = p.add_argument_group("plant")
-    g.add_argument("--plant", choices=("point", "quad"), default="point",
-                   help="point mass (default) or a rotorpy quadrotor (needs the quad extra)")
+    g.add_argument("--plant", choices=("px4", "ideal", "point", "quad"), default="px4",
+                   help="px4 (default): PX4 SITL's measured velocity response and PX4's "
+                        "default limits (docs/px4-response.md); ideal (alias point): a point "
+                        "mass following the command with --lag and --max-accel, speed limits "
+                        "tuned to the mission; quad: a rotorpy quadrotor (quad extra)")
     g.add_argument("--rate", type=float, default=100.0, help="physics rate, Hz (default 100)")
     g.add_argument("--lag", type=float, default=0.1, help="velocity response time, s (0.1)")
     g.add_argument("--max-accel", type=float,
@@ -205,7 +208,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     if not (0.0 <= ns.health_delay <= 600.0):
         raise ConfigError(f"--health-delay: {ns.health_delay:g} outside [0, 600] s")
     cfg.rate, cfg.lag, cfg.max_accel = ns.rate, ns.lag, ns.max_accel
-    cfg.plant = ns.plant
+    cfg.plant = "ideal" if ns.plant == "point" else ns.plant
     if cfg.plant == "quad":
         import importlib.util
 

@@ -80,10 +80,12 @@ class FlightModel:
     setpoint: Setpoint | None = None
     offboard_started_at: float | None = None  # s monotonic, first OFFBOARD entry
     plant: Callable | None = None  # point_mass_step's signature; None = point_mass_step
+    takeoff_delay: float = 0.0  # s, takeoff command to lift-off (px4 plant: spool-up)
     home: np.ndarray = field(init=False)
     _target: np.ndarray = field(init=False)  # position target of the auto modes
     _armed_at: float = 0.0
     _landed_at: float | None = None
+    _spool_until: float = -math.inf  # s monotonic, takeoff waits on the ground until then
     _took_off: bool = False
     _rtl_landing: bool = False
     _yaw_target: float = 0.0
@@ -146,6 +148,7 @@ class FlightModel:
             self.landed = px4.LANDED_TAKEOFF
             self._took_off = True
             self._landed_at = None
+            self._spool_until = now + self.takeoff_delay
         return ACCEPTED, Event(6, f"Takeoff to {rel:.1f} m above home")
 
     def land(self, now: float) -> tuple[int, Event | None]:
@@ -222,6 +225,9 @@ class FlightModel:
             cmd = self._limit(self._velocity_command(now))
             if not self.in_air:
                 self._step_landed(now, cmd)
+            elif self.mode == px4.TAKEOFF and now < self._spool_until:
+                self.velocity = np.zeros(3)  # spooling up on the ground
+                self.acceleration = np.zeros(3)
             else:
                 self.position, self.velocity, self.acceleration = (self.plant or point_mass_step)(
                     self.position, self.velocity, cmd, dt,
@@ -271,6 +277,9 @@ class FlightModel:
         self.landed = px4.ON_GROUND
         self._landed_at = now
         self._target = self.position.copy()
+        reset = getattr(self.plant, "reset", None)
+        if reset is not None:
+            reset()
 
     def _velocity_command(self, now: float) -> np.ndarray:
         if self.mode == px4.OFFBOARD and self.setpoint is not None:

@@ -150,8 +150,11 @@ class MockVehicle:
             track_rate = self.mission.perception.rate
         noise = config.track_noise if config.track_noise is not None else noise
         self.track_period = 1.0 / (config.track_rate or track_rate)
+        px4_plant = config.plant == "px4"
+        if px4_plant:  # PX4's defaults, as PX4 answers them; only an explicit option changes one
+            max_accel = config.max_accel
         overrides = {"MPC_ACC_HOR": max_accel} if max_accel else {}
-        if self.mission is not None:
+        if self.mission is not None and not px4_plant:
             # A vehicle tuned for the mission: PX4's speed limits no tighter than the
             # mission's (within the parameters' ranges), so the same flight as in the
             # simulator; --param still overrides.
@@ -169,7 +172,12 @@ class MockVehicle:
             position=enu_to_ned(start_enu), params=self.params, lag=config.lag,
             healthy_at=self.boot + config.health_delay,
         )
-        if config.plant == "quad":
+        if px4_plant:
+            from vosc_mission.vehicle.mock.response import TAKEOFF_DELAY, Px4Response
+
+            self.model.plant = Px4Response()
+            self.model.takeoff_delay = TAKEOFF_DELAY
+        elif config.plant == "quad":
             from vosc_mission.vehicle.mock.quad import RotorpyPlant
 
             self.model.plant = RotorpyPlant(lag=config.lag)

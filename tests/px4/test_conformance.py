@@ -1,0 +1,99 @@
+"""Conformance of the mock's `px4` plant with PX4 SITL: the same setpoint script, alike responses.
+
+Both vehicles take off with `action.takeoff()` to 5 m and fly stepfit.CONFORMANCE_SCRIPT
+(3 m/s north, 2 m/s west, 2 m/s up, 1 m/s down, each step held 4-6 s) with velocity-only
+setpoints through the real MAVSDK. Compared: the parameters PX4 answers, the flown
+velocity per axis against script time (RMS difference), and per step the time to 10 %
+(dead time plus rise), the fraction reached 5 s after the step and the overshoot; the
+takeoff's lift-off and climb times. The mock-only half compares with PX4's flight stored
+in tests/data/px4_sitl_conformance.json (`python -m tests.px4.step_response --instance 5
+--reference tests/data/px4_sitl_conformance.json`); the `px4` half flies both at once.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.px4 import step_response as sr
+from vosc_mission.vehicle.mock.process import start_mock
+
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "px4_sitl_conformance.json"
+INSTANCE = 5
+
+# Tolerances: mock vs PX4 SITL (SIH hover noise alone gives ~0.05 m/s RMS).
+VELOCITY_RMS = {"north": 0.30, "east": 0.30, "down": 0.25}  # m/s over the whole script
+T10 = 0.15  # s, time to 10 % of a step
+RATIO_5S = 0.25  # fraction of the step flown 5 s after it (PX4's own spread: 0.84-1.11)
+OVERSHOOT = 15.0  # percentage points of the step
+LIFTOFF = 1.0  # s, takeoff command to 0.1 m
+TAKEOFF_T90 = 2.0  # s, takeoff command to 90 % of the hover altitude
+
+
+def compare(mock: dict, px4: dict) -> list[str]:
+    """Where `mock` departs from `px4` (summaries of step_response.summary) beyond the
+    tolerances; empty when they conform."""
+    bad = []
+    n = min(len(mock["t"]), len(px4["t"]))
+    vm, vp = np.asarray(mock["v"])[:n], np.asarray(px4["v"])[:n]
+    for a, axis in enumerate(("north", "east", "down")):
+        rms = float(np.sqrt(np.mean((vm[:, a] - vp[:, a]) ** 2)))
+        if rms > VELOCITY_RMS[axis]:
+            bad.append(f"{axis}: velocity RMS difference {rms:.2f} > {VELOCITY_RMS[axis]} m/s")
+    if len(mock["steps"]) != len(px4["steps"]):
+        bad.append(f"steps found: mock {len(mock['steps'])}, PX4 {len(px4['steps'])}")
+    for sm, sp in zip(mock["steps"], px4["steps"], strict=False):
+        name = f"{sp['axis']} {sp['v_from']:+g}->{sp['v_to']:+g}"
+        for key, tol in (("t10", T10), ("ratio_5s", RATIO_5S), ("overshoot_pct", OVERSHOOT)):
+            a, b = sm[key], sp[key]
+            if np.isfinite(b) and not abs(a - b) <= tol:
+                bad.append(f"{name}: {key} mock {a:.2f} vs PX4 {b:.2f} (tolerance {tol})")
+    for key, tol in (("liftoff_s", LIFTOFF), ("t90_s", TAKEOFF_T90)):
+        a, b = mock["takeoff"][key], px4["takeoff"][key]
+        if not abs(a - b) <= tol:
+            bad.append(f"takeoff {key}: mock {a:.2f} vs PX4 {b:.2f} s (tolerance {tol})")
+    for name, value in px4["params"].items():
+        if mock["params"].get(name) != pytest.approx(value, abs=1e-4):
+            bad.append(f"param {name}: mock {mock['params'].get(name)} vs PX4 {value}")
+    return bad
+
+
+def fly_mock() -> dict:
+    """The conformance flight on the mock (px4 plant, the default); its summary."""
+    with start_mock(health_delay=0.5) as mock:
+        flight = sr.fly_conformance(mock.mavsdk_url)
+    tel = np.array(flight.telem, float)  # the mock's telemetry is its true state
+    return sr.summary(flight, tel)
+
+
+@pytest.mark.e2e
+def test_mock_flies_the_script_like_the_recorded_px4() -> None:
+    px4 = json.loads(REFERENCE.read_text())
+    mock = fly_mock()
+    assert compare(mock, px4) == []
+
+
+@pytest.mark.px4
+@pytest.mark.e2e
+def test_mock_and_px4_sitl_fly_the_script_alike(px4_sitl) -> None:
+    sitl, truth = px4_sitl(INSTANCE)
+    out: dict = {}
+
+    def run_mock() -> None:
+        try:
+            out["mock"] = fly_mock()
+        except Exception as exc:  # re-raised below, in the test's thread
+            out["mock_error"] = exc
+
+    th = threading.Thread(target=run_mock)
+    th.start()
+    flight = sr.fly_conformance(sitl.mavsdk_url)
+    th.join(120.0)
+    if "mock_error" in out:
+        raise out["mock_error"]
+    px4 = sr.summary(flight, sr.truth_ned(truth.rows()))
+    assert compare(out["mock"], px4) == []
