@@ -1,11 +1,15 @@
 """Fit the mock's `px4` plant (vehicle/mock/response.py) to a PX4 SITL step-response record.
 
     python -m tests.px4.fit_plant DIR      # DIR from `python -m tests.px4.step_response`
+    python -m tests.px4.fit_plant --replay DIR   # the mock's plants on the same setpoints
 
 Simulates the response model on the commanded velocity of the velocity-only flight and
 least-squares its parameters per axis group (horizontal: north and east together;
 vertical) against SIH's true velocity. Prints the fitted AxisResponse figures (pasted
-into response.py and docs/px4-response.md) and the RMS velocity residual (m/s).
+into response.py and docs/px4-response.md) and the RMS velocity residual (m/s). With
+--replay, feeds the recorded setpoints of both flights (velocity-only and position +
+velocity) into the mock's flight model (pure, simulated time) with the `px4` and the
+`ideal` plant and prints the same step tables as step_response for them.
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from tests.px4.step_response import _load
-from vosc_mission.vehicle.mock import response
+from tests.px4 import stepfit
+from tests.px4.step_response import _load, markdown
+from vosc_mission.vehicle.mock import flight, px4, response
 
 DT = 0.01  # s, simulation step
 NAMES = ("dead_time", "kp", "ki", "drag", "actuator_lag", "integral_max")
@@ -62,8 +67,54 @@ def fit(rec, axes: list[int], start: response.AxisResponse, vertical: bool) -> t
     return best, float(np.sqrt(np.mean(res.fun ** 2)))
 
 
+def replay(cmd: np.ndarray, mode: str, plant: str, dt: float = DT) -> stepfit.Record:
+    """The mock's FlightModel, hovering at the first setpoint's position in offboard, fed
+    the recorded setpoints (rows: time, NED velocity m/s, NED position m) on simulated
+    time; its flown NED velocity every 0.02 s as a stepfit.Record."""
+    nan3 = np.full(3, np.nan)
+    m = flight.FlightModel(position=cmd[0, 4:7].copy(), params=px4.Params(),
+                           plant=response.Px4Response() if plant == "px4" else None)
+    m.landed, m.armed, m._took_off = px4.IN_AIR, True, True
+    t = float(cmd[0, 0])
+
+    def setpoint(row: np.ndarray) -> flight.Setpoint:
+        pos = row[4:7] if mode == "posvel" else nan3
+        mask = 0x09C0 if mode == "posvel" else 0x09C7
+        return flight.Setpoint(t, mask, np.array(pos, float), np.array(row[1:4], float),
+                               nan3, 0.0, None)
+
+    m.receive_setpoint(setpoint(cmd[0]))
+    m.start_offboard(t)
+    flown, next_log = [], t
+    while t < cmd[-1, 0]:
+        t += dt
+        k = max(int(np.searchsorted(cmd[:, 0], t, side="right")) - 1, 0)
+        m.receive_setpoint(setpoint(cmd[k]))
+        m.step(t, dt)
+        if t >= next_log:
+            flown.append((t, *m.velocity))
+            next_log += 0.02
+    return stepfit.Record(cmd=cmd[:, :4], flown=np.array(flown), t0=float(cmd[0, 0]))
+
+
+def replay_report(out_dir: Path) -> str:
+    """Markdown step tables of the mock's plants on the recorded setpoints of out_dir."""
+    result = {}
+    for mode in ("velocity", "posvel"):
+        cmd = np.loadtxt(out_dir / f"{mode}-cmd.csv", delimiter=",", skiprows=1)
+        for plant in ("px4", "ideal"):
+            rec = replay(cmd, mode, plant)
+            result[f"mock {plant} plant, {mode}"] = {
+                "steps": [f.row() for f in stepfit.step_fits(rec)],
+                "tracking": stepfit.tracking(rec).row(), "takeoff": {}}
+    return markdown(result)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    if len(args) == 2 and args[0] == "--replay":
+        print(replay_report(Path(args[1])))
+        return 0
     if len(args) != 1:
         print(__doc__, file=sys.stderr)
         return 2
