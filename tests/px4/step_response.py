@@ -213,9 +213,30 @@ def analyse(out_dir: Path, modes: list[str]) -> dict:
     return result
 
 
+SUMMARY_KEYS = ("dead_time", "tau", "t10", "t90", "overshoot_pct", "ratio_5s", "max_accel")
+
+
+def summary_rows(result: dict) -> list[str]:
+    """One markdown row per flight and axis group: min-max (median) of every step figure."""
+    lines = ["| flight | axes | dead time s | tau s | t10 s | t90 s | overshoot % "
+             "| ratio at 5 s | max accel m/s^2 |", "|---|---|---|---|---|---|---|---|---|"]
+    for mode, r in result.items():
+        for group, axes in (("horizontal", ("north", "east")), ("vertical", ("down",))):
+            steps = [s for s in r["steps"] if s["axis"] in axes]
+            cells = []
+            for key in SUMMARY_KEYS:
+                x = np.array([s[key] for s in steps], float)
+                x = x[np.isfinite(x)]
+                fmt = "{:.0f}" if key == "overshoot_pct" else "{:.2f}"
+                cells.append(f"{fmt.format(x.min())}-{fmt.format(x.max())} "
+                             f"({fmt.format(np.median(x))})" if len(x) else "-")
+            lines.append(f"| {mode} | {group} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown(result: dict) -> str:
-    """The tables of docs/px4-response.md."""
-    lines = []
+    """The tables of docs/px4-response.md: the summary, then every step."""
+    lines = [*summary_rows(result), ""]
     for mode, r in result.items():
         lines += [f"### {mode}", "",
                   "| axis | step m/s | flown before | dead time s | tau s | gain | t10 s | t90 s "
