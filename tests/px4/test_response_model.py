@@ -50,3 +50,16 @@ def test_mock_takeoff_waits_for_spool_up_with_the_px4_plant() -> None:
     assert lift == pytest.approx(response.TAKEOFF_DELAY + 0.3, abs=0.3)  # PX4 SITL: 4.4-4.5 s
     assert m.mode == px4.HOLD and -m.position[2] == pytest.approx(5.0, abs=0.2)
     assert t < 12.0  # PX4 SITL: 90 % of 5 m after 8.9 s
+
+
+def test_px4_plant_is_the_default_and_ideal_stays_selectable() -> None:
+    from vosc_mission.vehicle.mock.config import build_parser, config_from_args
+
+    def plant(*args: str) -> str:
+        return config_from_args(build_parser().parse_args(list(args))).plant
+
+    assert plant() == "px4"
+    assert plant("--plant", "ideal") == plant("--plant", "point") == "ideal"
+    names = {s.name: s.default for s in px4.PARAM_SPECS}
+    assert names["MPC_ACC_UP_MAX"] == 4.0 and names["MPC_ACC_DOWN_MAX"] == 3.0  # PX4 SITL's
+    assert names["MPC_ACC_HOR_MAX"] == 5.0 and names["MPC_JERK_AUTO"] == 4.0
