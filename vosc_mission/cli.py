@@ -183,12 +183,16 @@ def fly_mission(
         False, "--quiet", "-q", help="No status on stderr (phase, goal, speed, nearest obstacle, "
         "rates: a live line on a terminal, otherwise a line per phase and every 5 s)"
     ),
+    mock_plant: Optional[str] = typer.Option(
+        None, "--mock-plant", help="Built-in mock only: px4 (default, PX4 SITL's measured response) | ideal"
+    ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet))
+                             timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet,
+                             mock_plant))
 
 
 @app.command(

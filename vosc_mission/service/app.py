@@ -259,7 +259,7 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
             rate: float, on_exit: str, planner: str, connect_timeout: float,
             timeout: float | None, ready_timeout: float = 30.0,
             tracks_timeout: float = 1.0, virtual_obstacles: bool = False,
-            quiet: bool = False) -> int:
+            quiet: bool = False, mock_plant: str | None = None) -> int:
     """The CLI's fly-mission: the flight's status on stderr while it flies (unless quiet),
     then one result line (stdout) or one error line (stderr)."""
     from vosc_mission.mission import MissionError
@@ -281,7 +281,8 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
                                  tracks_timeout=tracks_timeout,
                                  virtual_obstacles=virtual_obstacles,
                                  progress=None if quiet else _say,
-                                 on_status=None if printer is None else printer.update)
+                                 on_status=None if printer is None else printer.update,
+                                 mock_args=("--plant", mock_plant) if mock_plant else ())
         finally:
             if printer is not None:
                 printer.close()  # the last status line stays; what follows goes below it

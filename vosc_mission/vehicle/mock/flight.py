@@ -80,10 +80,12 @@ class FlightModel:
     setpoint: Setpoint | None = None
     offboard_started_at: float | None = None  # s monotonic, first OFFBOARD entry
     plant: Callable | None = None  # point_mass_step's signature; None = point_mass_step
+    takeoff_delay: float = 0.0  # s, takeoff command to lift-off (px4 plant: spool-up)
     home: np.ndarray = field(init=False)
     _target: np.ndarray = field(init=False)  # position target of the auto modes
     _armed_at: float = 0.0
     _landed_at: float | None = None
+    _spool_until: float = -math.inf  # s monotonic, takeoff waits on the ground until then
     _took_off: bool = False
     _rtl_landing: bool = False
     _yaw_target: float = 0.0
@@ -146,6 +148,7 @@ class FlightModel:
             self.landed = px4.LANDED_TAKEOFF
             self._took_off = True
             self._landed_at = None
+            self._spool_until = now + self.takeoff_delay
         return ACCEPTED, Event(6, f"Takeoff to {rel:.1f} m above home")
 
     def land(self, now: float) -> tuple[int, Event | None]:
@@ -222,10 +225,16 @@ class FlightModel:
             cmd = self._limit(self._velocity_command(now))
             if not self.in_air:
                 self._step_landed(now, cmd)
+            elif self.mode == px4.TAKEOFF and now < self._spool_until:
+                self.velocity = np.zeros(3)  # spooling up on the ground
+                self.acceleration = np.zeros(3)
             else:
+                extra = ({"accel_ff": self._feedforward()}
+                         if getattr(self.plant, "uses_feedforward", False) else {})
                 self.position, self.velocity, self.acceleration = (self.plant or point_mass_step)(
                     self.position, self.velocity, cmd, dt,
                     max_accel=self.params["MPC_ACC_HOR"], lag=self.lag, accel_bias=self.wind,
+                    **extra,
                 )
                 self._ground_contact(now, cmd)
             self._step_yaw(dt)
@@ -271,6 +280,9 @@ class FlightModel:
         self.landed = px4.ON_GROUND
         self._landed_at = now
         self._target = self.position.copy()
+        reset = getattr(self.plant, "reset", None)
+        if reset is not None:
+            reset()
 
     def _velocity_command(self, now: float) -> np.ndarray:
         if self.mode == px4.OFFBOARD and self.setpoint is not None:
@@ -305,6 +317,15 @@ class FlightModel:
         a = max(self.params["MPC_ACC_HOR"], 0.1)
         speed = min(POS_GAIN * dist, math.sqrt(2.0 * 0.5 * a * dist))
         return err / dist * speed
+
+    def _feedforward(self) -> np.ndarray:
+        """The offboard setpoint's acceleration (NED, m/s^2) on the axes whose velocity it
+        sets, as PX4 adds it to its velocity controller; zeros otherwise."""
+        sp = self.setpoint
+        if self.mode != px4.OFFBOARD or sp is None:
+            return np.zeros(3)
+        use = np.isfinite(sp.acceleration) & np.isfinite(sp.velocity)
+        return np.where(use, np.nan_to_num(sp.acceleration), 0.0)
 
     def _offboard_command(self, sp: Setpoint) -> np.ndarray:
         pos_ok = np.isfinite(sp.position)
