@@ -7,6 +7,7 @@ asyncio task, so these runs take a few seconds and need no MAVLink.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import signal
@@ -136,10 +137,18 @@ class FakeLink:
         self.cmd = np.array([north, east, down])
         self.setpoints.append((time.monotonic(), self.cmd.copy()))
 
+    offboard_shows_after = 0.0  # s: PX4 reports OFFBOARD this long after the ack (SITL: ~1 s)
+
     async def start_offboard(self) -> None:
         self.commands.append("offboard_start")
         if self.refuse_offboard:
             raise OffboardDenied("offboard start", "COMMAND_DENIED")
+        if self.offboard_shows_after > 0.0:
+            asyncio.get_running_loop().call_later(self.offboard_shows_after, self._show_offboard)
+        else:
+            self._show_offboard()
+
+    def _show_offboard(self) -> None:
         self.mode = "OFFBOARD"
         self.in_offboard.set()
 
@@ -202,11 +211,13 @@ def fly(tmp_path: Path, link: FakeLink, planner, mission_text: str = MISSION_YAM
     receiver = TrackReceiver("127.0.0.1", 0)
     receiver.bind()
     log_dir = tmp_path / "log"
+    virtual = cfg.pop("virtual", None)
     config = ServiceConfig(connect_url="udpout://127.0.0.1:1", log_dir=log_dir,
                            on_exit=cfg.pop("on_exit", "hold"), **cfg)
 
     async def main():
-        service = FlightService(mission, config, link, receiver, planner, FlightLog(log_dir))
+        service = FlightService(mission, config, link, receiver, planner, FlightLog(log_dir),
+                                virtual=None if virtual is None else virtual(log_dir))
         try:
             return await service.run()
         finally:
@@ -328,6 +339,40 @@ def test_vehicle_leaving_offboard_is_not_fought(tmp_path: Path) -> None:
     assert result.code == ExitCode.FAILED and "left offboard" in result.reason
     assert link.commands == ["arm", "takeoff", "offboard_start"]  # no stop, land or hold
     assert "vehicle_left_as_is" in "\n".join(events)
+
+
+def test_offboard_shown_late_is_not_a_takeover(tmp_path: Path) -> None:
+    link = FakeLink()
+    link.offboard_shows_after = 0.9  # PX4 SITL shows OFFBOARD 0.45-1.0 s after the ack
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1]))
+    assert result.code == ExitCode.OK, result.reason
+    started = [json.loads(e) for e in events if '"offboard_started"' in e]
+    assert started and started[0]["confirmed_after_s"] >= 0.85
+
+
+def test_offboard_never_shown_is_refused(tmp_path: Path) -> None:
+    link = FakeLink()
+    link.offboard_shows_after = 60.0
+    result, _ = fly(tmp_path, link, GoalPlanner([4, 0, 1]))
+    assert result.code == ExitCode.OFFBOARD_DENIED and "still reports HOLD" in result.reason
+
+
+def test_flying_through_a_virtual_obstacle_is_never_ok(tmp_path: Path) -> None:
+    from vosc_mission.core.world import World
+    from vosc_mission.service.virtual import VirtualObstacles
+
+    world = World.free(("post",), [[2.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]], [0.5])
+    link = FakeLink()
+    # the goal planner ignores obstacles: it flies straight through the post
+    result, events = fly(tmp_path, link, GoalPlanner([4, 0, 1]),
+                         virtual=lambda d: VirtualObstacles(world, d / "virtual_obstacles.csv"))
+    assert result.code == ExitCode.FAILED
+    assert result.reason.startswith("CONTACT with post at t = ")
+    s = result.summary
+    assert s["contact"] is True and s["closest_obstacle"] == "post" and s["min_clearance_m"] < 0
+    assert s["closest_approach"]["post"]["source"] == "virtual"
+    truth = (tmp_path / "log" / "virtual_obstacles.csv").read_text().splitlines()
+    assert truth[0] == "t,id,x,y,z,radius" and len(truth) > 50
 
 
 @pytest.mark.parametrize(
