@@ -16,6 +16,12 @@ it to `assess`, which returns every reason not to fly (`fail`) and every thing w
 - COM_RCL_EXCEPT (bitmask): bit 2 (value 4) = Offboard ignores RC loss. Without it and
   without RC, PX4 leaves offboard at once (RC-loss failsafe).
 - COM_OF_LOSS_T (s): offboard-loss timeout, sane in [OF_LOSS_MIN_S, OF_LOSS_MAX_S].
+- What PX4 does when the companion dies or the link drops (`failsafe_actions`):
+  COM_OBL_RC_ACT (offboard loss after COM_OF_LOSS_T; its RC modes 0-2 fall back to Return
+  without RC, measured on PX4 SITL), NAV_DLL_ACT (ground link heartbeat lost for
+  COM_DL_LOSS_T s), with RTL_RETURN_ALT / RTL_DESCEND_ALT (m) for Return. A Return in a
+  mission with obstacles warns: it climbs, then flies a straight line home through
+  whatever is in the way. Terminate or Disarm always warns. An unreadable one warns.
 """
 
 from __future__ import annotations
@@ -34,8 +40,25 @@ PARAMS: dict[str, str] = {
     "MPC_TILTMAX_AIR": "deg, tilt limit (bounds the offboard acceleration)",
     "COM_OF_LOSS_T": "s, offboard setpoint loss timeout",
     "COM_RCL_EXCEPT": "bitmask, modes that ignore RC loss (4 = Offboard)",
+    "COM_OBL_RC_ACT": "enum, action on offboard loss (the companion died)",
+    "NAV_DLL_ACT": "enum, action on ground data link loss",
+    "COM_DL_LOSS_T": "s, ground data link loss timeout",
+    "RTL_RETURN_ALT": "m, Return climbs to at least this above home",
+    "RTL_DESCEND_ALT": "m, Return descends to this above home before landing",
 }
-INT_PARAMS = frozenset({"COM_RCL_EXCEPT"})  # PX4 INT32; the rest are FLOAT
+INT_PARAMS = frozenset({"COM_RCL_EXCEPT", "COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T"})
+# PX4 INT32; the rest are FLOAT. The failsafe parameters below only warn when unreadable.
+FAILSAFE_PARAMS = ("COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T", "RTL_RETURN_ALT",
+                   "RTL_DESCEND_ALT")
+
+# COM_OBL_RC_ACT (PX4 1.14+; 1.13 and older split it into COM_OBL_ACT / COM_OBL_RC_ACT).
+OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Manual", 3: "Return", 4: "Land",
+               5: "Hold", 6: "Terminate", 7: "Disarm"}
+OBL_NEEDS_RC = frozenset({0, 1, 2})  # without RC PX4 falls back to Return (measured, SITL)
+NAV_DLL_ACTIONS = {0: "nothing", 1: "Hold", 2: "Return", 3: "Land", 5: "Terminate",
+                   6: "Disarm"}
+OBL_FIX = "set COM_OBL_RC_ACT to 5 (Hold) or 4 (Land)"
+DLL_FIX = "set NAV_DLL_ACT to 1 (Hold), 3 (Land) or 0 (disabled)"
 
 # Health flags (MAVSDK Telemetry.Health field names) that must be true to fly.
 REQUIRED_HEALTH = (
@@ -238,12 +261,104 @@ def _check_mission(report: VehicleReport, mission: Mission, findings: list[Findi
         )
 
 
+@dataclass(frozen=True)
+class FailsafeActions:
+    """What PX4 will do when the companion dies or the ground link drops (None = unread)."""
+
+    offboard_loss: str | None  # e.g. "Return (COM_OBL_RC_ACT 0: Position mode needs RC)"
+    offboard_loss_returns: bool  # the offboard-loss action ends in Return
+    offboard_loss_after_s: float | None  # COM_OF_LOSS_T
+    link_loss: str | None  # NAV_DLL_ACT
+    link_loss_returns: bool
+    link_loss_after_s: float | None  # COM_DL_LOSS_T
+    return_alt_m: float | None  # RTL_RETURN_ALT
+    descend_alt_m: float | None  # RTL_DESCEND_ALT
+
+
+def _int_param(report: VehicleReport, name: str) -> int | None:
+    value = report.params.get(name)
+    if value is None or not math.isfinite(float(value)):
+        return None
+    return int(value)
+
+
+def _float_param(report: VehicleReport, name: str) -> float | None:
+    value = report.params.get(name)
+    if value is None or not math.isfinite(float(value)):
+        return None
+    return float(value)
+
+
+def failsafe_actions(report: VehicleReport) -> FailsafeActions:
+    """PX4's reactions to offboard loss and ground link loss, from the parameters."""
+    obl = _int_param(report, "COM_OBL_RC_ACT")
+    obl_text, obl_rtl = None, False
+    if obl is not None:
+        name = OBL_ACTIONS.get(obl, f"unknown ({obl})")
+        if obl in OBL_NEEDS_RC and not report.rc_available:
+            obl_text, obl_rtl = f"Return (COM_OBL_RC_ACT {obl}: {name} needs RC)", True
+        else:
+            obl_text, obl_rtl = f"{name} (COM_OBL_RC_ACT {obl})", obl == 3
+    dll = _int_param(report, "NAV_DLL_ACT")
+    dll_text = None if dll is None else (
+        f"{NAV_DLL_ACTIONS.get(dll, f'unknown ({dll})')} (NAV_DLL_ACT {dll})")
+    return FailsafeActions(
+        offboard_loss=obl_text, offboard_loss_returns=obl_rtl,
+        offboard_loss_after_s=_float_param(report, "COM_OF_LOSS_T"),
+        link_loss=dll_text, link_loss_returns=dll == 2,
+        link_loss_after_s=_float_param(report, "COM_DL_LOSS_T"),
+        return_alt_m=_float_param(report, "RTL_RETURN_ALT"),
+        descend_alt_m=_float_param(report, "RTL_DESCEND_ALT"))
+
+
+def _return_path(fs: FailsafeActions) -> str:
+    alt = "RTL_RETURN_ALT unknown" if fs.return_alt_m is None else (
+        f"climbs to {fs.return_alt_m:g} m above home (RTL_RETURN_ALT)")
+    return f"Return {alt}, then flies a straight line home through whatever is in the way"
+
+
+def _check_failsafes(report: VehicleReport, mission: Mission | None,
+                     findings: list[Finding]) -> None:
+    for name in FAILSAFE_PARAMS:
+        if report.params.get(name) is None:
+            why = report.errors.get(name, "not reported")
+            findings.append(Finding("warn", name, f"could not read the parameter ({why}); "
+                                    "what PX4 does on a companion or link loss is unknown"))
+    fs = failsafe_actions(report)
+    obstacles = mission is not None and mission.obstacle_count > 0
+    after = "" if fs.offboard_loss_after_s is None else f" {fs.offboard_loss_after_s:g} s"
+    obl = _int_param(report, "COM_OBL_RC_ACT")
+    if fs.offboard_loss is not None:
+        text = f"if the companion dies, PX4 flies {fs.offboard_loss} after{after} without setpoints"
+        if obl in (6, 7):
+            findings.append(Finding("warn", "COM_OBL_RC_ACT", f"{text}: the vehicle falls; {OBL_FIX}"))
+        elif fs.offboard_loss_returns and obstacles:
+            findings.append(Finding("warn", "COM_OBL_RC_ACT", f"{text}: {_return_path(fs)} "
+                                    f"(this mission has obstacles); {OBL_FIX}"))
+        else:
+            findings.append(Finding("info", "COM_OBL_RC_ACT", text))
+    if fs.link_loss is not None:
+        after = "" if fs.link_loss_after_s is None else f" after {fs.link_loss_after_s:g} s"
+        dll = _int_param(report, "NAV_DLL_ACT")
+        text = (f"if the ground link drops, PX4 does {fs.link_loss}{after}" if dll != 0 else
+                "if the ground link drops, PX4 does nothing (NAV_DLL_ACT 0); offboard flies "
+                "on while setpoints arrive")
+        if dll in (5, 6):
+            findings.append(Finding("warn", "NAV_DLL_ACT", f"{text}: the vehicle falls; {DLL_FIX}"))
+        elif fs.link_loss_returns and obstacles:
+            findings.append(Finding("warn", "NAV_DLL_ACT", f"{text}: {_return_path(fs)} "
+                                    f"(this mission has obstacles); {DLL_FIX}"))
+        else:
+            findings.append(Finding("info", "NAV_DLL_ACT", text))
+
+
 def assess(report: VehicleReport, mission: Mission | None = None) -> PreflightResult:
     """Every finding about the vehicle (and the mission if given); see the module doc."""
     findings: list[Finding] = []
     _check_health(report, findings)
     _check_vehicle_state(report, findings)
     _check_offboard_params(report, findings)
+    _check_failsafes(report, mission, findings)
     if mission is not None:
         _check_mission(report, mission, findings)
     else:

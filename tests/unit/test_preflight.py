@@ -14,6 +14,7 @@ from vosc_mission.core.types import VehicleLimits
 from vosc_mission.mission import Mission
 from vosc_mission.preflight import (
     ADVISORY_HEALTH,
+    FAILSAFE_PARAMS,
     MIN_CRUISE,
     OF_LOSS_MAX_S,
     OF_LOSS_MIN_S,
@@ -33,6 +34,11 @@ PX4_DEFAULTS = {
     "MPC_TILTMAX_AIR": 45.0,
     "COM_OF_LOSS_T": 1.0,
     "COM_RCL_EXCEPT": 4,
+    "COM_OBL_RC_ACT": 0,
+    "NAV_DLL_ACT": 0,
+    "COM_DL_LOSS_T": 10,
+    "RTL_RETURN_ALT": 30.0,
+    "RTL_DESCEND_ALT": 10.0,
 }
 
 
@@ -190,7 +196,8 @@ def test_speed_exactly_at_the_limit_passes() -> None:
     assert result.ready
 
 
-@pytest.mark.parametrize("name", [n for n in PARAMS if n != "MPC_ACC_HOR"])
+@pytest.mark.parametrize("name", [n for n in PARAMS
+                                  if n != "MPC_ACC_HOR" and n not in FAILSAFE_PARAMS])
 def test_an_unreadable_param_blocks_a_mission(name: str) -> None:
     report = good_report(params={**PX4_DEFAULTS, name: None}, errors={name: "TIMEOUT"})
     result = assess(report, mission(max_speed=1.0, max_accel=1.0))

@@ -70,6 +70,12 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DISARM_LAND", 2.0, PARAM_REAL32, -1.0, 20.0, "auto-disarm after landing, s"),
     ParamSpec("COM_DISARM_PRFLT", 10.0, PARAM_REAL32, -1.0, 60.0, "auto-disarm if no takeoff, s"),
     ParamSpec("RTL_RETURN_ALT", 10.0, PARAM_REAL32, 0.0, 150.0, "RTL altitude, m"),
+    # Failsafe choices, PX4's defaults; read by `vosc check`. The mock's own reaction to
+    # offboard loss is always Hold, whatever COM_OBL_RC_ACT says (docs/mock-vehicle.md).
+    ParamSpec("COM_OBL_RC_ACT", 0.0, PARAM_INT32, 0.0, 7.0, "offboard loss action (0 = Position)"),
+    ParamSpec("NAV_DLL_ACT", 0.0, PARAM_INT32, 0.0, 6.0, "data link loss action (0 = disabled)"),
+    ParamSpec("COM_DL_LOSS_T", 10.0, PARAM_INT32, 5.0, 300.0, "data link loss timeout, s"),
+    ParamSpec("RTL_DESCEND_ALT", 10.0, PARAM_REAL32, 0.0, 500.0, "RTL descent altitude, m"),
 )
 
 
