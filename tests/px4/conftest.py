@@ -21,13 +21,14 @@ from tests.px4.sitl import (
 @pytest.fixture
 def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecorder]]]:
     """`start(instance)` -> (running PX4 SITL, its truth recorder); `sitl.estimate` records
-    PX4's local position from the GCS link. All stopped at the end, pass or fail. Skips
-    where PX4 SITL is absent."""
+    PX4's local position from the GCS link (`start(instance, estimate=False)`: not, so the
+    shared GCS port 14550 stays free). All stopped at the end, pass or fail. Skips where
+    PX4 SITL is absent."""
     if sitl_dir() is None:
         pytest.skip(SKIP_REASON)
     started: list[tuple[Sitl, TruthRecorder]] = []
 
-    def start(instance: int) -> tuple[Sitl, TruthRecorder]:
+    def start(instance: int, estimate: bool = True) -> tuple[Sitl, TruthRecorder]:
         truth = TruthRecorder(19410 + instance)
         try:
             sitl = start_sitl(tmp_path / f"px4-{instance}", instance)
@@ -35,7 +36,8 @@ def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecord
             truth.close()
             raise
         started.append((sitl, truth))
-        sitl.estimate = EstimateRecorder(GCS_PORT, sysid=instance + 1)
+        if estimate:
+            sitl.estimate = EstimateRecorder(GCS_PORT, sysid=instance + 1)
         assert truth.wait_for_samples(5, 15.0), "no HIL_STATE_QUATERNION from SIH"
         return sitl, truth
 
