@@ -33,15 +33,20 @@ def fly_once(mission_path: Path, work: Path, instance: int) -> dict:
     mission = load_mission(mission_path)
     truth = TruthRecorder(TRUTH_BASE_PORT + instance)
     relay = Relay(instance)
-    sitl = start_sitl(work / "px4", instance)
+    log = work / "log"
+    proc = None
+    try:
+        sitl = start_sitl(work / "px4", instance)
+    except Exception:
+        truth.close()
+        relay.close()
+        raise
     try:
         truth.wait_for_samples(5, 15.0)
-        log = work / "log"
         proc = start_service(mission_path, relay.url, log, "--on-exit", "hold")
         code = proc.wait(timeout=400)
     finally:
-        proc_alive = "proc" in locals() and proc.poll() is None
-        if proc_alive:
+        if proc is not None and proc.poll() is None:
             proc.kill()
         sitl.stop()
         truth.close()
