@@ -43,6 +43,7 @@ INSTANCE = 8
 FAULT_T_S = 9.0  # mission time of the fault (s): the obstacle ~10 m ahead
 OBSERVE_S = 15.0  # s watched after the fault
 OF_LOSS_S = 1.0  # COM_OF_LOSS_T on this airframe
+HEARTBEAT_S = 1.1  # PX4 heartbeats at 1 Hz on the API link: a mode change shows up to 1 s late
 MAV_CMD_INJECT_FAILURE = 420
 FAILURE_UNIT_SENSOR_GPS = 3
 FAILURE_TYPE_OFF = 1
@@ -170,14 +171,18 @@ def test_link_cut_longer_than_the_loss_timeouts(flight, tmp_path: Path, seconds:
     rec = _record(f"link cut {seconds:g} s", f.observe(t, max(OBSERVE_S, seconds + 12.0)),
                   tmp_path)
     left = _left_offboard_after(rec["px4_modes"])
-    assert left is not None and left <= OF_LOSS_S + 1.0, rec  # PX4's offboard-loss failsafe
+    assert left is not None and left <= OF_LOSS_S + HEARTBEAT_S, rec  # PX4's offboard-loss failsafe
     assert rec["exit"] == 3 and "no position" in (rec["reason"] or ""), rec
     assert rec["summary"], rec
 
 
 @pytest.mark.slow
-def test_sigkill_px4_fails_safe_and_a_restart_refuses_the_vehicle(flight, tmp_path: Path) -> None:
+@pytest.mark.parametrize("obl_act", [None, 5], ids=["defaults", "COM_OBL_RC_ACT=5"])
+def test_sigkill_px4_fails_safe_and_a_restart_refuses_the_vehicle(
+        flight, tmp_path: Path, obl_act: int | None) -> None:
     f = flight()
+    if obl_act is not None:  # the offboard-loss action `vosc check` recommends (Hold)
+        f.relay.param_set("COM_OBL_RC_ACT", obl_act)
     t = f.at(FAULT_T_S)
     f.proc.send_signal(signal.SIGKILL)
     rec = f.observe(t, OBSERVE_S)
@@ -194,9 +199,10 @@ def test_sigkill_px4_fails_safe_and_a_restart_refuses_the_vehicle(flight, tmp_pa
     rec["restart_exit"] = code2
     rec["restart_said"] = said[-1] if said else ""
     rec["px4_modes_during_restart"] = f.relay.modes_after(t_restart)
-    rec = _record("SIGKILL, then a restart in the air", rec, tmp_path)
+    rec = _record("SIGKILL, then a restart in the air" + (
+        f" (COM_OBL_RC_ACT {obl_act})" if obl_act is not None else ""), rec, tmp_path)
     left = _left_offboard_after(rec["px4_modes"])
-    assert left is not None and left <= OF_LOSS_S + 1.0, rec
+    assert left is not None and left <= OF_LOSS_S + HEARTBEAT_S, rec
     assert rec["exit"] == -signal.SIGKILL and not rec["summary"], rec
     assert code2 == 9, rec
     assert all(m != "OFFBOARD" for _, m in rec["px4_modes_during_restart"]), rec
