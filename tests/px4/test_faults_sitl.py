@@ -241,6 +241,9 @@ def test_gps_loss_injected(flight, tmp_path: Path) -> None:
     rec["inject_ack"] = acks[:1]
     rec = _record("GPS lost (MAV_CMD_INJECT_FAILURE)", rec, tmp_path)
     f.relay.command_long(MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SENSOR_GPS, FAILURE_TYPE_OK, 0)
-    assert acks and acks[0][1] == 0, rec  # MAV_RESULT_ACCEPTED: this build supports it
     assert rec["exit"] is not None, rec  # the service ended, whatever PX4 chose
     assert np.isfinite(rec["min_clearance_after_m"]), rec
+    if not acks:  # measured on the SIH build: no COMMAND_ACK and no effect at all
+        pytest.skip("this PX4 build ignores MAV_CMD_INJECT_FAILURE (no COMMAND_ACK): "
+                    "SIH has no failure injector for its GPS")
+    assert acks[0][1] == 0, rec  # MAV_RESULT_ACCEPTED
