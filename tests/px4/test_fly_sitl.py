@@ -60,6 +60,11 @@ def _assert_clean(proc, verdict, summary) -> None:
     assert verdict.speed_ratio <= SPEED_OVERSHOOT_MAX, detail
     # the service's own account of the closest approach agrees in sign with the truth
     assert summary["contact"] is False, detail
+    # every waypoint passed, in order, before the goal
+    passed = [w for w in summary.get("waypoints", []) if w.get("status") == "passed"]
+    assert len(passed) == len(summary["waypoints"]), detail
+    times = [w["t_s"] for w in passed if w.get("t_s") is not None]
+    assert times == sorted(times), detail
 
 
 DEFAULT = [
@@ -77,6 +82,7 @@ SLOW = [
     ("cases/from_above.yaml", 5),
     ("cases/overtaking.yaml", 6),
     ("cases/static_cluster.yaml", 7),
+    ("cases/out_and_back.yaml", 1),  # a route that comes back: waypoints passed in order
 ]
 
 

@@ -340,6 +340,7 @@ def judge_arrays(
     goal_tolerance: float,
     body_radius: float,
     t_start: float = 0.0,
+    goal_t: float | None = None,
 ) -> RunJudgement:
     """Judge a run from arrays: goal, contact and clearance (between samples), kinematics.
 
@@ -357,8 +358,13 @@ def judge_arrays(
     vel = np.column_stack([np.interp(grid, t, traj.velocity[:, i]) for i in range(3)])
     first = int(np.searchsorted(grid, t_start, side="left"))
     first = min(first, len(grid) - 1)
-    hit = goal_reached_index(pos[first:], goal, goal_tolerance)
-    hit = None if hit is None else hit + first
+    if goal_t is None:
+        hit = goal_reached_index(pos[first:], goal, goal_tolerance)
+        hit = None if hit is None else hit + first
+    elif not np.isfinite(goal_t):
+        hit = None  # the route was never flown to its end
+    else:
+        hit = min(int(np.searchsorted(grid, goal_t, side="left")), len(grid) - 1)
     end = len(grid) if hit is None else hit + 1
     obs_pos, valid = obstacles.on_grid(grid)
     c = clearance(grid[:end], pos[:end], obs_pos[:end], obstacles.radius, body_radius,
@@ -395,15 +401,34 @@ def judge_run(
 ) -> RunJudgement:
     """Judge logged files against a mission: goal reached, contact, clearance, kinematics.
 
-    Goal = last route point, tolerance = mission.planner.goal_tolerance, body radius from
-    mission.vehicle, mission start at t_start (see judge_arrays). Raises RunLogError for
-    unreadable files.
+    Goal = last route point, reached only once the route has been flown to it (every
+    waypoint passed in order: core.route.RouteMonitor over the logged positions, so a
+    route that ends where it starts is not done at its start), tolerance =
+    mission.planner.goal_tolerance; body radius from mission.vehicle, mission start at
+    t_start (see judge_arrays). Raises RunLogError for unreadable files.
     """
+    traj = read_trajectory(trajectory_csv)
     return judge_arrays(
-        read_trajectory(trajectory_csv),
+        traj,
         read_obstacles(obstacles_csv),
         np.asarray(mission.route[-1], float),
         float(mission.planner.goal_tolerance),
         float(mission.vehicle.body_radius),
         t_start,
+        goal_t=route_goal_time(traj, mission, t_start),
     )
+
+
+def route_goal_time(traj: TrajectoryLog, mission: Mission, t_start: float = 0.0) -> float:
+    """Mission time (s) at which the logged flight has passed every waypoint in order and
+    reached the goal (core.route.RouteMonitor); inf if it never did."""
+    from vosc_mission.core.route import RouteMonitor
+
+    mon = RouteMonitor(mission.route, mission.vehicle, mission.planner, mission.waypoints)
+    for t, p in zip(traj.t, traj.position, strict=True):
+        if t < t_start:
+            continue
+        mon.update(float(t), p)
+        if mon.goal_reached:
+            return float(t)
+    return float("inf")
