@@ -103,6 +103,39 @@ def plot(
     raise typer.Exit(plot_cmd(run_dir, mission))
 
 
+@app.command("import-plan")
+def import_plan(
+    plan: Path = typer.Argument(..., help="QGroundControl .plan file"),
+    out: Path = typer.Option(..., "--out", "-o", help="Mission YAML to write"),
+    home: Optional[str] = typer.Option(
+        None, "--home", help="LAT,LON,ALT (deg, deg, m) of the local origin (default: the "
+        "plan's planned home position)"
+    ),
+    name: Optional[str] = typer.Option(None, "--name", help="Mission name (default: the file's)"),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
+) -> None:
+    """Make a mission in local ENU of a QGroundControl plan (exit 0 written, 2 bad input)."""
+    from vosc_mission.plan_commands import import_plan_cmd
+
+    raise typer.Exit(import_plan_cmd(plan, out, home, name, force))
+
+
+@app.command("export-plan")
+def export_plan(
+    mission: Path = typer.Argument(..., help="Mission YAML file"),
+    out: Path = typer.Option(..., "--out", "-o", help="QGroundControl .plan file to write"),
+    home: Optional[str] = typer.Option(
+        None, "--home", help="LAT,LON,ALT (deg, deg, m) of the mission's local origin "
+        "(default: the mission's home:)"
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
+) -> None:
+    """Write a mission's route as a QGroundControl plan, to see it there before flying (exit 0, 2)."""
+    from vosc_mission.plan_commands import export_plan_cmd
+
+    raise typer.Exit(export_plan_cmd(mission, out, home, force))
+
+
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: paper experiments, latency.")
 app.add_typer(bench_app, name="bench")
 

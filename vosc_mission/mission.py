@@ -45,7 +45,7 @@ MAX_HOLD_S = 3600.0  # s, hold time at one waypoint
 MAX_ACCEPTANCE = 100.0  # m, acceptance radius of one waypoint
 RANDOM_CLEARANCE = 0.5  # m, extra gap between random obstacles and start/goal at t = 0
 MIN_FREE_FRACTION = 0.02  # random box: share of it that must be away from start/goal
-FRAMES = ("local_enu",)
+FRAMES = ("local_enu", "geodetic")  # geodetic: converted to local_enu about `home` at load
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,79}$")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:\-]{0,63}$")
@@ -144,7 +144,7 @@ class Perception:
 @dataclass(frozen=True)
 class Mission:
     name: str
-    frame: str  # always "local_enu"
+    frame: str  # always "local_enu" (a geodetic file is converted at load)
     vehicle: VehicleLimits
     route: np.ndarray  # (M, 3) m ENU, M >= 2, first = start
     waypoints: tuple[WaypointSpec, ...] = ()  # one per route point; () = all defaults
@@ -154,6 +154,7 @@ class Mission:
     perception: Perception = field(default_factory=Perception)
     geofence: tuple[np.ndarray, np.ndarray] | None = None  # (lower, upper) m ENU
     yaw: str | float = "travel"  # "travel" = along the velocity, or fixed ENU-heading deg
+    home: np.ndarray | None = None  # (3,) lat deg, lon deg, alt m: the local origin, if known
     source: str = "<memory>"
 
     __eq__ = _eq  # `source` (where it was read from) is not part of equality
@@ -565,7 +566,8 @@ def _join(path: str, key: str) -> str:
 
 
 _TOP_REQUIRED = ("name", "frame", "vehicle", "route")
-_TOP_OPTIONAL = ("obstacles", "random_obstacles", "planner", "perception", "geofence", "yaw")
+_TOP_OPTIONAL = ("obstacles", "random_obstacles", "planner", "perception", "geofence", "yaw",
+                 "home")
 _VEHICLE = ("max_speed", "max_accel", "body_radius", "sensing_range")
 _PLANNER = tuple(f.name for f in dataclasses.fields(PlannerParams))
 _PERCEPTION = tuple(f.name for f in dataclasses.fields(Perception))
@@ -583,6 +585,13 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
     frame = d["frame"]
     if not isinstance(frame, str) or frame not in FRAMES:
         raise v.fail("frame", f"must be one of {', '.join(FRAMES)}, got {_show(frame)}")
+    home = None
+    if frame == "geodetic" or d.get("home") is not None:
+        from vosc_mission.geodetic import document_to_local, parse_home
+
+        home = parse_home(v, d.get("home"), required=frame == "geodetic")
+        if frame == "geodetic":  # converted once, here; validated below like any mission
+            d, frame = document_to_local(v, d, home), "local_enu"
 
     vehicle = _vehicle(v, d["vehicle"])
     route, specs = _route(v, d["route"])
@@ -614,6 +623,7 @@ def mission_from_dict(data: Any, source: str = "<memory>") -> Mission:
         perception=perception,
         geofence=geofence,
         yaw=yaw,
+        home=home,
         source=source,
     )
 
@@ -905,6 +915,8 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
     if mission.geofence is not None:
         out["geofence"] = {"min": _floats(mission.geofence[0]), "max": _floats(mission.geofence[1])}
     out["yaw"] = mission.yaw if isinstance(mission.yaw, str) else float(mission.yaw)
+    if mission.home is not None:
+        out["home"] = _floats(mission.home)
     return out
 
 
