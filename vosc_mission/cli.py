@@ -71,7 +71,7 @@ def simulate(
     mission: Path = typer.Argument(..., help="Mission YAML file"),
     planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
     out: Optional[Path] = typer.Option(
-        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json "
+        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json, flight.mcap "
         "(an earlier simulation there is overwritten; a directory holding a flight log is refused)"
     ),
     seed: Optional[int] = typer.Option(

@@ -220,7 +220,11 @@ def test_track_ids_from_the_network_stay_csv_cells_not_paths(tmp_path: Path) -> 
     log.track(0.0, time.time(), tr)
     log.close()
     assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(
-        ["log", "events.jsonl", "obstacles.csv", "tracks.csv", "trajectory.csv"])
+        ["log", "events.jsonl", "flight.mcap", "obstacles.csv", "tracks.csv", "trajectory.csv"])
+    from tests.mcapcheck import read_mcap
+
+    assert [m["id"] for m in read_mcap(tmp_path / "log" / "flight.mcap")["messages"]["/tracks"]] \
+        == [hostile]  # in the MCAP copy too, only a string inside a message
     with (tmp_path / "log" / "tracks.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["id"] for r in rows] == [hostile]

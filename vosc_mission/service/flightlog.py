@@ -6,11 +6,16 @@ DIR/obstacles.csv   the obstacles handed to the planner each cycle (t,id,x,y,z,r
 DIR/tracks.csv      every accepted track as received (rate-capped under floods)
 DIR/events.jsonl    mode changes, failsafes, drop counters, one JSON object a line
 DIR/summary.json    written at the end: outcome, exit code, timing statistics, counters
-A crash loses at most the rows of the current cycle.
+DIR/flight.mcap     the same (cycles, obstacles, tracks, events, summary) as typed MCAP
+                    channels on UNIX time (vosc_mission.mcaplog), for Foxglove
+A crash loses at most the rows of the current cycle (of flight.mcap: the open chunk).
+A failure of the MCAP copy (a bug, a full disk) never stops the flight: it is closed,
+the event `mcap_failed` says why, and the CSV files go on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import math
@@ -21,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from vosc_mission.mcaplog import McapLog
+
 TRAJECTORY_HEADER = (
     "t,x,y,z,vx,vy,vz,cmd_vx,cmd_vy,cmd_vz,mode,threats,replanned,sensed,plan_ms,"
     "yaw_deg,planner_vx,planner_vy,planner_vz,tracks,pos_age_ms,late_ms,"
@@ -29,7 +36,8 @@ TRAJECTORY_HEADER = (
 OBSTACLES_HEADER = "t,id,x,y,z,radius,vx,vy,vz,sigma"
 TRACKS_HEADER = "t,arrival_unix,stamp,id,x,y,z,radius,vx,vy,vz,has_cov"
 TRACK_ROWS_PER_S = 2000  # cap of tracks.csv rows per second
-LOG_FILES = ("trajectory.csv", "obstacles.csv", "tracks.csv", "events.jsonl", "summary.json")
+LOG_FILES = ("trajectory.csv", "obstacles.csv", "tracks.csv", "events.jsonl", "summary.json",
+             "flight.mcap")
 
 
 def existing_flight_log(directory: Path) -> str | None:
@@ -68,7 +76,25 @@ class FlightLog:
         self._lock = threading.Lock()
         self._track_window = (0, 0)  # (second, rows in it)
         self.tracks_suppressed = 0
+        self._mcap: McapLog | None = McapLog(self.dir / "flight.mcap", "xb", clock="unix")
+        self.mcap_error: str | None = None
+        self._last_unix = time.time()  # send time of the last cycle: the obstacles' time
+        self._summary: dict | None = None
         self.flush()
+
+    def _to_mcap(self, method: str, *args: Any) -> None:
+        """Hand a record to the MCAP copy; on any failure close it and say so, once."""
+        m = self._mcap
+        if m is None:
+            return
+        try:
+            getattr(m, method)(*args)
+        except Exception as exc:  # noqa: BLE001 - the MCAP copy must never stop a flight
+            self._mcap = None
+            self.mcap_error = f"{type(exc).__name__}: {exc}"
+            with contextlib.suppress(Exception):
+                m.close()
+            self.event("mcap_failed", None, error=self.mcap_error)
 
     def event(self, name: str, mission_t: float | None = None, **fields: Any) -> None:
         rec = {"unix": round(time.time(), 6), "t": None if mission_t is None else round(mission_t, 4),
@@ -79,6 +105,7 @@ class FlightLog:
             if not self._events.closed:
                 self._events.write(line)
                 self._events.flush()
+        self._to_mcap("event", rec["unix"], rec["t"], name, _clean(fields))
 
     def cycle(self, t: float, pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, mode: str,
               threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
@@ -92,6 +119,10 @@ class FlightLog:
             _f(sent_unix, 6), flight_mode,
         ))
         self._traj.write(row + "\n")
+        self._last_unix = sent_unix
+        self._to_mcap("cycle", sent_unix, t, pos, vel, cmd, mode, threats, replanned, sensed,
+                      plan_ms, yaw_deg, planner_v, tracks, pos_age_ms, late_ms, latency_ms,
+                      flight_mode)
 
     def obstacles(self, t: float, ids, pos: np.ndarray, radius: np.ndarray, vel: np.ndarray,
                   cov: np.ndarray | None) -> None:
@@ -105,6 +136,7 @@ class FlightLog:
             for i, p, r, v, s in zip(ids, pos, radius, vel, sigma, strict=True)
         ]
         self._obs.write("".join(lines))
+        self._to_mcap("obstacles", self._last_unix, t, ids, pos, radius, vel, sigma)
 
     def track(self, t: float, arrival: float, tr: Any) -> None:
         sec = int(arrival)
@@ -122,6 +154,14 @@ class FlightLog:
             f"{_f(t)},{arrival:.6f},{tr.stamp:.6f},{_csv_id(tr.id)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},"
             f"{tr.radius:.4f},{_f(v[0])},{_f(v[1])},{_f(v[2])},{int(tr.covariance is not None)}\n"
         )
+        if self._mcap is not None:
+            cov = tr.covariance
+            self._to_mcap("write", "/tracks", arrival, {
+                "t": _none(t) if t >= 0 else None, "arrival_unix": arrival, "stamp": tr.stamp,
+                "id": tr.id, "position": [float(c) for c in p],
+                "velocity": None if tr.velocity is None else [float(c) for c in v],
+                "radius": float(tr.radius),
+                "covariance": None if cov is None else np.asarray(cov, float).tolist()})
 
     def flush(self) -> None:
         for fh in (self._traj, self._obs, self._tracks):
@@ -133,13 +173,19 @@ class FlightLog:
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(_clean(data), indent=2, default=_json_default, allow_nan=False) + "\n")
         tmp.replace(path)
+        self._summary = _clean(data)
 
     def close(self) -> None:
         self.flush()
+        self._to_mcap("close", self._summary)
         with self._lock:
             for fh in (self._traj, self._obs, self._tracks, self._events):
                 if not fh.closed:
                     fh.close()
+
+
+def _none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
 
 
 def _clean(obj: Any) -> Any:

@@ -141,7 +141,8 @@ def run_one(spec: RunSpec, out_root: str) -> dict:
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "mission.yaml").write_text(dump_mission(spec.mission))
-        s = run_simulation(spec.mission, spec.planner, out_dir=run_dir, seed=spec.seed)
+        s = run_simulation(spec.mission, spec.planner, out_dir=run_dir, seed=spec.seed,
+                           mcap=False)  # ~0.15 s a run: +50 % on the dense rooms
     except Exception as exc:  # a crashed run is a failed run, reported with its reason
         row.update(success=0, contact=0, reached_goal=0, end_reason="error",
                    error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300])

@@ -31,6 +31,7 @@ from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.core.world import World
+from vosc_mission.mcaplog import write_simulation
 from vosc_mission.mission import Mission
 from vosc_mission.planners import make_planner
 from vosc_mission.sim import metrics
@@ -129,13 +130,16 @@ def run_simulation(
     rate_hz: float = 50.0,
     progress: Callable[[float], None] | None = None,
     world: World | None = None,
+    mcap: bool = True,
 ) -> SimSummary:
     """Fly `mission` with `planner` (a registry name or a Planner object) in lock step.
 
     seed overrides random_obstacles.seed and seeds the perception noise; world overrides
     mission.world(seed) (tests, custom scenarios). progress(fraction of the time budget)
     is called about once per simulated second and with 1.0 at the end. Writes
-    trajectory.csv, obstacles.csv and summary.json into out_dir when given.
+    trajectory.csv, obstacles.csv and summary.json into out_dir when given, and flight.mcap
+    unless mcap is False (it costs ~0.1 ms per step and obstacle-step: 0.15-0.2 s for a
+    run of the paper's experiments; the benchmark's hundreds of runs skip it).
     """
     if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number (got {rate_hz!r})")
@@ -160,6 +164,7 @@ def run_simulation(
     vel_log = np.zeros((max_steps, 3))
     cmd_log = np.zeros((max_steps, 3))
     obs_log = np.zeros((max_steps, n_obs, 3))
+    obs_vel_log = np.zeros((max_steps, n_obs, 3))
     threats = np.zeros(max_steps, int)
     replanned = np.zeros(max_steps, bool)
     sensed_n = np.zeros(max_steps, int)
@@ -190,7 +195,7 @@ def run_simulation(
             cmd = cmd * (limits.max_speed / speed)
             clipped += 1
         t_log[k], pos_log[k], vel_log[k], cmd_log[k] = t, p, v, cmd
-        obs_log[k] = truth.position
+        obs_log[k], obs_vel_log[k] = truth.position, truth.velocity
         threats[k], replanned[k], sensed_n[k] = decision.threats, decision.replanned, len(sensed)
         modes.append(decision.mode)
         k += 1
@@ -209,7 +214,7 @@ def run_simulation(
             progress(min((t + dt) / budget, 1.0))
 
     t_log, pos_log, vel_log, cmd_log = t_log[:k], pos_log[:k], vel_log[:k], cmd_log[:k]
-    obs_log = obs_log[:k]
+    obs_log, obs_vel_log = obs_log[:k], obs_vel_log[:k]
     clear = metrics.clearance(t_log, pos_log, obs_log, world.radius, limits.body_radius)
     reached = monitor.goal_reached
     p50, p99, pmax = metrics.percentiles_ms(plan_s[:k])
@@ -253,6 +258,7 @@ def run_simulation(
         write_run(
             Path(out_dir), summary, t_log, pos_log, vel_log, cmd_log, modes,
             threats[:k], replanned[:k], sensed_n[:k], plan_s[:k], world, obs_log,
+            obs_vel_log if mcap else None, mcap=mcap,
         )
     if progress is not None:
         progress(1.0)
@@ -273,8 +279,11 @@ def write_run(
     plan_s: np.ndarray,
     world: World,
     obs_position: np.ndarray,
+    obs_velocity: np.ndarray | None = None,
+    mcap: bool = True,
 ) -> None:
-    """Write trajectory.csv, obstacles.csv and summary.json into out_dir (created)."""
+    """Write trajectory.csv, obstacles.csv, summary.json and flight.mcap (the same as typed
+    channels, mission-time clock: vosc_mission.mcaplog) into out_dir (created)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     fmt = "%.6f," * 10 + "%s,%d,%d,%d,%.4f"
     columns = [t, *position.T, *velocity.T, *command.T]
@@ -296,3 +305,11 @@ def write_run(
             )
             fh.write("\n".join(["%.6f,%s,%.6f,%.6f,%.6f,%.4f" % r for r in rows]) + "\n")
     (out_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+    if not mcap:
+        return
+    write_simulation(
+        out_dir / "flight.mcap", t, position, velocity, command, modes, threats, replanned,
+        sensed, plan_s, tuple(world.ids), obs_position,
+        np.zeros_like(obs_position) if obs_velocity is None else obs_velocity, world.radius,
+        summary.to_dict(),
+    )

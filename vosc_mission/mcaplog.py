@@ -1,0 +1,232 @@
+"""MCAP flight logs (DIR/flight.mcap): typed JSON channels that Foxglove and the `mcap`
+tools read, beside the CSV files (which stay the reference: `vosc plot` reads those).
+
+Channels (message encoding `json`, each with a JSON schema; units m, m/s, ms, frame local
+ENU; `t` is mission time s, null before the mission starts):
+
+  /vehicle/state     vosc.VehicleState  t, position, velocity          one per cycle/step
+  /command           vosc.Command       t, velocity (sent), planner_velocity, yaw_deg
+  /planner/decision  vosc.Decision      t, mode, threats, replanned, sensed, plan_ms
+  /obstacles         vosc.Obstacles     t, obstacles[{id, position, velocity, radius,
+                                        sigma}]: those handed to the planner that cycle
+                                        (simulator: every obstacle's true state)
+  /tracks            vosc.Track         every track as received and logged (service only)
+  /events            vosc.Event         t, event, fields (events.jsonl; simulator: start,
+                                        mode changes, end)
+
+One clock per file: log and publish times are UNIX time for `vosc fly-mission` (the
+setpoint's send time, a track's arrival, an event's time), mission time from 0 for
+`vosc simulate` (so the same run writes the same file). The summary (summary.json) is a
+metadata record `summary` with key `json`. Chunks are LZ4-compressed, CHUNK_BYTES each: a
+crash loses at most the open chunk (`mcap recover` reads the rest).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+CHUNK_BYTES = 256 << 10  # compressing one chunk takes ~0.3 ms (measured: docs/service.md)
+PROFILE = "vosc"
+
+_VEC = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+_T = {"type": ["number", "null"], "description": "mission time, s"}
+_NUM = {"type": ["number", "null"]}
+
+
+def _schema(title: str, properties: dict[str, Any]) -> bytes:
+    return json.dumps({"title": title, "type": "object", "properties": properties}).encode()
+
+
+_OBSTACLE = {"type": "object", "properties": {
+    "id": {"type": "string"}, "position": _VEC, "velocity": _VEC,
+    "radius": {"type": "number", "description": "m"},
+    "sigma": {"type": "number", "description": "position std dev, m (0: exact)"}}}
+CHANNELS: dict[str, tuple[str, bytes]] = {
+    "/vehicle/state": ("vosc.VehicleState", _schema("vehicle state (ENU)", {
+        "t": _T, "position": _VEC, "velocity": _VEC, "pos_age_ms": _NUM,
+        "flight_mode": {"type": "string"}})),
+    "/command": ("vosc.Command", _schema("velocity command (ENU)", {
+        "t": _T, "velocity": _VEC, "planner_velocity": _VEC, "yaw_deg": _NUM,
+        "late_ms": _NUM, "track_latency_ms": _NUM})),
+    "/planner/decision": ("vosc.Decision", _schema("planner decision", {
+        "t": _T, "mode": {"type": "string"}, "threats": {"type": "integer"},
+        "replanned": {"type": "boolean"}, "sensed": {"type": "integer"}, "plan_ms": _NUM,
+        "tracks": {"type": "integer"}})),
+    "/obstacles": ("vosc.Obstacles", _schema("obstacles given to the planner (ENU)", {
+        "t": _T, "obstacles": {"type": "array", "items": _OBSTACLE}})),
+    "/tracks": ("vosc.Track", _schema("obstacle track as received (ENU)", {
+        "t": _T, "arrival_unix": {"type": "number"}, "stamp": {"type": "number"},
+        "id": {"type": "string"}, "position": _VEC,
+        "velocity": {"type": ["array", "null"], "items": {"type": "number"}},
+        "radius": {"type": "number"},
+        "covariance": {"type": ["array", "null"], "items": {"type": "array"}}})),
+    "/events": ("vosc.Event", _schema("event", {
+        "t": _T, "event": {"type": "string"}, "fields": {"type": "object"}})),
+}
+
+
+def _ns(seconds: float) -> int:
+    """Seconds -> integer nanoseconds (MCAP's time); negative or non-finite -> 0."""
+    return int(round(seconds * 1e9)) if math.isfinite(seconds) and seconds > 0 else 0
+
+
+def _n(x: Any) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _v(a: Any) -> list[float | None]:
+    return [_n(a[0]), _n(a[1]), _n(a[2])]
+
+
+class McapLog:
+    """One flight.mcap. write() is thread-safe; close() writes the summary and the index."""
+
+    def __init__(self, path: Path, mode: str = "xb", clock: str = "unix",
+                 metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self._fh: BinaryIO = self.path.open(mode)
+        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
+        self._w.start(profile=PROFILE, library="vosc-mission")
+        self._lock = threading.Lock()
+        self._ids: dict[str, int] = {}
+        for topic, (name, schema) in CHANNELS.items():
+            sid = self._w.register_schema(name=name, encoding="jsonschema", data=schema)
+            self._ids[topic] = self._w.register_channel(topic, "json", sid)
+        self._w.add_metadata("clock", {"log_time": clock, **(metadata or {})})
+        self._seq = 0
+        self.closed = False
+
+    def write(self, topic: str, time_s: float, message: dict[str, Any]) -> None:
+        """One message on `topic` at `time_s` (the file's clock, s)."""
+        try:
+            data = json.dumps(message, allow_nan=False, default=_default).encode()
+        except ValueError:  # a NaN or infinity somewhere: null, as in the CSV's empty cells
+            data = json.dumps(_deep_clean(message), allow_nan=False, default=_default).encode()
+        ns = _ns(time_s)
+        with self._lock:
+            if self.closed:
+                return
+            self._seq += 1
+            self._w.add_message(self._ids[topic], log_time=ns, data=data, publish_time=ns,
+                                sequence=self._seq)
+
+    def close(self, summary: dict[str, Any] | None = None) -> None:
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            if summary is not None:
+                text = json.dumps(summary, allow_nan=False, default=_default)
+                self._w.add_metadata("summary", {"json": text})
+            self._w.finish()
+            self._fh.close()
+
+    # ------------------------------------------------ the service's rows (FlightLog)
+
+    def cycle(self, unix: float, t: float, pos: Any, vel: Any, cmd: Any, mode: str,
+              threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
+              planner_v: Any, tracks: int, pos_age_ms: float, late_ms: float,
+              latency_ms: float, flight_mode: str) -> None:
+        tt = _n(t)
+        self.write("/vehicle/state", unix, {"t": tt, "position": _v(pos), "velocity": _v(vel),
+                                            "pos_age_ms": _n(pos_age_ms),
+                                            "flight_mode": flight_mode})
+        self.write("/command", unix, {"t": tt, "velocity": _v(cmd),
+                                      "planner_velocity": _v(planner_v), "yaw_deg": _n(yaw_deg),
+                                      "late_ms": _n(late_ms), "track_latency_ms": _n(latency_ms)})
+        self.write("/planner/decision", unix, {"t": tt, "mode": mode, "threats": int(threats),
+                                               "replanned": bool(replanned),
+                                               "sensed": int(sensed), "plan_ms": _n(plan_ms),
+                                               "tracks": int(tracks)})
+
+    def obstacles(self, time_s: float, t: float, ids: Any, pos: np.ndarray, radius: np.ndarray,
+                  vel: np.ndarray, sigma: np.ndarray) -> None:
+        rows = zip(ids, np.asarray(pos, float).tolist(), np.asarray(vel, float).tolist(),
+                   np.asarray(radius, float).tolist(), np.asarray(sigma, float).tolist(),
+                   strict=True)
+        self.write("/obstacles", time_s, {"t": _n(t), "obstacles": [
+            {"id": str(i), "position": p, "velocity": v, "radius": r, "sigma": s}
+            for i, p, v, r, s in rows]})
+
+    def event(self, time_s: float, t: float | None, name: str, fields: dict[str, Any]) -> None:
+        self.write("/events", time_s, {"t": t, "event": name, "fields": fields})
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return _clean(obj.item())
+    return str(obj)
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, list):
+        return [_clean(x) for x in obj]
+    return obj
+
+
+def _deep_clean(obj: Any) -> Any:
+    """JSON-safe copy: non-finite floats -> None, through dicts, lists and tuples."""
+    if isinstance(obj, dict):
+        return {str(k): _deep_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_deep_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _deep_clean(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+# ------------------------------------------------ the simulator's run (written at the end)
+
+
+def write_simulation(path: Path, t: np.ndarray, position: np.ndarray, velocity: np.ndarray,
+                     command: np.ndarray, modes: list[str], threats: np.ndarray,
+                     replanned: np.ndarray, sensed: np.ndarray, plan_s: np.ndarray,
+                     ids: tuple[str, ...], obs_position: np.ndarray, obs_velocity: np.ndarray,
+                     radius: np.ndarray, summary: dict[str, Any]) -> None:
+    """flight.mcap of one simulated run (clock: mission time), overwriting an earlier one."""
+    log = McapLog(path, mode="wb", clock="mission_time")
+    try:
+        ts, pos, vel, cmd = t.tolist(), position.tolist(), velocity.tolist(), command.tolist()
+        ms = (plan_s * 1e3).tolist()
+        n = len(ids)
+        zero = [0.0] * n
+        rad = np.asarray(radius, float).tolist()
+        log.event(0.0, 0.0, "start", {"mission": summary.get("mission"),
+                                      "planner": summary.get("planner"),
+                                      "seed": summary.get("seed"), "obstacles": n})
+        last_mode = None
+        for k, tk in enumerate(ts):
+            log.write("/vehicle/state", tk, {"t": tk, "position": pos[k], "velocity": vel[k]})
+            log.write("/command", tk, {"t": tk, "velocity": cmd[k]})
+            log.write("/planner/decision", tk, {
+                "t": tk, "mode": modes[k], "threats": int(threats[k]),
+                "replanned": bool(replanned[k]), "sensed": int(sensed[k]), "plan_ms": ms[k]})
+            if n:
+                log.write("/obstacles", tk, {"t": tk, "obstacles": [
+                    {"id": i, "position": p, "velocity": v, "radius": r, "sigma": s}
+                    for i, p, v, r, s in zip(ids, obs_position[k].tolist(),
+                                             obs_velocity[k].tolist(), rad, zero, strict=True)]})
+            if modes[k] != last_mode:
+                log.event(tk, tk, "mode", {"mode": modes[k], "previous": last_mode})
+                last_mode = modes[k]
+        end = ts[-1] if ts else 0.0
+        log.event(end, end, "end", {"reason": summary.get("end_reason"),
+                                    "success": summary.get("success")})
+    finally:
+        log.close(summary)
