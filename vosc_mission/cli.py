@@ -96,11 +96,18 @@ def plot(
     mission: Optional[Path] = typer.Option(
         None, "--mission", "-m", help="Mission YAML, to draw the route and the goal"
     ),
+    scene: bool = typer.Option(
+        False, "--scene", help="Also DIR/scene_3d.png from DIR/flight.mcap: the 3D scene at one "
+        "instant (vehicle, velocity and command, obstacles with radius and velocity)"
+    ),
+    at: Optional[float] = typer.Option(
+        None, "--at", help="Mission time (s) of the scene (default: the closest approach)"
+    ),
 ) -> None:
     """Write DIR/trajectory_3d.png and DIR/velocity.png from a simulated or flown run."""
     from vosc_mission.sim.commands import plot_cmd
 
-    raise typer.Exit(plot_cmd(run_dir, mission))
+    raise typer.Exit(plot_cmd(run_dir, mission, scene, at))
 
 
 @app.command("import-plan")

@@ -118,3 +118,24 @@ def test_mcap_write_cost_per_cycle_is_bounded(tmp_path: Path) -> None:
     p50, p99 = np.percentile(np.array(cost) * 1e3, [50, 99])
     print(f"\nmcap cost per cycle: p50 {p50:.3f} ms, p99 {p99:.3f} ms")
     assert p50 < 0.5
+
+
+def test_plot_scene_from_flight_mcap_also_after_a_crash(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from vosc_mission.cli import app
+    from vosc_mission.scene import closest_approach, read_scene
+
+    mission = ROOT / "missions" / "cases" / "crossing.yaml"
+    summary = run_simulation(load_mission(mission), "vosc", out_dir=tmp_path)
+    log = read_scene(tmp_path / "flight.mcap")
+    assert abs(closest_approach(log) - summary.min_clearance_t_s) <= 0.021  # one step
+    r = CliRunner().invoke(app, ["plot", str(tmp_path), "--scene", "--mission", str(mission)])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "scene_3d.png").stat().st_size > 10_000
+    whole = (tmp_path / "flight.mcap").read_bytes()
+    (tmp_path / "flight.mcap").write_bytes(whole[: len(whole) // 2])  # no summary, torn chunk
+    assert 0 < len(read_scene(tmp_path / "flight.mcap").t) < len(log.t)
+    (tmp_path / "flight.mcap").write_bytes(b"junk")
+    r = CliRunner().invoke(app, ["plot", str(tmp_path), "--scene"])
+    assert r.exit_code == 2 and "cannot read the MCAP log" in r.output

@@ -112,8 +112,10 @@ def simulate_cmd(
     return 0 if summary.success else 3
 
 
-def plot_cmd(run_dir: Path, mission_path: Path | None) -> int:
-    """`vosc plot DIR`: writes DIR/trajectory_3d.png and DIR/velocity.png. 2 on bad input."""
+def plot_cmd(run_dir: Path, mission_path: Path | None, scene: bool = False,
+             at_s: float | None = None) -> int:
+    """`vosc plot DIR`: writes DIR/trajectory_3d.png and DIR/velocity.png, with --scene also
+    DIR/scene_3d.png from DIR/flight.mcap (vosc_mission.scene). 2 on bad input."""
     from vosc_mission.mission import MissionError, load_mission
     from vosc_mission.plots import plot_run
     from vosc_mission.sim.metrics import RunLogError
@@ -130,6 +132,16 @@ def plot_cmd(run_dir: Path, mission_path: Path | None) -> int:
         written = plot_run(run_dir, route=route)
     except RunLogError as exc:
         return _fail(str(exc))
+    if scene:
+        from vosc_mission.scene import render_scene
+
+        if not (run_dir / "flight.mcap").is_file():
+            return _fail(f"{run_dir}: no flight.mcap for --scene (runs before MCAP logs have none)")
+        try:
+            written.append(render_scene(run_dir / "flight.mcap", run_dir / "scene_3d.png",
+                                        at_s, route))
+        except RunLogError as exc:
+            return _fail(str(exc))
     for path in written:
         print(path)
     return 0
