@@ -71,7 +71,7 @@ def simulate(
     mission: Path = typer.Argument(..., help="Mission YAML file"),
     planner: str = typer.Option("vosc", "--planner", "-p", help="vosc | bspline | dwa | orca"),
     out: Optional[Path] = typer.Option(
-        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json "
+        None, "--out", "-o", help="Run directory: trajectory.csv, obstacles.csv, summary.json, flight.mcap "
         "(an earlier simulation there is overwritten; a directory holding a flight log is refused)"
     ),
     seed: Optional[int] = typer.Option(
@@ -96,11 +96,51 @@ def plot(
     mission: Optional[Path] = typer.Option(
         None, "--mission", "-m", help="Mission YAML, to draw the route and the goal"
     ),
+    scene: bool = typer.Option(
+        False, "--scene", help="Also DIR/scene_3d.png from DIR/flight.mcap: the 3D scene at one "
+        "instant (vehicle, velocity and command, obstacles with radius and velocity)"
+    ),
+    at: Optional[float] = typer.Option(
+        None, "--at", help="Mission time (s) of the scene (default: the closest approach)"
+    ),
 ) -> None:
     """Write DIR/trajectory_3d.png and DIR/velocity.png from a simulated or flown run."""
     from vosc_mission.sim.commands import plot_cmd
 
-    raise typer.Exit(plot_cmd(run_dir, mission))
+    raise typer.Exit(plot_cmd(run_dir, mission, scene, at))
+
+
+@app.command("import-plan")
+def import_plan(
+    plan: Path = typer.Argument(..., help="QGroundControl .plan file"),
+    out: Path = typer.Option(..., "--out", "-o", help="Mission YAML to write"),
+    home: Optional[str] = typer.Option(
+        None, "--home", help="LAT,LON,ALT (deg, deg, m) of the local origin (default: the "
+        "plan's planned home position)"
+    ),
+    name: Optional[str] = typer.Option(None, "--name", help="Mission name (default: the file's)"),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
+) -> None:
+    """Make a mission in local ENU of a QGroundControl plan (exit 0 written, 2 bad input)."""
+    from vosc_mission.plan_commands import import_plan_cmd
+
+    raise typer.Exit(import_plan_cmd(plan, out, home, name, force))
+
+
+@app.command("export-plan")
+def export_plan(
+    mission: Path = typer.Argument(..., help="Mission YAML file"),
+    out: Path = typer.Option(..., "--out", "-o", help="QGroundControl .plan file to write"),
+    home: Optional[str] = typer.Option(
+        None, "--home", help="LAT,LON,ALT (deg, deg, m) of the mission's local origin "
+        "(default: the mission's home:)"
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
+) -> None:
+    """Write a mission's route as a QGroundControl plan, to see it there before flying (exit 0, 2)."""
+    from vosc_mission.plan_commands import export_plan_cmd
+
+    raise typer.Exit(export_plan_cmd(mission, out, home, force))
 
 
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: paper experiments, latency.")
