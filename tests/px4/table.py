@@ -60,6 +60,11 @@ def fly_mock(mission: Path, work: Path) -> dict:
     log = work / "mock"
     proc = subprocess.run([*VOSC, str(mission), "--log", str(log), "--on-exit", "hold"],
                           capture_output=True, text=True, timeout=600)
+    return judge_mock(log, mission, proc.returncode)
+
+
+def judge_mock(log: Path, mission: Path, code: int) -> dict:
+    """The mock flight in `log` judged from the mock's ground truth."""
     m = load_mission(mission)
     truth = read_trajectory(log / "vehicle" / "trajectory.csv")
     v = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", m)
@@ -72,7 +77,7 @@ def fly_mock(mission: Path, work: Path) -> dict:
     c = np.stack([np.interp(tt, cmd[:, 0], cmd[:, k]) for k in (1, 2, 3)], axis=1)
     sel = inside & (truth.t >= cmd[0, 0]) & (truth.t <= cmd[-1, 0])
     err = np.linalg.norm(c - truth.velocity[sel], axis=1)
-    return {"exit": proc.returncode, "goal": t_goal is not None, "contact": v.contact,
+    return {"exit": code, "goal": t_goal is not None, "contact": v.contact,
             "min_clearance_m": v.min_clearance_m, "flight_time_s": t_end,
             "speed_ratio": float(speed.max()) / m.vehicle.max_speed,
             "velocity_error_p99_mps": float(np.percentile(err, 99)) if err.size else None}
@@ -126,8 +131,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--instance", type=int, default=1)
     ap.add_argument("--no-mock", action="store_true")
+    ap.add_argument("--rejudge", action="store_true",
+                    help="judge the flights already in --out again, fly nothing")
     ap.add_argument("missions", nargs="*", type=Path)
     args = ap.parse_args(argv)
+    if args.rejudge:
+        rows = json.loads((args.out / "results.json").read_text())
+        for row in rows:
+            mission = next(p for p in default_missions() if p.stem == row["mission"])
+            row["mock"] = judge_mock(args.out / row["mission"] / "mock", mission,
+                                     row["mock"]["exit"])
+        (args.out / "results.json").write_text(json.dumps(rows, indent=2, default=float))
+        text = table(rows)
+        (args.out / "table.md").write_text(text)
+        print(text)
+        return 0
     rows = []
     for mission in args.missions or default_missions():
         work = args.out / mission.stem
