@@ -89,3 +89,29 @@ def test_merge_keeps_both_and_fills_a_missing_covariance_with_zeros() -> None:
     assert m.ids == ("t", "v") and m.covariance.shape == (2, 3, 3)
     assert np.allclose(m.covariance[1], 0.0) and np.allclose(m.covariance[0], np.eye(3) * 0.01)
     assert merge(Obstacles.empty(), b) is b
+
+
+def test_feedforward_unwinds_fast_once_the_vehicle_flies_past_the_command() -> None:
+    ff = AccelFeedforward(FeedforwardParams(integral_gain=1.0, integral_max=2.0, unwind=5.0))
+    dt = 0.02
+    for _ in range(100):  # 2 s at 0.5 m/s short: the integral winds up
+        ff(np.array([3.0, 0, 0]), np.array([2.5, 0, 0]), dt)
+    wound = ff(np.array([3.0, 0, 0]), np.array([2.5, 0, 0]), dt)[0]
+    assert wound == pytest.approx(1.01, abs=1e-6)  # 101 steps of 0.5 m/s * 0.02 s
+    for k in range(40):  # now 0.5 m/s past the command: 5x faster down, stops at zero
+        a = ff(np.array([3.0, 0, 0]), np.array([3.5, 0, 0]), dt)[0]
+        if k == 9:
+            assert a == pytest.approx(1.01 - 10 * 5.0 * 0.5 * dt, abs=1e-6)
+    # 21 steps unwind it to exactly zero, then 19 more integrate the overshoot at the normal gain
+    assert a == pytest.approx(-19 * 1.0 * 0.5 * dt, abs=1e-9)
+
+
+def test_feedforward_never_pushes_along_the_velocity_near_the_speed_limit() -> None:
+    ff = AccelFeedforward(FeedforwardParams(speed_limit=2.0, guard=0.95))
+    dt = 0.02
+    for _ in range(200):  # lagging at 1.5 m/s: the integral winds up along +x
+        ff(np.array([2.0, 0, 0]), np.array([1.5, 0, 0]), dt)
+    a = ff(np.array([2.0, 0.0, 0]), np.array([1.96, 0.0, 0]), dt)  # 98 % of the limit
+    assert a[0] <= 0.0
+    a = ff(np.array([2.0, 0.3, 0]), np.array([1.96, 0.0, 0]), dt)
+    assert a[0] <= 1e-12 and a[1] > 0.0  # sideways is still free

@@ -9,7 +9,10 @@ velocity PID. Two terms go there (ENU, m/s^2):
 - an integral of the velocity error (commanded - flown), bounded: the steady deficit that
   drag leaves and PX4's slow integrator takes seconds to remove (SIH flew 3.0-3.5 m/s of
   4 m/s commanded). It only changes the acceleration; the velocity setpoint, which PX4
-  bounds and the cones were proven for, stays the planner's.
+  bounds and the cones were proven for, stays the planner's. It unwinds `unwind` times
+  faster than it winds up once the vehicle flies past the command (no overshoot from a
+  wound-up integral), and near the speed limit nothing accelerates the vehicle further
+  along its velocity (PX4 SITL flew 6 % over max_speed without this guard).
 Pure: dt is an argument.
 """
 
@@ -29,6 +32,9 @@ class FeedforwardParams:
     integral_max: float = 2.0  # m/s^2 per axis, bound of the integral term
     max_accel: float = 5.0  # m/s^2, bound of the whole feed-forward (norm)
     deadband: float = 0.05  # m/s, errors below this do not integrate (hover noise)
+    unwind: float = 5.0  # integral gain factor when the error opposes the integral
+    speed_limit: float = float("inf")  # m/s, the mission's max_speed
+    guard: float = 0.95  # share of speed_limit above which no acceleration along the velocity
 
 
 class AccelFeedforward:
@@ -50,11 +56,27 @@ class AccelFeedforward:
         dt = max(float(dt), 1e-3)
         rate = np.zeros(3) if self._last is None else (cmd - self._last) / dt
         self._last = cmd.copy()
-        err = cmd - np.asarray(flown, float)
+        flown = np.asarray(flown, float)
+        err = cmd - flown
         if np.all(np.isfinite(err)):
             err = np.where(np.abs(err) > p.deadband, err, 0.0)
-            self._integral = np.clip(self._integral + p.integral_gain * err * dt,
+            gain = np.where(err * self._integral < 0.0, p.integral_gain * p.unwind, p.integral_gain)
+            step = gain * err * dt
+            # unwinding stops at zero: it never turns into a push the other way by itself
+            unwound = np.where((self._integral != 0.0) & (np.sign(self._integral + step)
+                                                          != np.sign(self._integral)),
+                               0.0, self._integral + step)
+            self._integral = np.clip(np.where(err * self._integral < 0.0, unwound,
+                                              self._integral + step),
                                      -p.integral_max, p.integral_max)
         acc = p.rate_gain * rate + self._integral
+        speed = float(np.linalg.norm(flown)) if np.all(np.isfinite(flown)) else 0.0
+        if speed > p.guard * p.speed_limit:
+            along = float(acc @ flown) / speed
+            if along > 0.0:  # only decelerating along the velocity near the limit
+                acc = acc - along * flown / speed
+                ahead = float(self._integral @ flown) / speed
+                if ahead > 0.0:
+                    self._integral = self._integral - ahead * flown / speed
         n = float(np.linalg.norm(acc))
         return acc * (p.max_accel / n) if n > p.max_accel else acc

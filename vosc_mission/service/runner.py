@@ -127,8 +127,9 @@ class FlightService:
         self.virtual = virtual
         self.make_planner = make_planner  # rebuilds the planner for PX4's limits at connect
         self.envelope = Envelope()
-        self.feedforward = (AccelFeedforward(FeedforwardParams(max_accel=mission.vehicle.max_accel))
-                            if cfg.accel_feedforward else None)
+        self.feedforward = (AccelFeedforward(FeedforwardParams(
+            max_accel=mission.vehicle.max_accel, speed_limit=mission.vehicle.max_speed))
+            if cfg.accel_feedforward else None)
         self.clearance = ClearanceMonitor(mission.vehicle.body_radius)
         self.arrival = GoalMonitor(mission.goal, GoalRule(
             tolerance=mission.planner.goal_tolerance,
