@@ -103,7 +103,7 @@ def plot(
     raise typer.Exit(plot_cmd(run_dir, mission))
 
 
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: paper experiments, latency.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: paper experiments, latency, parameter sweeps.")
 app.add_typer(bench_app, name="bench")
 
 
@@ -127,6 +127,30 @@ def bench_paper(
     from vosc_mission.sim.bench_cli import paper_cmd
 
     raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions))
+
+
+@bench_app.command("sweep")
+def bench_sweep(
+    spec: Path = typer.Argument(..., help="Sweep spec YAML (planners, families, seeds, grid/random)"),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory: results/*.parquet, "
+                             "summary.md, sweep_<param>.png"),
+    engine: str = typer.Option("local", "--engine", help="local (process pool) or dask"),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", help="Dask scheduler tcp://HOST:PORT (default: a LocalCluster)"
+    ),
+    jobs: Optional[int] = typer.Option(
+        None, "--jobs", "-j", help="Local processes / LocalCluster workers (default: CPUs)"
+    ),
+    keep_runs: bool = typer.Option(False, "--keep-runs", help="Write DIR/runs/... per run"),
+    resume: bool = typer.Option(False, "--resume", help="Skip the runs already in DIR/results"),
+    missions: Optional[Path] = typer.Option(
+        None, "--missions", help="Directory with the paper_*.yaml missions (default: repo missions/)"
+    ),
+) -> None:
+    """Monte Carlo over planners x families x seeds x planner parameters (exit 0 ran, 2 bad input)."""
+    from vosc_mission.sim.sweep_cli import sweep_cmd
+
+    raise typer.Exit(sweep_cmd(spec, out, engine, scheduler, jobs, keep_runs, resume, missions))
 
 
 @bench_app.command("latency")

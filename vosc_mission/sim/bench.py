@@ -62,7 +62,7 @@ class RunSpec:
     obstacles: int
     seed: int
     mission: Mission
-    run_dir: str  # relative to the output directory
+    run_dir: str  # relative to the output directory; "" = write no directory
 
 
 @dataclass(frozen=True)
@@ -130,22 +130,25 @@ def build_specs(
 
 
 def run_one(spec: RunSpec, out_root: str) -> dict:
-    """Fly one spec; write its directory; return its results.csv row (never raises)."""
+    """Fly one spec; write its directory (none when spec.run_dir is ""); return its
+    results.csv row (never raises)."""
     from vosc_mission.mission import dump_mission
     from vosc_mission.sim.simulator import run_simulation
 
-    run_dir = Path(out_root) / spec.run_dir
+    run_dir = Path(out_root) / spec.run_dir if spec.run_dir else None
     row: dict = {c: "" for c in RESULT_COLUMNS}
     row.update(experiment=spec.experiment, planner=spec.planner, obstacles=spec.obstacles,
                seed=spec.seed, run_dir=spec.run_dir)
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "mission.yaml").write_text(dump_mission(spec.mission))
+        if run_dir is not None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / "mission.yaml").write_text(dump_mission(spec.mission))
         s = run_simulation(spec.mission, spec.planner, out_dir=run_dir, seed=spec.seed)
     except Exception as exc:  # a crashed run is a failed run, reported with its reason
         row.update(success=0, contact=0, reached_goal=0, end_reason="error",
                    error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300])
-        (run_dir / "error.txt").write_text(traceback.format_exc())
+        if run_dir is not None:
+            (run_dir / "error.txt").write_text(traceback.format_exc())
         return row
     row.update(
         success=int(s.success), contact=int(s.contact),
