@@ -109,7 +109,8 @@ def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator
             yield run_task(t, out_root)
         return
     it = iter(tasks)
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs)
+    try:
         inflight = set()
         for t in it:
             inflight.add(pool.submit(run_task, t, out_root))
@@ -122,6 +123,8 @@ def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator
                 nxt = next(it, None)
                 if nxt is not None:
                     inflight.add(pool.submit(run_task, nxt, out_root))
+    finally:  # stopped early (Ctrl-C, consumer gone): drop the queued runs
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def iter_dask(tasks: Iterable[SweepTask], out_root: str, client, notify: Notify | None = None,
@@ -144,25 +147,29 @@ def iter_dask(tasks: Iterable[SweepTask], out_root: str, client, notify: Notify 
         submit(t, 0)
         if len(inflight) >= window:
             break
-    for fut in ac:
-        t, attempt = inflight.pop(fut)
-        if fut.status == "finished":
-            row = fut.result()
-        else:
-            exc = fut.exception() if fut.status == "error" else None
-            reason = f"{type(exc).__name__}: {exc}" if exc else f"future {fut.status}"
-            if attempt < LOST_RETRIES:
-                if notify:
-                    notify(f"run {t.key} lost ({reason}); resubmitted")
-                fut.release()
-                submit(t, attempt + 1)
-                continue
-            row = lost_row(t, reason)
-        fut.release()
-        yield row
-        nxt = next(it, None)
-        if nxt is not None:
-            submit(nxt, 0)
+    try:
+        for fut in ac:
+            t, attempt = inflight.pop(fut)
+            if fut.status == "finished":
+                row = fut.result()
+            else:
+                exc = fut.exception() if fut.status == "error" else None
+                reason = f"{type(exc).__name__}: {exc}" if exc else f"future {fut.status}"
+                if attempt < LOST_RETRIES:
+                    if notify:
+                        notify(f"run {t.key} lost ({reason}); resubmitted")
+                    fut.release()
+                    submit(t, attempt + 1)
+                    continue
+                row = lost_row(t, reason)
+            fut.release()
+            yield row
+            nxt = next(it, None)
+            if nxt is not None:
+                submit(nxt, 0)
+    finally:  # stopped early: release what is still queued on the cluster
+        if inflight:
+            client.cancel(list(inflight))
 
 
 def dask_client(scheduler: str | None, jobs: int):
@@ -227,6 +234,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, engine: str = "local", jobs: in
             if progress:
                 progress(ran, todo, row)
     finally:
+        rows.close()  # stops the engine: queued runs dropped, running ones finish or die
         store.flush()
         if own_client is not None:
             own_client.close()
