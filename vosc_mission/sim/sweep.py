@@ -15,6 +15,7 @@ what it did and `resume=True` skips the stored run_keys. Engines:
 from __future__ import annotations
 
 import os
+import signal
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -102,6 +103,11 @@ def lost_row(task: SweepTask, reason: str) -> dict:
     return row
 
 
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which stops the sweep in order."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator[dict]:
     """Rows as they finish, from a process pool of `jobs` (in this process when 1)."""
     if jobs <= 1:
@@ -109,7 +115,7 @@ def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator
             yield run_task(t, out_root)
         return
     it = iter(tasks)
-    pool = ProcessPoolExecutor(max_workers=jobs)
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
     try:
         inflight = set()
         for t in it:
@@ -180,8 +186,12 @@ def dask_client(scheduler: str | None, jobs: int):
 
     if scheduler:
         return Client(scheduler, timeout="20s"), None
-    cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the workers:
+    try:  # Ctrl-C reaches only this process, which closes the cluster in order
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return Client(cluster), cluster
 
 

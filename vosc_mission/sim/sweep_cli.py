@@ -98,7 +98,9 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
                         keep_runs=keep_runs, resume=resume, progress=progress, notify=notify)
     except KeyboardInterrupt:
         show.end()
-        _err(f"stopped: {len(finished_keys(out))} runs kept in {out / 'results'}; "
+        written = write_report(spec, out)
+        _err(f"stopped after {time.monotonic() - start:.1f} s: {len(finished_keys(out))} runs "
+             f"kept in {out / 'results'} (report of those: {', '.join(map(str, written))}); "
              "the same command with --resume continues")
         return EXIT_STOPPED
     except OSError as exc:  # scheduler unreachable, disk full...
