@@ -100,6 +100,8 @@ def test_spec_random_sample_and_mission_file(tmp_path: Path):
      "grid: {cruise_speed: [1.0, 50.0]}", "grid.cruise_speed", "vehicle.max_speed"),
     ("planners: [vosc]\nfamilies: [{family: exp3-random}]\nseed: 3", "seed", "did you mean"),
     ("planners: vosc\nfamilies: [{family: exp3-random}]", "planners", "must be a list"),
+    ("planners: [vosc]\nfamilies: [{family: exp3-random, counts: [2, 4]},\n"
+     "  {family: exp3-random, counts: [4]}]", "families", "exp3-random with 4 obstacles given twice"),
 ])
 def test_spec_errors_name_file_field_value(tmp_path: Path, body: str, field: str, words: str):
     p = write(tmp_path, body)

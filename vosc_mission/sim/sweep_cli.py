@@ -45,11 +45,10 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
     if jobs is not None and jobs < 1:
         _err(f"--jobs: must be >= 1 (got {jobs})")
         return EXIT_BAD_INPUT
-    for mod, extra in (("pyarrow", "sweep"), *((("distributed", "sweep"),)
-                                               if engine == "dask" else ())):
+    for mod in ("pyarrow", "distributed") if engine == "dask" else ("pyarrow",):
         if importlib.util.find_spec(mod) is None:
             _err(f"--engine {engine}: needs the Python module {mod!r}: "
-                 f"pip install 'vosc-mission[{extra}]'")
+                 "pip install 'vosc-mission[sweep]'")
             return EXIT_BAD_INPUT
     try:
         spec = load_spec(spec_path, missions_dir)

@@ -145,18 +145,23 @@ def plots(rows: Sequence[dict], params: Sequence[str], out_dir: Path, mode: str
     written = []
     for name in params:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
-        for label, by_x in _series(rows, params, name, mode).items():
+        series = sorted(_series(rows, params, name, mode).items())
+        span = np.ptp(_vals(rows, name)) if rows else 0.0
+        for i, (label, by_x) in enumerate(series):
             xs = sorted(by_x)
             st = [stats(by_x[x]) for x in xs]
             rate = np.array([100 * s["rate"] for s in st])
             err = np.clip([[100 * (s["rate"] - s["lo"]) for s in st],
                            [100 * (s["hi"] - s["rate"]) for s in st]], 0.0, None)
-            line = a1.errorbar(xs, rate, yerr=err, marker="o", capsize=3, label=label)
+            shift = (i - (len(series) - 1) / 2) * 0.008 * span  # bars side by side
+            line = a1.errorbar(np.array(xs) + shift, rate, yerr=err, marker="o", capsize=3,
+                               label=label)
             colour = line[0].get_color()
             a2.plot(xs, [s["clr_p50"] for s in st], marker="o", color=colour, label=label)
             a2.plot(xs, [s["clr_p5"] for s in st], marker="v", linestyle="--", color=colour)
-        a1.set_ylabel("success rate (%), Wilson 95 % interval")
-        a2.set_ylabel("min clearance (m): median (solid), 5th percentile (dashed)")
+        n = len(rows)
+        a1.set_title(f"success rate (%), Wilson 95 % interval ({n} runs)", fontsize=9)
+        a2.set_title("min clearance (m): median (solid), 5th percentile (dashed)", fontsize=9)
         a2.axhline(0.0, color="red", linewidth=0.8)
         for ax in (a1, a2):
             ax.set_xlabel(name + (" (binned)" if mode == "random" else ""))

@@ -139,6 +139,10 @@ def parse_spec(doc: Any, source: str, base_dir: Path, missions_dir: Path) -> Swe
                       for s in _family(v, f, f"families[{i}]", base_dir, missions_dir))
     if not scenarios:
         raise v.fail("families", "must name at least one family or mission")
+    seen = [(s.experiment, s.obstacles) for s in scenarios]
+    if len(set(seen)) != len(seen):
+        dup = next(k for k in seen if seen.count(k) > 1)
+        raise v.fail("families", f"{dup[0]} with {dup[1]} obstacles given twice")
     if "grid" in d:
         mode, params, points = "grid", *_grid(v, d["grid"])
     elif "random" in d:
