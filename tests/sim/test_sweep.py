@@ -220,3 +220,29 @@ def test_worker_killed_mid_sweep_loses_no_finished_row(tmp_path: Path):
     assert len(seen["before"]) == 4 and seen["before"] <= finished_keys(out)
     run_sweep(spec, tmp_path / "local", jobs=1)
     assert comparable(rows) == comparable(read_rows(tmp_path / "local"))
+
+
+def test_progress_line_says_done_rate_eta_failures():
+    from vosc_mission.sim.sweep_cli import sweep_line
+
+    row = {"run_key": "exp3-random|vosc|n2|s0|margin=0.1", "success": 0, "contact": 1,
+           "end_reason": "goal"}
+    line = sweep_line(50, 200, 10.0, 3, 1, row)
+    assert line.startswith("[50/200  25 %   10.0 s,   5.0 runs/s, ~30 s left, 3 failed, "
+                           "1 errors]"), line
+    assert line.endswith("exp3-random|vosc|n2|s0|margin=0.1: CONTACT")
+
+
+def test_store_appends_parts_atomically(tmp_path: Path):
+    from vosc_mission.sim.sweep_store import ParquetStore
+
+    store = ParquetStore(tmp_path, ("margin",), batch_rows=2, batch_s=1e9)
+    for i in range(5):
+        store.add({"experiment": "x", "planner": "vosc", "obstacles": 2, "seed": i,
+                   "success": 1, "run_key": f"k{i}", "margin": 0.1, "min_clearance_m": None})
+    assert len(list((tmp_path / "results").glob("part-*.parquet"))) == 2  # 4 rows saved
+    store.flush()
+    assert not list((tmp_path / "results").glob("*.tmp"))
+    rows = read_rows(tmp_path)
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3, 4] and rows[0]["min_clearance_m"] is None
+    assert ParquetStore(tmp_path, ("margin",)).next_part == 4  # a resumed store goes on
