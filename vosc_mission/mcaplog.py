@@ -32,6 +32,8 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from vosc_mission.jsonsafe import json_safe
+
 CHUNK_BYTES = 256 << 10  # compressing one chunk takes ~0.3 ms (measured: docs/service.md)
 PROFILE = "vosc"
 
@@ -109,7 +111,7 @@ class McapLog:
         try:
             data = json.dumps(message, allow_nan=False, default=_default).encode()
         except ValueError:  # a NaN or infinity somewhere: null, as in the CSV's empty cells
-            data = json.dumps(_deep_clean(message), allow_nan=False, default=_default).encode()
+            data = json.dumps(json_safe(message), allow_nan=False, default=_default).encode()
         ns = _ns(time_s)
         with self._lock:
             if self.closed:
@@ -173,21 +175,6 @@ def _clean(obj: Any) -> Any:
         return obj if math.isfinite(obj) else None
     if isinstance(obj, list):
         return [_clean(x) for x in obj]
-    return obj
-
-
-def _deep_clean(obj: Any) -> Any:
-    """JSON-safe copy: non-finite floats -> None, through dicts, lists and tuples."""
-    if isinstance(obj, dict):
-        return {str(k): _deep_clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_deep_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _deep_clean(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
     return obj
 
 

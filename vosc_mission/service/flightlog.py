@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from vosc_mission.jsonsafe import json_safe
 from vosc_mission.mcaplog import McapLog
 
 TRAJECTORY_HEADER = (
@@ -100,12 +101,12 @@ class FlightLog:
         rec = {"unix": round(time.time(), 6), "t": None if mission_t is None else round(mission_t, 4),
                "event": name}
         rec.update(fields)
-        line = json.dumps(_clean(rec), default=_json_default, allow_nan=False) + "\n"
+        line = json.dumps(json_safe(rec), default=_json_default, allow_nan=False) + "\n"
         with self._lock:
             if not self._events.closed:
                 self._events.write(line)
                 self._events.flush()
-        self._to_mcap("event", rec["unix"], rec["t"], name, _clean(fields))
+        self._to_mcap("event", rec["unix"], rec["t"], name, json_safe(fields))
 
     def cycle(self, t: float, pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, mode: str,
               threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
@@ -171,9 +172,9 @@ class FlightLog:
     def summary(self, data: dict) -> None:
         path = self.dir / "summary.json"
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_clean(data), indent=2, default=_json_default, allow_nan=False) + "\n")
+        tmp.write_text(json.dumps(json_safe(data), indent=2, default=_json_default, allow_nan=False) + "\n")
         tmp.replace(path)
-        self._summary = _clean(data)
+        self._summary = json_safe(data)
 
     def close(self) -> None:
         self.flush()
@@ -186,21 +187,6 @@ class FlightLog:
 
 def _none(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-def _clean(obj: Any) -> Any:
-    """JSON-safe copy: non-finite floats become None, numpy values become Python ones."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _json_default(obj: Any) -> Any:
