@@ -328,28 +328,25 @@ def _check_failsafes(report: VehicleReport, mission: Mission | None,
     obstacles = mission is not None and mission.obstacle_count > 0
     after = "" if fs.offboard_loss_after_s is None else f" {fs.offboard_loss_after_s:g} s"
     obl = _int_param(report, "COM_OBL_RC_ACT")
+    def said(param: str, text: str, falls: bool, returns: bool, fix: str) -> Finding:
+        if falls:
+            return Finding("warn", param, f"{text}: the vehicle falls; {fix}")
+        if returns and obstacles:
+            return Finding("warn", param, f"{text}: {_return_path(fs)} "
+                           f"(this mission has obstacles); {fix}")
+        return Finding("info", param, text)
+
     if fs.offboard_loss is not None:
         text = f"if the companion dies, PX4 flies {fs.offboard_loss} after{after} without setpoints"
-        if obl in (6, 7):
-            findings.append(Finding("warn", "COM_OBL_RC_ACT", f"{text}: the vehicle falls; {OBL_FIX}"))
-        elif fs.offboard_loss_returns and obstacles:
-            findings.append(Finding("warn", "COM_OBL_RC_ACT", f"{text}: {_return_path(fs)} "
-                                    f"(this mission has obstacles); {OBL_FIX}"))
-        else:
-            findings.append(Finding("info", "COM_OBL_RC_ACT", text))
+        findings.append(said("COM_OBL_RC_ACT", text, obl in (6, 7), fs.offboard_loss_returns,
+                             OBL_FIX))
     if fs.link_loss is not None:
         after = "" if fs.link_loss_after_s is None else f" after {fs.link_loss_after_s:g} s"
         dll = _int_param(report, "NAV_DLL_ACT")
         text = (f"if the ground link drops, PX4 does {fs.link_loss}{after}" if dll != 0 else
                 "if the ground link drops, PX4 does nothing (NAV_DLL_ACT 0); offboard flies "
                 "on while setpoints arrive")
-        if dll in (5, 6):
-            findings.append(Finding("warn", "NAV_DLL_ACT", f"{text}: the vehicle falls; {DLL_FIX}"))
-        elif fs.link_loss_returns and obstacles:
-            findings.append(Finding("warn", "NAV_DLL_ACT", f"{text}: {_return_path(fs)} "
-                                    f"(this mission has obstacles); {DLL_FIX}"))
-        else:
-            findings.append(Finding("info", "NAV_DLL_ACT", text))
+        findings.append(said("NAV_DLL_ACT", text, dll in (5, 6), fs.link_loss_returns, DLL_FIX))
 
 
 def assess(report: VehicleReport, mission: Mission | None = None) -> PreflightResult:
