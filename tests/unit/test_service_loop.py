@@ -375,6 +375,23 @@ def test_flying_through_a_virtual_obstacle_is_never_ok(tmp_path: Path) -> None:
     assert truth[0] == "t,id,x,y,z,radius" and len(truth) > 50
 
 
+def test_log_tells_known_obstacles_from_sensed_ones(tmp_path: Path) -> None:
+    import csv
+
+    from vosc_mission.core.world import World
+    from vosc_mission.service.virtual import VirtualObstacles
+
+    # one post beside the route within the 10 m sensing range, one far outside it
+    world = World.free(("near", "far"), [[2.0, 3.0, 1.0], [2.0, 50.0, 1.0]], np.zeros((2, 3)),
+                       [0.5, 0.5])
+    result, _ = fly(tmp_path, FakeLink(), GoalPlanner([4, 0, 1]),
+                    virtual=lambda d: VirtualObstacles(world, d / "virtual_obstacles.csv"))
+    assert result.code == ExitCode.OK, result.reason
+    with (tmp_path / "log" / "trajectory.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and all(r["tracks"] == "2" and r["sensed"] == "1" for r in rows)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "code", "commands"),
     [

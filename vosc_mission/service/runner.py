@@ -100,7 +100,8 @@ class _Cmd:
     mode: str
     threats: int
     replanned: bool
-    obstacles: Obstacles
+    obstacles: Obstacles  # the ones in sensing range, handed to the planner
+    known: int  # obstacles known at all (tracks and virtual), in range or not
     plan_s: float
     pos_age: float
     answered: list[float]
@@ -654,7 +655,7 @@ class FlightService:
             t=t, pos=pos, vel=vel, cmd=cmd, planner_v=planner_v, mode=mode,
             threats=int(decision.threats) if decision is not None else 0,
             replanned=bool(decision.replanned) if decision is not None else False,
-            obstacles=sensed, plan_s=plan_s, pos_age=age, answered=answered,
+            obstacles=sensed, known=len(obstacles), plan_s=plan_s, pos_age=age, answered=answered,
             goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
             brake=brake, flight_mode=st.flight_mode,
         )
@@ -740,7 +741,7 @@ class FlightService:
         self._arrivals.extend(a - offset for a in c.answered)
         self.log.cycle(
             c.t, c.pos, c.vel, c.cmd, c.mode, c.threats, c.replanned, len(c.obstacles),
-            c.plan_s * 1e3, yaw, c.planner_v, len(c.obstacles), c.pos_age * 1e3, late * 1e3,
+            c.plan_s * 1e3, yaw, c.planner_v, c.known, c.pos_age * 1e3, late * 1e3,
             max(lat) * 1e3 if lat else math.nan, sent_unix, c.flight_mode,
         )
         ob = c.obstacles
