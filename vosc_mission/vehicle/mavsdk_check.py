@@ -67,13 +67,27 @@ def validate_url(url: str) -> str:
     return url
 
 
+HEALTH_SETTLE_S = 1.5  # s: SYS_STATUS comes at >= 1 Hz; the first Health after subscribing
+#                        can be MAVSDK's initial all-false state (seen under load)
+
+
 async def _first_health(telemetry: TelemetryAsync, timeout_s: float) -> Any:
-    """The first Health message after subscribing (SYS_STATUS), or None on timeout."""
+    """The vehicle's Health (SYS_STATUS): the last message within HEALTH_SETTLE_S of the
+    first one, so a stale initial state is replaced by the next report; None on timeout."""
     gen = telemetry.subscribe_health()
+    loop = asyncio.get_running_loop()
     try:
-        return await asyncio.wait_for(gen.__anext__(), timeout_s)
-    except asyncio.TimeoutError:
-        return None
+        try:
+            last = await asyncio.wait_for(gen.__anext__(), timeout_s)
+        except asyncio.TimeoutError:
+            return None
+        until = loop.time() + HEALTH_SETTLE_S
+        while (left := until - loop.time()) > 0:
+            try:
+                last = await asyncio.wait_for(gen.__anext__(), left)
+            except asyncio.TimeoutError:
+                break
+        return last
     finally:
         await gen.aclose()
 
