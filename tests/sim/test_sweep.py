@@ -1,14 +1,17 @@
 """`vosc bench sweep`: spec validation, local and Dask engines giving the same rows, resume,
-and a worker killed mid-sweep losing no finished row."""
+Dask's chunk size, and a worker killed mid-sweep losing no finished row."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import textwrap
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from vosc_mission.cli import app
@@ -194,9 +197,39 @@ def test_stopped_sweep_keeps_its_rows_and_resume_finishes_it(tmp_path: Path):
     assert run_sweep(spec, out, jobs=1, resume=True).ran == 0
 
 
+def test_chunk_size_amortises_the_task_overhead():
+    pytest.importorskip("distributed")
+    from vosc_mission.sim import sweep_dask as sd
+
+    assert sd.chunk_size(None, 10_000, 2) == 1  # no run time known yet
+    # 90 ms runs: 7 ms / (1 % of 90 ms) = 7.8 -> 8 runs per task
+    assert sd.chunk_size(0.09, 10_000, 2) == math.ceil(
+        sd.TASK_OVERHEAD_S / (sd.OVERHEAD_SHARE * 0.09)) == 8
+    assert sd.chunk_size(0.09, 40, 2) == 40 // (sd.CHUNKS_PER_THREAD * 2)  # the tail spreads
+    assert sd.chunk_size(0.09, 3, 2) == 1
+    assert sd.chunk_size(1e-5, 10**6, 2) == sd.MAX_CHUNK
+    assert sd.chunk_size(5.0, 10**6, 2) == 1  # a long run is worth a task of its own
+
+
+@given(run_s=st.floats(1e-4, 10.0), left=st.integers(1, 10**6), threads=st.integers(1, 64))
+def test_chunk_size_bounds(run_s: float, left: int, threads: int):
+    pytest.importorskip("distributed")
+    from vosc_mission.sim import sweep_dask as sd
+
+    n = sd.chunk_size(run_s, left, threads)
+    assert 1 <= n <= sd.MAX_CHUNK
+    if n > 1:  # a chunk is never bigger than needed, nor than the tail allows
+        assert sd.TASK_OVERHEAD_S / ((n - 1) * run_s) > sd.OVERHEAD_SHARE
+        assert n * sd.CHUNKS_PER_THREAD * threads <= left
+
+
 @pytest.mark.slow
-def test_worker_killed_mid_sweep_loses_no_finished_row(tmp_path: Path):
+def test_worker_killed_mid_sweep_loses_no_finished_row(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch):
     distributed = pytest.importorskip("distributed")
+    from vosc_mission.sim import sweep_dask
+
+    monkeypatch.setattr(sweep_dask, "CHUNKS_PER_THREAD", 1)  # chunks of several runs
     spec = load_spec(write(tmp_path, SMALL.replace("seeds: 2", "seeds: 8")))  # 16 runs
     out = tmp_path / "o"
     seen: dict = {}
@@ -216,6 +249,7 @@ def test_worker_killed_mid_sweep_loses_no_finished_row(tmp_path: Path):
                         notify=lambda msg: seen.setdefault("notes", []).append(msg))
     rows = read_rows(out)
     assert res.ran == 16 and res.errors == 0, seen.get("notes")
+    assert res.tasks < res.ran  # some tasks flew several runs (a lost one ran again whole)
     assert len(rows) == 16 == len({r["run_key"] for r in rows})
     assert len(seen["before"]) == 4 and seen["before"] <= finished_keys(out)
     run_sweep(spec, tmp_path / "local", jobs=1)

@@ -1,15 +1,18 @@
-"""`vosc bench sweep`: one task per run on a process pool or a Dask cluster, rows to Parquet.
+"""`vosc bench sweep`: runs on a process pool or a Dask cluster, one row each, to Parquet.
 
-A task is one (planner, family at a count, seed, parameter point); it flies the run with
+A run is one (planner, family at a count, seed, parameter point); `run_task` flies it with
 `bench.run_one` and returns its row (results.csv columns, typed, plus run_key, task_s and
 the parameters). Rows are stored as they arrive (`sweep_store`), so a stopped sweep keeps
 what it did and `resume=True` skips the stored run_keys. Engines:
 
-- "local": a ProcessPoolExecutor of `jobs` processes (1 = in this process); no dask import.
-- "dask": a `dask.distributed` Client on `scheduler` (tcp://host:port), or on a LocalCluster
-  of `jobs` single-threaded worker processes when none is given. Tasks are fed through
-  `as_completed` with a bounded window; a task lost with its worker is resubmitted (the
-  scheduler's own re-run first, then up to `LOST_RETRIES` submissions of ours).
+- "local": a ProcessPoolExecutor of `jobs` processes (1 = in this process), one task per
+  run; no dask import.
+- "dask" (`sweep_dask`): a `dask.distributed` Client on `scheduler` (tcp://host:port), or
+  on a LocalCluster of `jobs` single-threaded worker processes when none is given; a task
+  flies a chunk of runs; a chunk lost with its worker is resubmitted (the scheduler's own
+  re-run first, then up to `LOST_RETRIES` submissions of ours).
+
+Every worker process readies the planner's kernels once, before its first run.
 """
 
 from __future__ import annotations
@@ -103,9 +106,21 @@ def lost_row(task: SweepTask, reason: str) -> dict:
     return row
 
 
-def _ignore_sigint() -> None:
-    """Workers leave Ctrl-C to the parent, which stops the sweep in order."""
+def ready_kernels() -> None:
+    """Name the per-user kernel cache and load (or compile) the planner's kernels: once
+    per worker process, before its first run."""
+    from vosc_mission.core.vosc import warm_up
+    from vosc_mission.kernel_cache import configure
+
+    configure()
+    warm_up()
+
+
+def _pool_worker_start() -> None:
+    """A pool process leaves Ctrl-C to the parent (which stops the sweep in order) and
+    readies the kernels."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ready_kernels()
 
 
 def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator[dict]:
@@ -115,7 +130,7 @@ def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator
             yield run_task(t, out_root)
         return
     it = iter(tasks)
-    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_pool_worker_start)
     try:
         inflight = set()
         for t in it:
@@ -133,68 +148,6 @@ def iter_local(tasks: Iterable[SweepTask], out_root: str, jobs: int) -> Iterator
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def iter_dask(tasks: Iterable[SweepTask], out_root: str, client, notify: Notify | None = None,
-              window: int | None = None) -> Iterator[dict]:
-    """Rows as they finish on a dask.distributed `client` (as_completed, bounded window)."""
-    from distributed import as_completed
-
-    threads = sum(client.nthreads().values()) or 1
-    window = window or max(32, 8 * threads)
-    it = iter(tasks)
-    ac = as_completed(with_results=False)
-    inflight: dict = {}
-
-    def submit(t: SweepTask, attempt: int) -> None:
-        fut = client.submit(run_task, t, out_root, pure=False, retries=1)
-        inflight[fut] = (t, attempt)
-        ac.add(fut)
-
-    for t in it:
-        submit(t, 0)
-        if len(inflight) >= window:
-            break
-    try:
-        for fut in ac:
-            t, attempt = inflight.pop(fut)
-            if fut.status == "finished":
-                row = fut.result()
-            else:
-                exc = fut.exception() if fut.status == "error" else None
-                reason = f"{type(exc).__name__}: {exc}" if exc else f"future {fut.status}"
-                if attempt < LOST_RETRIES:
-                    if notify:
-                        notify(f"run {t.key} lost ({reason}); resubmitted")
-                    fut.release()
-                    submit(t, attempt + 1)
-                    continue
-                row = lost_row(t, reason)
-            fut.release()
-            yield row
-            nxt = next(it, None)
-            if nxt is not None:
-                submit(nxt, 0)
-    finally:  # stopped early: release what is still queued on the cluster
-        if inflight:
-            client.cancel(list(inflight))
-
-
-def dask_client(scheduler: str | None, jobs: int):
-    """(client, cluster or None): a Client on `scheduler`, or on a new LocalCluster."""
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler:
-        return Client(scheduler, timeout="20s"), None
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the workers:
-    try:  # Ctrl-C reaches only this process, which closes the cluster in order
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    return Client(cluster), cluster
-
-
 @dataclass(frozen=True)
 class SweepOutcome:
     total: int  # runs of the spec
@@ -202,7 +155,8 @@ class SweepOutcome:
     ran: int  # rows added by this call
     failed: int  # rows added with success 0
     errors: int  # rows added with end_reason error
-    elapsed_s: float  # wall time of the runs of this call
+    elapsed_s: float  # wall time of this call's engine: start-up and runs
+    tasks: int  # tasks the runs went in (the local engine: one per run; Dask: chunks)
 
 
 def run_sweep(spec: SweepSpec, out_dir: Path, *, engine: str = "local", jobs: int | None = None,
@@ -226,15 +180,24 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, engine: str = "local", jobs: in
     jobs = jobs or os.cpu_count() or 1
     tasks = iter_tasks(spec, keep_runs, done_keys)
     own_client = own_cluster = None
-    if client is not None:
-        rows = iter_dask(tasks, str(out_dir), client, notify)
-    elif engine == "dask":
-        own_client, own_cluster = dask_client(scheduler, jobs)
-        rows = iter_dask(tasks, str(out_dir), own_client, notify)
+    chunks = [0]  # tasks submitted (Dask: chunks of runs)
+    start = time.monotonic()  # the engine's start-up counts in the sweep's time
+    if client is not None or engine == "dask":
+        from vosc_mission.sim.sweep_dask import dask_client, iter_dask, register_warm_kernel
+
+        if client is None:
+            own_client, own_cluster = dask_client(scheduler, jobs)
+            client = own_client
+        else:
+            register_warm_kernel(client)
+
+        def count(n: int) -> None:
+            chunks[0] += 1
+
+        rows = iter_dask(tasks, todo, str(out_dir), client, notify, on_chunk=count)
     else:
         rows = iter_local(tasks, str(out_dir), jobs)
     ran = failed = errors = 0
-    start = time.monotonic()
     try:
         for row in rows:
             store.add(row)
@@ -250,4 +213,5 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, engine: str = "local", jobs: in
             own_client.close()
         if own_cluster is not None:
             own_cluster.close()
-    return SweepOutcome(spec.total_runs, skipped, ran, failed, errors, time.monotonic() - start)
+    return SweepOutcome(spec.total_runs, skipped, ran, failed, errors,
+                        time.monotonic() - start, chunks[0] if chunks[0] else ran)

@@ -109,7 +109,8 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
     show.end()
     written = write_report(spec, out)
     rate = res.ran / res.elapsed_s if res.elapsed_s > 0 else float("nan")
-    _err(f"{res.ran} runs in {res.elapsed_s:.1f} s ({rate:.1f} runs/s), {res.skipped} "
+    _err(f"{res.ran} runs in {res.elapsed_s:.1f} s ({rate:.1f} runs/s, {res.tasks} tasks), "
+         f"{res.skipped} "
          f"already stored, {res.failed} failed ({res.errors} errors); wrote "
          f"{out / 'results'}/, " + ", ".join(str(p) for p in written))
     return EXIT_OK if res.errors == 0 else EXIT_FAILED
