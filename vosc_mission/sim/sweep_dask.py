@@ -24,6 +24,7 @@ import itertools
 import logging
 import math
 import signal
+import time
 from collections.abc import Callable, Iterable, Iterator
 
 import dask
@@ -43,6 +44,7 @@ TASK_OVERHEAD_S = 0.007  # s of CPU per Dask task outside its runs (measured, mo
 OVERHEAD_SHARE = 0.01  # at most this share of a chunk's time goes to the task's overhead
 MAX_CHUNK = 64  # runs per task at most (a lost chunk is run again whole)
 CHUNKS_PER_THREAD = 4  # a sweep's runs in at least this many chunks per worker thread
+THREADS_EVERY_S = 5.0  # s between counts of the cluster's worker threads
 WORKER_CONFIG = {  # dask config of the workers this engine starts
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "500ms",
@@ -108,10 +110,16 @@ def iter_dask(tasks: Iterable[SweepTask], total: int, out_root: str, client: Cli
     """Rows as their chunks finish on a dask.distributed `client`.
 
     `total` is the number of tasks (chunk sizing); `on_chunk(n)` is told each chunk's size
-    as it is submitted. At most two chunks per worker thread are in flight."""
-    threads = sum(client.nthreads().values()) or 1
-    window = 2 * threads + 1
-    chunker = _Chunker(tasks, total, threads)
+    as it is submitted. At most two chunks per worker thread (counted every
+    THREADS_EVERY_S) are in flight."""
+    chunker = _Chunker(tasks, total, 1)
+    seen = {"at": -math.inf}
+
+    def window() -> int:  # 2 chunks per worker thread, recounted as workers join or leave
+        if time.monotonic() - seen["at"] >= THREADS_EVERY_S:
+            chunker.threads = sum(client.nthreads().values()) or 1
+            seen["at"] = time.monotonic()
+        return 2 * chunker.threads + 1
     ac = as_completed(with_results=True, raise_errors=False)
     inflight: dict = {}
 
@@ -123,7 +131,8 @@ def iter_dask(tasks: Iterable[SweepTask], total: int, out_root: str, client: Cli
             on_chunk(len(chunk))
 
     def refill() -> None:
-        while len(inflight) < window and (chunk := chunker.next()):
+        limit = window()
+        while len(inflight) < limit and (chunk := chunker.next()):
             submit(chunk, 0)
 
     refill()
