@@ -17,6 +17,7 @@ import math
 import os
 import re
 import stat
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,8 @@ def _eq(a: Any, b: Any) -> bool:
             and len(a) == len(b)
             and all(_eq(x, y) for x, y in zip(a, b, strict=True))
         )
+    if isinstance(a, bool) or isinstance(b, bool):
+        return type(a) is type(b) and a == b
     num = (int, float, np.integer, np.floating)
     if isinstance(a, num) and isinstance(b, num):
         return not isinstance(a, bool) and not isinstance(b, bool) and bool(a == b)
@@ -569,7 +572,6 @@ _TOP_REQUIRED = ("name", "frame", "vehicle", "route")
 _TOP_OPTIONAL = ("obstacles", "random_obstacles", "planner", "perception", "geofence", "yaw",
                  "home")
 _VEHICLE = ("max_speed", "max_accel", "body_radius", "sensing_range")
-_PLANNER = tuple(f.name for f in dataclasses.fields(PlannerParams))
 _PERCEPTION = tuple(f.name for f in dataclasses.fields(Perception))
 
 
@@ -697,28 +699,44 @@ def _waypoint_specs(v: _V, specs: list[dict[str, Any]], vehicle: VehicleLimits,
     return () if all(w == WaypointSpec() for w in out) else tuple(out)
 
 
+def _record(v: _V, cls: type, value: Any, path: str) -> Any:
+    """A tuning record (core.tuning) from a mapping, built from its fields: every key must
+    be a field, each value within the range in the field's metadata, a nested record from
+    a nested mapping. Omitted fields keep their defaults."""
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)
+    d = v.mapping(value, path, (), tuple(f.name for f in fields))
+    out: dict[str, Any] = {}
+    for f in fields:
+        if f.name not in d:
+            continue
+        x, where, t = d[f.name], _join(path, f.name), hints[f.name]
+        meta = f.metadata
+        if dataclasses.is_dataclass(t):
+            out[f.name] = _record(v, t, x, where)
+        elif t is bool:
+            if not isinstance(x, bool):
+                raise v.fail(where, f"must be true or false, got {_kind(x)} {_show(x)}")
+            out[f.name] = x
+        elif t is int:
+            b = meta.get("bounds", {})
+            out[f.name] = v.integer(x, where, int(b.get("ge", 0)), int(b.get("le", 2**31)))
+        elif x is None and f.default is None:
+            out[f.name] = None
+        else:
+            out[f.name] = v.number(x, where, meta.get("unit", ""), **meta.get("bounds", {}))
+    return cls(**out)
+
+
 def _planner(v: _V, value: Any, vehicle: VehicleLimits) -> PlannerParams:
     if value is None:
         return PlannerParams()
-    d = v.mapping(value, "planner", (), _PLANNER)
-    base = PlannerParams()
-    p = "planner."
-    cruise = d.get("cruise_speed", base.cruise_speed)
-    if cruise is not None:
-        cruise = v.number(cruise, p + "cruise_speed", "m/s", gt=0, le=MAX_SPEED)
-        if cruise > vehicle.max_speed:
-            raise v.fail(p + "cruise_speed",
-                         f"must be <= vehicle.max_speed ({vehicle.max_speed:g} m/s), got {_show(cruise)}")
-    return PlannerParams(
-        risk=v.number(d.get("risk", base.risk), p + "risk", gt=0, le=0.5),
-        margin=v.number(d.get("margin", base.margin), p + "margin", "m", ge=0, le=100.0),
-        expansion=v.number(d.get("expansion", base.expansion), p + "expansion", gt=1, le=10.0),
-        spacing=v.number(d.get("spacing", base.spacing), p + "spacing", "m", gt=0, le=1000.0),
-        cruise_speed=cruise,
-        horizon=v.number(d.get("horizon", base.horizon), p + "horizon", "s", gt=0, le=1000.0),
-        goal_tolerance=v.number(d.get("goal_tolerance", base.goal_tolerance),
-                                p + "goal_tolerance", "m", gt=0, le=100.0),
-    )
+    params = _record(v, PlannerParams, value, "planner")
+    cruise = params.cruise_speed
+    if cruise is not None and cruise > vehicle.max_speed:
+        raise v.fail("planner.cruise_speed",
+                     f"must be <= vehicle.max_speed ({vehicle.max_speed:g} m/s), got {_show(cruise)}")
+    return params
 
 
 def _obstacles(v: _V, value: Any) -> tuple[ObstacleSpec, ...]:
@@ -874,6 +892,22 @@ def _waypoint_dict(position: np.ndarray, spec: WaypointSpec | None) -> Any:
     return out
 
 
+def _record_dict(record: Any, top: bool) -> dict[str, Any]:
+    """A tuning record as plain data: the top-level fields that are set, and of the
+    nested records only what differs from their defaults (a default mission's dump stays
+    short)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(record):
+        x = getattr(record, f.name)
+        if dataclasses.is_dataclass(x):
+            sub = _record_dict(x, False)
+            if sub:
+                out[f.name] = sub
+        elif x is not None and (top or x != f.default):
+            out[f.name] = x if isinstance(x, (bool, int)) else float(x)
+    return out
+
+
 def mission_to_dict(mission: Mission) -> dict[str, Any]:
     """Plain-data form of a mission (what dump_mission writes)."""
     veh = mission.vehicle
@@ -902,12 +936,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
             "bounds": {"min": _floats(r.lower), "max": _floats(r.upper)},
             "radius": float(r.radius), "speed": [float(r.speed_min), float(r.speed_max)],
         }
-    planner = {
-        f.name: (None if getattr(mission.planner, f.name) is None
-                 else float(getattr(mission.planner, f.name)))
-        for f in dataclasses.fields(mission.planner)
-    }
-    out["planner"] = {k: x for k, x in planner.items() if x is not None}
+    out["planner"] = _record_dict(mission.planner, True)
     out["perception"] = {
         "position_noise": float(mission.perception.position_noise),
         "rate": float(mission.perception.rate),

@@ -16,6 +16,7 @@ from vosc_mission.core.guidance import clip_norm
 from vosc_mission.core.types import Obstacles, PlannerParams, VehicleLimits
 from vosc_mission.core.vosc import avoid, decide, decide_params
 
+AV = PlannerParams().avoid  # the default avoidance tuning
 LIMITS = VehicleLimits(max_speed=5.0, max_accel=5.0, body_radius=0.2, sensing_range=15.0)
 
 
@@ -25,12 +26,12 @@ def one_by_one(planner: P.VoscPlanner, p, v_ref, v_now, obs: Obstacles, n_sensed
     v_safe = planner.safe_speed(obs.select(np.arange(len(obs)) < n_sensed), surprise=True)
     if sensing_limit:
         v_ref = clip_norm(v_ref, v_safe)
-    cones = cones_of(p, v_ref, obs.position, obs.velocity, P._surprise_radii(obs),
+    cones = cones_of(p, v_ref, obs.position, obs.velocity, P._surprise_radii(obs, AV.surprise),
                      obs.covariance, lim.body_radius, prm.margin, planner._z, cone_range,
                      prm.horizon)
     av = avoid(v_ref, cones, lim.max_speed, prm.horizon, v_now=v_now,
-               max_accel=lim.max_accel, latency=P.LATENCY, buffer=P.BUFFER, spare=P.SPARE,
-               commit=P.COMMIT)
+               max_accel=lim.max_accel, latency=AV.latency, buffer=AV.buffer, spare=AV.spare,
+               commit=AV.commit)
     return av, v_ref, v_safe
 
 
@@ -63,11 +64,11 @@ def test_decide_is_the_steps_one_by_one(n, n_virtual, seed, with_cov, sensing_li
     cone_range = math.inf if n_virtual else LIMITS.sensing_range
     kp = planner._kp.copy()
     if not sensing_limit:
-        kp = decide_params(surprise=P.SURPRISE, extra=0.2 + 0.1, z=planner._z, horizon=10.0,
-                           sensing_range=15.0, max_accel=5.0, latency=P.LATENCY,
-                           min_safe_speed=P.MIN_SAFE_SPEED, cruise=planner.cruise,
-                           sensing_limit=False, max_speed=5.0, buffer=P.BUFFER,
-                           spare=P.SPARE, commit=P.COMMIT)
+        kp = decide_params(surprise=AV.surprise, extra=0.2 + 0.1, z=planner._z, horizon=10.0,
+                           sensing_range=15.0, max_accel=5.0, latency=AV.latency,
+                           min_safe_speed=AV.min_safe_speed, cruise=planner.cruise,
+                           sensing_limit=False, max_speed=5.0, buffer=AV.buffer,
+                           spare=AV.spare, commit=AV.commit)
     got, got_ref, got_safe = decide(p, v_ref, v_now, obs, n, cone_range, kp)
     want, want_ref, want_safe = one_by_one(planner, p, v_ref, v_now, obs, n, cone_range,
                                            sensing_limit)

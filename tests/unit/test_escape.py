@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vosc_mission.core import escape
 from vosc_mission.core.escape import TrapMonitor, cluster_sphere
+from vosc_mission.core.tuning import EscapeTuning
+
+ESC = EscapeTuning()
 
 
 def test_cluster_sphere_encloses_the_touching_cluster_only():
@@ -21,7 +23,7 @@ def test_cluster_sphere_encloses_the_touching_cluster_only():
     assert np.linalg.norm(centres[2] - centre) - radii[2] > radius
     # a gap wider than TOUCH_GAP splits the cluster
     apart = centres.copy()
-    apart[1, 1] = 4.0 + escape.TOUCH_GAP + 0.1
+    apart[1, 1] = 4.0 + ESC.touch_gap + 0.1
     centre, radius = cluster_sphere(np.array([2.5, 0, 0]), apart, radii, np.zeros((0, 3)))
     np.testing.assert_allclose(centre, [5.0, 0, 0])
     assert radius == pytest.approx(2.0)
@@ -42,7 +44,7 @@ def test_trap_monitor_needs_stuck_time_without_progress_or_displacement():
     mon = TrapMonitor(stuck_radius=2.0)
     p = np.zeros(3)
     dt = 0.1
-    ticks = int(round(escape.STUCK_TIME / dt))
+    ticks = int(round(ESC.stuck_time / dt))
     assert not any(mon.update(k * dt, p, 0.0) for k in range(ticks))
     assert mon.update(ticks * dt, p, 0.0)
     # moving on (displacement) or progress along the trajectory is not stuck
@@ -64,7 +66,7 @@ def test_backoff_follows_the_breadcrumbs_until_outside_the_sphere():
     assert mon.backoff is not None and mon.active() == []  # not an obstacle while inside
     target = mon.backoff_target(t, p)
     assert target is not None and target[0] < p[0] - 1.0 + 1e-9  # behind, >= 1 m away
-    out = np.array([25.0 - 8.0 - escape.BACKOFF_CLEAR - 0.1, 0, 0])
+    out = np.array([25.0 - 8.0 - ESC.backoff_clear - 0.1, 0, 0])
     assert mon.backoff_target(t, out) is None and mon.backoff is None
     assert len(mon.active()) == 1
     mon.update(t + 1.0, out, progress=1.5)  # progress past the exit: forgotten
@@ -78,5 +80,5 @@ def test_backoff_that_reaches_no_breadcrumb_is_given_up_with_its_sphere():
     p, t = np.array([9.5, 0, 0]), 10.0
     mon.trap(t, p, (np.array([12.0, 0, 0]), 6.0), exit_s=5.0)
     assert mon.backoff_target(t + 1.0, p) is not None  # held in place: no crumb reached
-    assert mon.backoff_target(t + 1.0 + escape.BACKOFF_STALL + 0.1, p) is None
+    assert mon.backoff_target(t + 1.0 + ESC.backoff_stall + 0.1, p) is None
     assert mon.backoff is None and mon.spheres == []

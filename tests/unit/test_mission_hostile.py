@@ -14,6 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.unit.test_mission import BASE
+from vosc_mission.core.tuning import get_path, leaves
+from vosc_mission.core.types import PlannerParams
 from vosc_mission.mission import (
     Mission,
     MissionError,
@@ -67,7 +69,8 @@ def check_outcome(build: Any) -> Mission | None:
     for arr in arrays:
         assert np.isfinite(arr).all() and not arr.flags.writeable
     scalars = [*vars(m.vehicle).values(), *[o.radius for o in m.obstacles],
-               *[x for x in vars(m.planner).values() if x is not None], *vars(m.perception).values()]
+               *[get_path(m.planner, k) for k, _, _ in leaves(PlannerParams)
+                 if get_path(m.planner, k) is not None], *vars(m.perception).values()]
     assert all(math.isfinite(x) for x in scalars)
     assert m.vehicle.max_speed > 0 and m.vehicle.max_accel > 0 and m.vehicle.sensing_range > 0
     assert m.route.shape[0] >= 2 and m.route.shape[1] == 3

@@ -3,6 +3,7 @@ closed-loop runs (point-mass plant + World) on the paper's experiment 1 and hard
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from vosc_mission.core.follower import BsplineFollower
-from vosc_mission.core.guidance import APPROACH_GAIN, approach_velocity, sensing_speed_limit
+from vosc_mission.core.guidance import approach_velocity, sensing_speed_limit
 from vosc_mission.core.planner import VoscPlanner
 from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
@@ -73,7 +74,7 @@ def test_protocol_and_goal():
         done = planner.plan(4.0, np.array([19.9, 0, 0]), np.zeros(3), Obstacles.empty())
         assert done.goal_reached and done.mode == "done"
         # holds the goal: a slow settle onto it (gain x 0.1 m), not a stop 0.1 m short
-        assert np.linalg.norm(done.velocity) <= APPROACH_GAIN * 0.1 + 1e-9
+        assert np.linalg.norm(done.velocity) <= PlannerParams().approach.gain * 0.1 + 1e-9
         assert done.velocity[0] > 0.0 and np.allclose(done.velocity[1:], 0.0)
 
 
@@ -157,8 +158,6 @@ def test_hard_cases_without_contact(case):
 def test_algorithm1_insertion_point_geometry():
     """Every accepted local replan puts its insertion point at k R~ from the obstacle centre
     predicted (constant velocity) at the closest approach, and starts from the vehicle."""
-    from vosc_mission.core import planner as planner_mod
-
     lim = VehicleLimits(4.0, 5.0, 0.2, 12.0)
     params = PlannerParams()
     route = np.array([[0.0, 0, 5], [50.0, 0, 5]])
@@ -181,7 +180,7 @@ def test_algorithm1_insertion_point_geometry():
             j = int(np.argmin(np.linalg.norm(truth.position - path[i], axis=1)))
             speed = float(np.linalg.norm(truth.velocity[j]))
             r_inf = (truth.radius[j] + lim.body_radius + params.margin
-                     + planner_mod.SURPRISE * speed)
+                     + PlannerParams().avoid.surprise * speed)
             centre = truth.position[j] + truth.velocity[j] * d.detail["t_insertion"]
             q = np.array([d.detail[f"insertion_{c}"] for c in "xyz"])
             assert np.linalg.norm(q - centre) == pytest.approx(params.expansion * r_inf,
@@ -289,9 +288,9 @@ def test_flies_back_to_the_goal_after_being_pushed_off():
        speed=st.floats(0.1, 20.0), accel=st.floats(0.1, 20.0))
 def test_approach_velocity_points_at_the_goal_within_the_caps(goal, pos, speed, accel):
     g, p = np.array(goal), np.array(pos)
-    v = approach_velocity(g, p, speed, accel)
+    v = approach_velocity(g, p, speed, accel, PlannerParams().approach.gain)
     d = float(np.linalg.norm(g - p))
-    expected = min(speed, APPROACH_GAIN * d, math.sqrt(accel * d)) if d >= 1e-9 else 0.0
+    expected = min(speed, PlannerParams().approach.gain * d, math.sqrt(accel * d)) if d >= 1e-9 else 0.0
     assert np.linalg.norm(v) == pytest.approx(expected, rel=1e-9, abs=1e-12)
     if d > 1e-6:
         assert np.allclose(np.cross(v, g - p), 0.0, atol=1e-6 * d * max(expected, 1.0))
@@ -321,19 +320,17 @@ def _side_row_world(on_route: bool) -> World:
     return World.free([f"o{i}" for i in range(n)], pos, np.zeros((n, 3)), [6.0] * n)
 
 
-def test_sensing_limited_speed_caps_cruise_and_stops_before_a_late_obstacle(monkeypatch):
+def test_sensing_limited_speed_caps_cruise_and_stops_before_a_late_obstacle():
     """The planner never cruises faster than it can stop before an obstacle as large as the
     largest one sensed, first seen at the edge of the range: here
     v = sqrt((a L)^2 + 2 a (15 - 6.3)) - a L = 7.95 m/s instead of the 15 m/s cruise; the
     sphere on the route (first seen 8.7 m ahead of its inflated surface) is cleared. Without
     the rule the vehicle flies through it."""
-    from vosc_mission.core import planner as planner_mod
-
     lim = VehicleLimits(15.0, 4.0, 0.2, 15.0)
     route = np.array([[0.0, 0, 0], [220.0, 0, 0]])
     params = PlannerParams()
     r_inf = 6.0 + lim.body_radius + params.margin
-    al = lim.max_accel * planner_mod.LATENCY
+    al = lim.max_accel * params.avoid.latency
     expected = math.sqrt(al * al + 2 * lim.max_accel * (lim.sensing_range - r_inf)) - al
     pl = VoscPlanner(route, lim, params)
     ok, clearance, _, decisions, path = fly(pl, _side_row_world(True), lim, 120.0)
@@ -343,8 +340,9 @@ def test_sensing_limited_speed_caps_cruise_and_stops_before_a_late_obstacle(monk
     assert min(d.detail["v_safe"] for d in decisions if "v_safe" in d.detail) == (
         pytest.approx(expected, rel=1e-9))
     check_limits(decisions, lim)
-    monkeypatch.setattr(planner_mod, "SENSING_LIMIT", False)
-    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, params), _side_row_world(True),
+    uncapped = dataclasses.replace(params, avoid=dataclasses.replace(params.avoid,
+                                                                      sensing_limit=False))
+    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, uncapped), _side_row_world(True),
                                     lim, 120.0)
     assert clearance < 0.0  # at cruise speed the late obstacle cannot be avoided
 
@@ -370,13 +368,10 @@ def _pocket_world() -> World:
     return World.free([f"w{i}" for i in range(n)], pos, np.zeros((n, 3)), [3.0] * n)
 
 
-def test_static_pocket_backs_off_and_goes_around(monkeypatch):
+def test_static_pocket_backs_off_and_goes_around():
     """Trapped in the pocket (no progress for STUCK_TIME s), the planner backs out along
     its own path and goes around the whole cluster (one virtual sphere); without the
     escape it waits in the pocket until the time-out."""
-    from vosc_mission.core import escape
-    from vosc_mission.core import planner as planner_mod
-
     lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
     route = np.array([[0.0, 0, 10], [100.0, 0, 10]])
     world = _pocket_world()
@@ -390,9 +385,11 @@ def test_static_pocket_backs_off_and_goes_around(monkeypatch):
     assert path[back[-1], 0] < path[i0, 0] - 10.0  # backed out towards the mouth (x = 30 m)
     assert any(d.detail.get("virtual", 0.0) >= 1.0 for d in decisions[back[-1]:])
     check_limits(decisions, lim)
-    monkeypatch.setattr(planner_mod, "ESCAPE", False)
-    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, PlannerParams()), world, lim,
-                                    escape.STUCK_TIME + 20.0)
+    base = PlannerParams()
+    no_escape = dataclasses.replace(base, escape=dataclasses.replace(base.escape,
+                                                                     enabled=False))
+    ok, clearance, _, _, path = fly(VoscPlanner(route, lim, no_escape), world, lim,
+                                    base.escape.stuck_time + 20.0)
     assert not ok and clearance > 0.0 and 30.0 < path[-1, 0] < 46.0  # held in the pocket
 
 

@@ -3,14 +3,14 @@
 A closed pocket of touching static obstacles around the route holds a purely reactive
 planner: every velocity that makes progress enters a cone, so it brakes and waits for
 ever. `TrapMonitor` notices that (no progress along the global trajectory and no
-displacement for STUCK_TIME s, and slow now), replaces the static cluster that holds the vehicle by ONE
+displacement for stuck_time s, and slow now), replaces the static cluster that holds the vehicle by ONE
 virtual sphere enclosing it (`cluster_sphere`), backs the vehicle out along the way it
 came (breadcrumbs of its own path, which was flyable) until it is outside that sphere,
 and then hands the sphere to the planner as an extra static obstacle, so that the skip
 past blocked route stretches and the VOSC filter go around the whole cluster. The
 sphere is dropped once the global progress passes the point where the route leaves it,
-or after VIRTUAL_TTL s; a back-off that reaches no breadcrumb for BACKOFF_STALL s is given
-up together with its sphere.
+or after virtual_ttl s; a back-off that reaches no breadcrumb for backoff_stall s is given
+up together with its sphere. Thresholds: core.tuning.EscapeTuning.
 
 Pure: time is an argument. ENU, m, s, m/s.
 """
@@ -25,18 +25,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from vosc_mission.core.guidance import norm3
+from vosc_mission.core.tuning import EscapeTuning
 
-STUCK_TIME = 6.0  # s without progress or displacement: trapped
-STUCK_PROGRESS = 0.5  # s of global trajectory that count as progress
-STATIC_SPEED = 0.2  # m/s, obstacles slower than this may form a pocket
-SEED_GAP = 3.0  # m, static obstacles whose inflated surface is this close seed the cluster
-TOUCH_GAP = 0.6  # m, inflated spheres closer than this (surface gap) close the pocket
-BACKOFF_CLEAR = 1.0  # m, back-off ends this far outside the virtual sphere
-CRUMB_DT = 0.25  # s between breadcrumbs of the vehicle's own path
-CRUMBS = 480  # breadcrumbs kept (2 min)
-VIRTUAL_TTL = 60.0  # s, a virtual sphere is forgotten after this
-BACKOFF_STALL = 3.0  # s without reaching a breadcrumb: the back-off (and its sphere) is given up
-MAX_VIRTUAL = 4  # virtual spheres kept at once (oldest dropped)
+# The thresholds and times (stuck_time, static_speed, seed_gap, touch_gap, backoff_clear,
+# crumb_dt, crumbs, virtual_ttl, backoff_stall, max_virtual) are data: core.tuning.EscapeTuning.
 
 
 @dataclass(frozen=True)
@@ -51,27 +43,29 @@ class Sphere:
 
 
 def cluster_sphere(p: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-                   route_pts: np.ndarray) -> tuple[np.ndarray, float] | None:
+                   route_pts: np.ndarray, seed_gap: float = EscapeTuning.seed_gap,
+                   touch_gap: float = EscapeTuning.touch_gap
+                   ) -> tuple[np.ndarray, float] | None:
     """Bounding sphere (centre (3,) m, radius m) of the static cluster that holds `p`.
 
     centres (N, 3) m and inflated radii R~ (N,) m of the static obstacles; route_pts
     (K, 3) m: the global trajectory ahead. Seeds: obstacles whose inflated surface lies
-    within SEED_GAP of the vehicle or that the route ahead runs into; the cluster is every
-    obstacle connected to a seed through surface gaps below TOUCH_GAP. None when there is
+    within seed_gap (m) of the vehicle or that the route ahead runs into; the cluster is every
+    obstacle connected to a seed through surface gaps below touch_gap (m). None when there is
     no seed.
     """
     n = len(radii)
     if n == 0:
         return None
     gap_v = np.linalg.norm(centres - p, axis=1) - radii
-    seed = gap_v < SEED_GAP
+    seed = gap_v < seed_gap
     if len(route_pts):
         diff = route_pts[:, None, :] - centres[None]
         seed |= (np.einsum("kni,kni->kn", diff, diff) < (radii * radii)[None]).any(axis=0)
     if not seed.any():
         return None
     dc = np.linalg.norm(centres[:, None, :] - centres[None], axis=2)
-    adj = dc < radii[:, None] + radii[None] + TOUCH_GAP
+    adj = dc < radii[:, None] + radii[None] + touch_gap
     _, label = connected_components(csr_matrix(adj), directed=False)
     member = np.isin(label, np.unique(label[seed]))
     c, r = centres[member], radii[member]
@@ -84,44 +78,48 @@ class TrapMonitor:
     """Trap detection, back-off and virtual spheres for one planner (see module doc).
 
     stuck_radius (m): moving farther than this from the last mark counts as displacement;
-    stuck_speed (m/s): a vehicle faster than this is getting out by itself.
+    stuck_speed (m/s): a vehicle faster than this is getting out by itself; tuning: the
+    thresholds and times.
     """
 
-    def __init__(self, stuck_radius: float, stuck_speed: float = np.inf) -> None:
+    def __init__(self, stuck_radius: float, stuck_speed: float = np.inf,
+                 tuning: EscapeTuning | None = None) -> None:
+        self.tuning = tuning if tuning is not None else EscapeTuning()
         self.stuck_radius = float(stuck_radius)
         self.stuck_speed = float(stuck_speed)
         self.spheres: list[Sphere] = []
         self.backoff: Sphere | None = None  # sphere being backed out of
         self.traps = 0
-        self._crumbs: deque[np.ndarray] = deque(maxlen=CRUMBS)
+        self._crumbs: deque[np.ndarray] = deque(maxlen=self.tuning.crumbs)
         self._crumb_t = -np.inf
         self._mark: tuple[float, float, np.ndarray] | None = None
         self._crumb_reached = -np.inf
 
     def update(self, t: float, p: np.ndarray, progress: float, speed: float = 0.0) -> bool:
-        """Record the state; True when the vehicle has been stuck for STUCK_TIME s and is
+        """Record the state; True when the vehicle has been stuck for stuck_time s and is
         slower than stuck_speed (m/s) now."""
-        if t >= self._crumb_t + CRUMB_DT and self.backoff is None:
+        tun = self.tuning
+        if t >= self._crumb_t + tun.crumb_dt and self.backoff is None:
             self._crumbs.append(p.copy())
             self._crumb_t = t
         if self.spheres:
             self.spheres = [s for s in self.spheres
-                            if progress < s.exit_s and t - s.created <= VIRTUAL_TTL]
+                            if progress < s.exit_s and t - s.created <= tun.virtual_ttl]
         m = self._mark
-        if (m is None or progress > m[1] + STUCK_PROGRESS or t < m[0]
+        if (m is None or progress > m[1] + tun.stuck_progress or t < m[0]
                 or norm3(p - m[2]) > self.stuck_radius):
             self._mark = (t, progress, p.copy())
             return False
-        return t - m[0] >= STUCK_TIME and self.backoff is None and speed < self.stuck_speed
+        return t - m[0] >= tun.stuck_time and self.backoff is None and speed < self.stuck_speed
 
     def trap(self, t: float, p: np.ndarray, sphere: tuple[np.ndarray, float],
              exit_s: float) -> None:
         """Start the escape from `sphere` (centre, R~): back off first if inside it."""
         s = Sphere(np.asarray(sphere[0], float), float(sphere[1]), float(exit_s), float(t))
-        self.spheres = (self.spheres + [s])[-MAX_VIRTUAL:]
+        self.spheres = (self.spheres + [s])[-self.tuning.max_virtual:]
         self.traps += 1
         self._mark = None
-        if float(np.linalg.norm(p - s.centre)) < s.radius + BACKOFF_CLEAR:
+        if float(np.linalg.norm(p - s.centre)) < s.radius + self.tuning.backoff_clear:
             self.backoff = s
             self._crumb_reached = float(t)
 
@@ -130,11 +128,11 @@ class TrapMonitor:
         s = self.backoff
         if s is None:
             return None
-        if float(np.linalg.norm(p - s.centre)) >= s.radius + BACKOFF_CLEAR:
+        if float(np.linalg.norm(p - s.centre)) >= s.radius + self.tuning.backoff_clear:
             self.backoff = None
             self._mark = None
             return None
-        if t - self._crumb_reached > BACKOFF_STALL:  # cannot get back: give up this escape
+        if t - self._crumb_reached > self.tuning.backoff_stall:  # cannot get back: give up this escape
             self.spheres = [x for x in self.spheres if x is not s]
             self.backoff = None
             self._mark = None

@@ -54,15 +54,12 @@ def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v * (limit / n) if n > limit else v
 
 
-APPROACH_GAIN = 1.5  # 1/s, final approach: speed = gain x distance near the goal
-
-
 def approach_velocity(goal: np.ndarray, position: np.ndarray, speed: float,
-                      max_accel: float, gain: float = APPROACH_GAIN) -> np.ndarray:
+                      max_accel: float, gain: float) -> np.ndarray:
     """Velocity (m/s) straight at `goal` (m): |v| = min(speed, gain d, sqrt(max_accel d)).
 
     d = distance to the goal (m). sqrt(a d) is the speed from which half of max_accel
-    (m/s^2) stops the vehicle on the goal (same as `Tracker.stop_cap`); gain d makes the
+    (m/s^2) stops the vehicle on the goal (same as `Tracker.stop_cap`); gain (1/s, core.tuning.ApproachTuning.gain) d makes the
     last centimetres an exponential settle (time constant 1/gain s) instead of a stall.
     """
     e = np.asarray(goal, float) - np.asarray(position, float)

@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from vosc_mission.core.bspline import GlobalTrajectory, local_bspline
-from vosc_mission.core.cones import Cones, cones_of, relative_cones, risk_quantile
-from vosc_mission.core.escape import STATIC_SPEED, TrapMonitor, cluster_sphere
+from vosc_mission.core.cones import Cones, cones_of, risk_quantile
+from vosc_mission.core.escape import TrapMonitor, cluster_sphere
 from vosc_mission.core.guidance import (
     RateLimiter,
     Tracker,
@@ -35,25 +35,10 @@ from vosc_mission.core.route import (
 )
 from vosc_mission.core.route_kernel import past_blockage_k
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
-from vosc_mission.core.vosc import Avoidance, avoid, decide, decide_params, tangent_basis
+from vosc_mission.core.vosc import Avoidance, decide, decide_params, tangent_basis
 
-REPLAN_PERIOD = 0.5  # s, Algorithm 1 loops at most this often while threats remain
-REPLAN_BACKOFF = 1.0  # s, wait after an attempt whose local trajectory was refused
-MIN_INSERTION_TIME = 0.3  # s, closer insertion points are left to the velocity filter
-LATENCY = 0.1  # s, assumed delay before a new velocity command takes effect
-BUFFER = 0.3  # m, kept between the vehicle and every inflated radius R~
-SURPRISE = 0.25  # s: moving obstacles are inflated by this times their speed (m)
-COMMIT = 0.3  # share of the turn away from the current velocity added to the VOSC cost
-SPARE = 0.2  # m, extra room the VOSC candidates keep when they can (safety test: R~)
-VIA_ANGLE = 0.0  # deg, flanking insertion points on the k R~ circle (0: none)
-DRIFT_LIMIT = 5.0  # m, a local trajectory farther than this from the vehicle is dropped
-FINAL_TIME = 0.6  # s of global trajectory left: from there on, direct final approach
-SENSING_LIMIT = True  # cap the desired speed to what the sensing range can still stop
-MIN_SAFE_SPEED = 0.5  # m/s, floor of that cap (sensing range shorter than an obstacle)
-ESCAPE = True  # static pockets: back off and go around the whole cluster (core.escape)
-BACKOFF_SPEED = 0.6  # share of the cruise speed flown while backing out of a pocket
-HOLD_APPROACH = 0.5  # m along the path before a hold waypoint: from there, straight at it
-HOLD_SPEED = 0.3  # m/s: a hold's time runs once the vehicle is this slow within its radius
+# The tuning (replanning, avoidance, approach, tracking, escape) is data:
+# PlannerParams' nested records (core.tuning, docs/tuning.md).
 
 
 def _sq(a: np.ndarray) -> float:
@@ -65,12 +50,12 @@ def _sq(a: np.ndarray) -> float:
 _MODES = {"free": "track", "speed": "avoid"}  # Avoidance.mode -> PlanDecision.mode
 
 
-def _surprise_radii(obstacles: Obstacles) -> np.ndarray:
-    """Radii (m) plus SURPRISE s of each obstacle's speed: a moving obstacle may turn
+def _surprise_radii(obstacles: Obstacles, surprise: float) -> np.ndarray:
+    """Radii (m) plus `surprise` s of each obstacle's speed: a moving obstacle may turn
     (bounce, manoeuvre), so the cones and the sensing-limited speed keep that room."""
-    if SURPRISE <= 0.0 or len(obstacles) == 0:
+    if surprise <= 0.0 or len(obstacles) == 0:
         return obstacles.radius
-    return obstacles.radius + SURPRISE * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
+    return obstacles.radius + surprise * np.sqrt(np.einsum("ij,ij->i", obstacles.velocity,
                                                            obstacles.velocity))
 
 
@@ -107,7 +92,9 @@ class _Base:
             self.route, self.cruise, limits.max_accel, self.params.spacing
         )
         self.goal = self.route[-1].copy()
-        self._global = global_tracker(self.trajectory, self.cruise, limits)
+        trk = self.params.tracking
+        self._global = global_tracker(self.trajectory, self.cruise, limits, gain=trk.gain,
+                                      lead=trk.lead)
         self._limit = RateLimiter(limits.max_speed, limits.max_accel)
         self._done = False
         specs = specs_for(waypoints, len(self.route))
@@ -130,7 +117,7 @@ class _Base:
         """(p, v, early decision or None): sanitised state; unusable input brakes.
 
         Once the progress has reached the end of the global trajectory (its last
-        FINAL_TIME s, every hold flown) and the vehicle is within the goal's acceptance
+        approach.final_time s, every hold flown) and the vehicle is within the goal's acceptance
         radius (goal_tolerance), the planner latches `done`; `_done_decision` then holds
         the goal (final approach velocity, ramped within max_accel). Being near the goal
         earlier (a route that ends where it starts) is not the goal.
@@ -147,7 +134,7 @@ class _Base:
             return p, v, PlanDecision(cmd, mode="brake", detail={"bad_state": 1.0})
         self._advance(t, p)
         g = self._global
-        if (not self._holds and g.progress >= g.duration - FINAL_TIME
+        if (not self._holds and g.progress >= g.duration - self.params.approach.final_time
                 and norm3(self.goal - p) <= self.goal_tolerance):
             self._done = True
         return p, v, None
@@ -157,7 +144,7 @@ class _Base:
         """The global trajectory has been followed to its final approach, every hold flown
         (or the goal latched)."""
         g = self._global
-        return self._done or (g.progress >= g.duration - FINAL_TIME
+        return self._done or (g.progress >= g.duration - self.params.approach.final_time
                               and self._pending_hold() is None)
 
     def _advance(self, t: float, p: np.ndarray) -> None:
@@ -174,7 +161,8 @@ class _Base:
 
     def _hold(self, p: np.ndarray) -> np.ndarray:
         """Velocity (m/s) that flies the vehicle back onto the goal and holds it there."""
-        return approach_velocity(self.goal, p, self.cruise, self.limits.max_accel)
+        return approach_velocity(self.goal, p, self.cruise, self.limits.max_accel,
+                                 self.params.approach.gain)
 
     def _done_decision(self, t: float, p: np.ndarray, v: np.ndarray,
                        target: np.ndarray | None = None) -> PlanDecision:
@@ -193,10 +181,10 @@ class _Base:
     def _final(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         """Direct-approach velocity (m/s) at a hold waypoint or at the goal, else None.
 
-        A hold: from HOLD_APPROACH m (along the path) before the waypoint, straight at it;
-        the hold time runs from the first moment within its acceptance radius at less than
-        HOLD_SPEED (hovering); once over, tracking goes on. The goal: once less than FINAL_TIME s of the global trajectory
-        is left.
+        A hold: from approach.hold_approach m (along the path) before the waypoint,
+        straight at it; the hold time runs from the first moment within its acceptance
+        radius at less than approach.hold_speed (hovering); once over, tracking goes on.
+        The goal: once less than approach.final_time s of the global trajectory is left.
 
         Tracking alone stalls short of the goal: the trajectory ends at rest, so its
         feed-forward read `lead` s ahead is zero in the last `lead` s (0.5 a lead^2, about
@@ -205,22 +193,24 @@ class _Base:
         brings the vehicle back when an avoidance pushed it off after the end.
         """
         g = self._global
+        ap = self.params.approach
         hold = self._pending_hold()
         if hold is not None:
             i, hold_s = hold
             wp = self.route[i]
             close = norm3(wp - p) <= self._radii[i]
             to_go = g.arc_at(float(self.waypoint_t[i])) - g.arc_at(g.progress)
-            if close or self._hold_since is not None or to_go <= HOLD_APPROACH:
-                if self._hold_since is None and close and norm3(v) <= HOLD_SPEED:
+            if close or self._hold_since is not None or to_go <= ap.hold_approach:
+                if self._hold_since is None and close and norm3(v) <= ap.hold_speed:
                     self._hold_since = float(t)
                 if self._hold_since is None or t - self._hold_since < hold_s:
-                    return approach_velocity(wp, p, self.cruise, self.limits.max_accel)
+                    return approach_velocity(wp, p, self.cruise, self.limits.max_accel,
+                                             ap.gain)
                 self._holds.pop(0)  # held: go on along the route
                 self._hold_since = None
                 return None
             return None
-        if g.progress >= g.duration - FINAL_TIME:
+        if g.progress >= g.duration - ap.final_time:
             return self._hold(p)
         return None
 
@@ -257,7 +247,7 @@ class VoscPlanner(_Base):
     Every step: reference velocity from progress-based tracking of the active trajectory
     (the local replanning spline while one is active, else the global one); VOSC filter of
     that velocity against the sensed obstacles (`core.vosc.avoid`); on a threat, Algorithm 1
-    replanning (at most every REPLAN_PERIOD s while threats remain): guidance time T = the
+    replanning (at most every replan.period s while threats remain): guidance time T = the
     smallest time to collision, insertion point at k R~ from the obstacle centre predicted
     at the closest approach, local B-spline from the current state through it back onto the
     global trajectory. Output clamped to max_speed and max_accel * (t - t_prev).
@@ -276,28 +266,30 @@ class VoscPlanner(_Base):
         step = max(1, int(round(0.2 / dt)))
         self._look = (step, int(2.0 * lim.sensing_range / max(self.cruise, 1e-3) / dt) + 1,
                       max(1, int(round(g.lead / (step * dt)))))
-        self._block_extra = lim.body_radius + prm.margin + BUFFER  # m, added to each radius
+        av = prm.avoid
+        self._block_extra = lim.body_radius + prm.margin + av.buffer  # m, added to each radius
         self._kp = decide_params(  # the constants of the per-step decision (vosc.decide)
-            surprise=SURPRISE, extra=lim.body_radius + prm.margin, z=self._z,
+            surprise=av.surprise, extra=lim.body_radius + prm.margin, z=self._z,
             horizon=prm.horizon, sensing_range=lim.sensing_range, max_accel=lim.max_accel,
-            latency=LATENCY, min_safe_speed=MIN_SAFE_SPEED, cruise=self.cruise,
-            sensing_limit=SENSING_LIMIT, max_speed=lim.max_speed, buffer=BUFFER, spare=SPARE,
-            commit=COMMIT)
+            latency=av.latency, min_safe_speed=av.min_safe_speed, cruise=self.cruise,
+            sensing_limit=av.sensing_limit, max_speed=lim.max_speed, buffer=av.buffer,
+            spare=av.spare, commit=av.commit)
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
         self._local_deadline = -math.inf
         self._next_replan = -math.inf
         self.replans = 0
         self._trap = TrapMonitor(stuck_radius=max(1.0, 0.5 * self.cruise),
-                                 stuck_speed=0.25 * self.cruise)
+                                 stuck_speed=0.25 * self.cruise, tuning=prm.escape)
 
     # -- static pockets -------------------------------------------------------------------
 
     def _enter_trap(self, t: float, p: np.ndarray, obstacles: Obstacles) -> bool:
         """Stuck: enclose the static cluster holding the vehicle in one virtual sphere."""
         g, lim = self._global, self.limits
+        esc = self.params.escape
         static = np.einsum("ij,ij->i", obstacles.velocity, obstacles.velocity) < (
-            STATIC_SPEED * STATIC_SPEED)
+            esc.static_speed * esc.static_speed)
         if not static.any() or g.duration <= 0.0:
             self._trap.reset()
             return False
@@ -307,16 +299,17 @@ class VoscPlanner(_Base):
         ahead = 2.0 * lim.sensing_range / max(self.cruise, 1e-3)
         idx = np.arange(i0, min(i0 + int(ahead / g._dt) + 1, len(g.pos)),
                         max(1, int(round(0.2 / g._dt))))
-        sphere = cluster_sphere(p, pos, r, g.pos[idx])
+        sphere = cluster_sphere(p, pos, r, g.pos[idx], esc.seed_gap, esc.touch_gap)
         if sphere is None:
             self._trap.reset()
             return False
         centre, radius = sphere
-        radius += BUFFER
+        buffer = self.params.avoid.buffer
+        radius += buffer
         if float(np.linalg.norm(self.goal - centre)) <= radius:
             self._trap.reset()  # the goal is in the pocket: going around cannot help
             return False
-        inside = np.linalg.norm(g.pos - centre, axis=1) < radius + BUFFER
+        inside = np.linalg.norm(g.pos - centre, axis=1) < radius + buffer
         inside &= g.times >= g.progress
         hits = np.flatnonzero(inside)
         if len(hits):  # the first stretch inside: a route may come back through it later
@@ -348,9 +341,10 @@ class VoscPlanner(_Base):
                    obstacles: Obstacles) -> tuple[np.ndarray, bool, bool]:
         """(desired velocity, local trajectory active, skipped a blocked stretch).
 
-        Global progress always advances. With less than FINAL_TIME s of the global
-        trajectory left the reference is the direct final approach (`_final`). When the global trajectory near the vehicle runs
-        through a sensed obstacle (R~ + BUFFER), the reference is the first trajectory
+        Global progress always advances. With less than approach.final_time s of the
+        global trajectory left the reference is the direct final approach (`_final`).
+        When the global trajectory near the vehicle runs through a sensed obstacle
+        (R~ + avoid.buffer), the reference is the first trajectory
         point past the blocked stretch, flown at cruise speed: the VOSC filter then goes
         around the obstacle instead of stalling in front of it (reactive local minimum).
         A local trajectory is dropped when it is finished, left behind (drift), overdue
@@ -371,7 +365,7 @@ class VoscPlanner(_Base):
                 r = obstacles.radius + self.limits.body_radius + self.params.margin
                 e = obstacles.position - ahead
                 blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
-            if (not loc.finished and drift <= DRIFT_LIMIT and g.progress < self._rejoin_t
+            if (not loc.finished and drift <= self.params.replan.drift_limit and g.progress < self._rejoin_t
                     and t <= self._local_deadline and not blocked):
                 return self._cap(v_ref), True, False
             self._local = None
@@ -388,7 +382,7 @@ class VoscPlanner(_Base):
         """First global-trajectory point past a blocked stretch starting near the progress.
 
         Look-ahead points every 0.2 s over 2 sensing ranges of flight; a point is blocked
-        when it lies within R~ + BUFFER of an obstacle centre (m). Only a stretch that
+        when it lies within R~ + avoid.buffer of an obstacle centre (m). Only a stretch that
         starts within the tracking lead counts. The points are tested in order, each
         against the obstacles until one blocks it (compiled: route_kernel.past_blockage_k),
         up to the first clear one after the stretch: most steps test only the first few.
@@ -409,18 +403,21 @@ class VoscPlanner(_Base):
         return None if k < 0 else g.pos[i0 + k * step]
 
     def safe_speed(self, obstacles: Obstacles, surprise: bool = False) -> float:
-        """Sensing-limited speed (m/s): the desired velocity never exceeds it (SENSING_LIMIT).
+        """Sensing-limited speed (m/s): the desired velocity never exceeds it
+        (avoid.sensing_limit).
 
         A real vehicle must be able to stop before an obstacle it first sees at the edge
         of its sensing range. Its size is unknown before it is seen: the largest inflated
         radius among the obstacles sensed now stands for it (R~ = radius + body_radius +
-        margin, the SURPRISE inflation of moving ones included; body_radius + margin
+        margin, the avoid.surprise inflation of moving ones included; body_radius + margin
         when nothing is sensed). v_safe = sqrt((a L)^2 + 2 a d_free) - a L with
-        d_free = sensing_range - R~, a = max_accel, L = LATENCY (the reaction distance
-        v L is part of the stop). Floored at min(MIN_SAFE_SPEED, cruise), capped at the
+        d_free = sensing_range - R~, a = max_accel, L = avoid.latency (the reaction
+        distance v L is part of the stop). Floored at min(avoid.min_safe_speed, cruise),
+        capped at the
         cruise speed. Only the reference is capped: evasive VOSC velocities may be faster.
         """
-        return self._safe_speed(_surprise_radii(obstacles) if surprise else obstacles.radius)
+        return self._safe_speed(_surprise_radii(obstacles, self.params.avoid.surprise)
+                                if surprise else obstacles.radius)
 
     def _safe_speed(self, rad: np.ndarray) -> float:
         """safe_speed (m/s) for the (already inflated) obstacle radii `rad` (m)."""
@@ -434,18 +431,20 @@ class VoscPlanner(_Base):
                 good = rad[np.isfinite(rad)]
                 if len(good):
                     r += max(float(good.max()), 0.0)
-        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, LATENCY)
-        return float(min(max(v, min(MIN_SAFE_SPEED, self.cruise)), self.cruise))
+        av = self.params.avoid
+        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, av.latency)
+        return float(min(max(v, min(av.min_safe_speed, self.cruise)), self.cruise))
 
     # -- Algorithm 1 ----------------------------------------------------------------------
 
     def _cones_for(self, p: np.ndarray, v_ref: np.ndarray, obstacles: Obstacles,
                    cone_range: float) -> Cones:
-        """The relative cones `plan` avoided (radii with the SURPRISE inflation, for the
+        """The relative cones `plan` avoided (radii with the avoid.surprise inflation, for the
         capped reference velocity v_ref), again: only a replanning step needs them."""
         lim, prm = self.limits, self.params
         return cones_of(p, v_ref, obstacles.position, obstacles.velocity,
-                        _surprise_radii(obstacles), obstacles.covariance, lim.body_radius,
+                        _surprise_radii(obstacles, prm.avoid.surprise), obstacles.covariance,
+                        lim.body_radius,
                         prm.margin, self._z, cone_range, prm.horizon)
 
     def _replan(self, p: np.ndarray, v: np.ndarray, cones: Cones, av: Avoidance,
@@ -457,10 +456,9 @@ class VoscPlanner(_Base):
         at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the paper's
         side, opposite the obstacle's motion, when the obstacle crosses our way and that
         side is within 60 deg of the VOSC one: for an obstacle moving along our way it
-        would send us backwards); with VIA_ANGLE > 0 two more points on the same circle
-        (+-VIA_ANGLE along the passing direction) flank it (off by default: one point, as
-        in the paper, gave evener legs and more accepted trajectories). The spline runs
-        from the current position with v* through it to the first global-trajectory
+        would send us backwards); one point, as in the paper (two more flanking it on
+        the same circle gave unevener legs and fewer accepted trajectories, and went).
+        The spline runs from the current position with v* through it to the first global-trajectory
         point past the obstacle that is clear of every sensed obstacle by k R~ and about
         a leg away; it is kept only if it is no detour of more than three times the
         direct time + 2 s and its samples stay outside R~ of every obstacle predicted at
@@ -480,7 +478,7 @@ class VoscPlanner(_Base):
         if vv < 1e-12:
             return False
         t_ca = max(float(d @ vr) / vv, 0.0)  # closest approach under v*, s
-        if t_ca < MIN_INSERTION_TIME:
+        if t_ca < self.params.replan.min_insertion_time:
             return False
         rel = vr * t_ca - d  # vehicle relative to the obstacle centre at t_ca
         n_rel = float(np.linalg.norm(rel))
@@ -491,23 +489,16 @@ class VoscPlanner(_Base):
         crossing = abs(float(vo @ v_star)) <= 0.5 * so * float(np.linalg.norm(v_star))
         if so > 0.1 and crossing and float(-vo @ side) / so >= 0.5:
             side = -vo / so  # the paper's side, for crossing obstacles on the VOSC side
-        along = vr - (vr @ side) * side
-        along = along / max(float(np.linalg.norm(along)), 1e-9)
         k = self.params.expansion
-        ang = np.radians(np.array([-VIA_ANGLE, 0.0, VIA_ANGLE]) if VIA_ANGLE > 0 else
-                         np.zeros(1))
-        dt_via = k * radius * np.sin(ang) / math.sqrt(vv)  # s, when each via is abreast
-        t_via = np.maximum(t_ca + dt_via, 0.0)
-        centres = (p + d)[None] + vo[None] * t_via[:, None]  # Eq. 28
-        vias = centres + k * radius * (np.cos(ang)[:, None] * side + np.sin(ang)[:, None]
-                                       * along)  # Eq. 29 (middle row)
-        q = vias[len(vias) // 2]
+        centres = (p + d)[None] + vo[None] * t_ca  # Eq. 28, the obstacle at t_ca
+        vias = centres + k * radius * side  # Eq. 29: the insertion point
+        q = vias[0]
         g, gt = self.trajectory, self._global
         s0 = gt.progress
         # where the obstacle and the last via lie along the route: the first stretch ahead
         # within two sensing ranges (a route that comes back must not rejoin its return leg)
         reach = 2.0 * self.limits.sensing_range + 2.0 * k * radius
-        t_c = gt.follow(centres[len(vias) // 2], s0, reach, rise=k * radius)
+        t_c = gt.follow(centres[0], s0, reach, rise=k * radius)
         t_q = gt.follow(vias[-1], s0, reach, rise=k * radius)
         if max(t_c, t_q) <= s0 + 1e-3:
             return False  # nothing ahead to go around: leave it to the velocity filter
@@ -553,8 +544,10 @@ class VoscPlanner(_Base):
                        "local_duration": float(lt.duration)})
         if gap.min() < 0.0:
             return False
+        trk = self.params.tracking
         self._local = Tracker(lt, max(self.cruise, float(np.linalg.norm(v_star))),
-                              self.limits.max_accel, sample_dt=0.05)
+                              self.limits.max_accel, gain=trk.gain, lead=trk.lead,
+                              window=trk.window, sample_dt=self.params.replan.sample_dt)
         self._rejoin_t = t_join
         self.replans += 1
         return True
@@ -579,36 +572,35 @@ class VoscPlanner(_Base):
         if self._done:  # hold the goal, but still get out of the way of what comes at us
             if len(obstacles) == 0:
                 return self._done_decision(t, p, v)
-            hold = self._hold(p)
-            cones = relative_cones(p, hold, obstacles, lim.body_radius, prm.margin,
-                                   self._z, lim.sensing_range, prm.horizon)
-            av = avoid(hold, cones, lim.max_speed, prm.horizon, v_now=v,
-                       max_accel=lim.max_accel, latency=LATENCY, buffer=BUFFER)
+            # the same decision as in flight (the same tuning: surprise, spare, commit)
+            av, _, _ = decide(p, self._hold(p), v, obstacles, len(obstacles),
+                              lim.sensing_range, self._kp)
             return self._done_decision(t, p, v, av.velocity)
         n_sensed = len(obstacles)
         trap = 0.0
         n_virtual = 0
         target = None
-        if ESCAPE:
+        escape = prm.escape.enabled
+        if escape:
             g = self._global
             stuck = self._trap.update(t, p, g.progress, norm3(v))
-            if (stuck and len(obstacles) and g.progress < g.duration - FINAL_TIME
+            if (stuck and len(obstacles) and g.progress < g.duration - prm.approach.final_time
                     and self._hold_since is None):  # hovering at a hold is not stuck
                 trap = 2.0 if self._enter_trap(t, p, obstacles) else 0.0
             target = self._trap.backoff_target(t, p)
         if target is not None:  # back out of a pocket along the way we came
             self._local = None
             d = target - p
-            v_ref = d * (BACKOFF_SPEED * self.cruise / max(norm3(d), 1e-9))
+            v_ref = d * (prm.escape.backoff_speed * self.cruise / max(norm3(d), 1e-9))
             local = skipped = False
             trap = max(trap, 1.0)
         else:
-            if ESCAPE:
+            if escape:
                 obstacles, n_virtual = self._with_virtual(obstacles)
             v_ref, local, skipped = self._reference(t, p, v, obstacles)
         # obstacles are already limited to the sensing range; virtual spheres may lie beyond.
-        # One compiled call: SURPRISE radii, v_ref capped at safe_speed(sensed, surprise=True)
-        # (SENSING_LIMIT), the cones for it and the VOSC search (self._cones_for: the same)
+        # One compiled call: surprise radii, v_ref capped at safe_speed(sensed, surprise=True)
+        # (avoid.sensing_limit), the cones for it and the VOSC search (self._cones_for: the same)
         cone_range = math.inf if n_virtual else lim.sensing_range
         av, v_ref, v_safe = decide(p, v_ref, v, obstacles, n_sensed, cone_range, self._kp)
         detail: dict[str, float] = {
@@ -631,7 +623,7 @@ class VoscPlanner(_Base):
             cones = self._cones_for(p, v_ref, obstacles, cone_range)
             replanned = self._replan(p, v, cones, av, detail)
             # attempts are throttled too (a replan costs ~1-2 ms); a failed one waits longer
-            self._next_replan = t + (REPLAN_PERIOD if replanned else REPLAN_BACKOFF)
+            self._next_replan = t + (prm.replan.period if replanned else prm.replan.backoff)
             if replanned and self._local is not None:
                 self._local_deadline = t + 1.5 * self._local.duration + 1.0
         cmd = self._limit(t, av.velocity, v)

@@ -53,11 +53,12 @@ def acceptance_radii(specs: Sequence[WaypointSpec], goal_tolerance: float) -> np
 
 
 def global_tracker(trajectory: GlobalTrajectory, cruise: float,
-                   limits: VehicleLimits) -> Tracker:
+                   limits: VehicleLimits, gain: float = 1.2, lead: float = 0.3) -> Tracker:
     """Tracker of the global trajectory whose progress follows the route (`Tracker.follow`,
-    look-ahead FOLLOW_REACH + max_speed x elapsed time)."""
-    return Tracker(trajectory, cruise, limits.max_accel, reach=FOLLOW_REACH,
-                   speed_bound=limits.max_speed)
+    look-ahead FOLLOW_REACH + max_speed x elapsed time); gain (1/s) and lead (s): the
+    planner's tracking tuning (core.tuning.TrackingTuning)."""
+    return Tracker(trajectory, cruise, limits.max_accel, gain=gain, lead=lead,
+                   reach=FOLLOW_REACH, speed_bound=limits.max_speed)
 
 
 def waypoint_times(tracker: Tracker, route: np.ndarray, chunk: int = 4096) -> np.ndarray:

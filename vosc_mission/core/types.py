@@ -11,6 +11,15 @@ from typing import Protocol
 
 import numpy as np
 
+from vosc_mission.core.tuning import (
+    ApproachTuning,
+    AvoidTuning,
+    EscapeTuning,
+    ReplanTuning,
+    TrackingTuning,
+    knob,
+)
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
@@ -24,15 +33,30 @@ class VehicleLimits:
 
 @dataclass(frozen=True)
 class PlannerParams:
-    """VOSC planner tuning. Defaults documented in docs/missions.md."""
+    """VOSC planner tuning: the mission's `planner:` section, one tree of frozen records.
+    The top-level fields are documented in docs/missions.md, the nested records
+    (core.tuning) in docs/tuning.md."""
 
-    risk: float = 0.05  # allowed collision probability eps in Eq. 7 (z_(1-eps) quantile)
-    margin: float = 0.1  # m, added to obstacle + body radius before inflation
-    expansion: float = 1.5  # k > 1, insertion point distance factor (Sec. III-B)
-    spacing: float = 5.0  # m, control point spacing dl of the global B-spline
-    cruise_speed: float | None = None  # m/s, speed along the route; None = max_speed
-    horizon: float = 10.0  # s, threats whose time to collision exceeds this are ignored
-    goal_tolerance: float = 0.3  # m, goal reached within this distance
+    risk: float = knob(0.05, "", "allowed collision probability eps in Eq. 7 "
+                       "(z_(1-eps) quantile)", gt=0, le=0.5)
+    margin: float = knob(0.1, "m", "added to obstacle + body radius before inflation",
+                         ge=0, le=100.0)
+    expansion: float = knob(1.5, "", "k > 1, insertion point distance factor (Sec. III-B)",
+                            gt=1, le=10.0)
+    spacing: float = knob(5.0, "m", "control point spacing dl of the global B-spline",
+                          gt=0, le=1000.0)
+    cruise_speed: float | None = knob(None, "m/s", "speed along the route; null = "
+                                      "vehicle.max_speed (at most that)", gt=0,
+                                      le=100.0)
+    horizon: float = knob(10.0, "s", "threats whose time to collision exceeds this are "
+                          "ignored", gt=0, le=1000.0)
+    goal_tolerance: float = knob(0.3, "m", "goal reached within this distance", gt=0,
+                                 le=100.0)
+    replan: ReplanTuning = field(default_factory=ReplanTuning)
+    avoid: AvoidTuning = field(default_factory=AvoidTuning)
+    approach: ApproachTuning = field(default_factory=ApproachTuning)
+    tracking: TrackingTuning = field(default_factory=TrackingTuning)
+    escape: EscapeTuning = field(default_factory=EscapeTuning)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,104 @@
+"""The planner's tuning tree (core.tuning): every leaf reachable from the mission's
+`planner:` section, range-checked from its field metadata, written back by dump_mission,
+and the planner flies with what the tree says."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vosc_mission.core.planner import VoscPlanner
+from vosc_mission.core.tuning import get_path, leaves, replace_path
+from vosc_mission.core.types import Obstacles, PlannerParams, VehicleLimits
+from vosc_mission.mission import MissionError, dump_mission, mission_from_dict, parse_mission
+
+BASE = {
+    "name": "tuning", "frame": "local_enu",
+    "vehicle": {"max_speed": 5.0, "max_accel": 5.0, "body_radius": 0.3, "sensing_range": 15.0},
+    "route": [[0, 0, 5], [40, 0, 5]],
+}
+LEAVES = leaves(PlannerParams)
+
+
+def _nested(path: str, value) -> dict:
+    out: dict = value
+    for name in reversed(path.split(".")):
+        out = {name: out}
+    return out
+
+
+def _changed(f: dataclasses.Field, t: type):
+    """A valid value other than the default for a leaf of type t."""
+    if t is bool:
+        return not f.default
+    b = f.metadata["bounds"]
+    if f.default is None:
+        return 2.0
+    lo = b.get("gt", b.get("ge", 0.0))
+    hi = b.get("le", b.get("lt", 10.0 * (abs(f.default) + 1.0)))
+    x = 0.5 * (lo + hi) if f.default != 0.5 * (lo + hi) else 0.25 * (3 * lo + hi)
+    return int(x) if t is int else float(x)
+
+
+def test_the_tree_has_the_planner_tuning() -> None:
+    names = {k for k, _, _ in LEAVES}
+    for k in ("replan.period", "avoid.latency", "avoid.buffer", "avoid.surprise",
+              "avoid.commit", "avoid.spare", "replan.drift_limit", "approach.final_time",
+              "avoid.min_safe_speed", "escape.backoff_speed", "escape.stuck_time",
+              "tracking.gain", "avoid.sensing_limit", "escape.enabled"):
+        assert k in names
+    for _, f, t in LEAVES:  # every leaf documents itself
+        assert f.metadata["doc"] and "unit" in f.metadata
+
+
+@pytest.mark.parametrize("path,field,t", LEAVES, ids=[k for k, _, _ in LEAVES])
+def test_every_leaf_is_read_from_yaml_and_dumped_back(path, field, t) -> None:
+    value = _changed(field, t)
+    doc = copy.deepcopy(BASE)
+    doc["planner"] = _nested(path, value)
+    m = mission_from_dict(doc, "m.yaml")
+    assert get_path(m.planner, path) == value
+    others = [k for k, _, _ in LEAVES if k != path]
+    assert all(get_path(m.planner, k) == get_path(PlannerParams(), k) for k in others)
+    back = parse_mission(dump_mission(m), "back.yaml")
+    assert back == m and get_path(back.planner, path) == value
+
+
+@pytest.mark.parametrize("planner,where", [
+    ({"avoid": {"bufer": 0.2}}, "planner.avoid.bufer"),
+    ({"avoid": {"buffer": -1.0}}, "planner.avoid.buffer"),
+    ({"avoid": {"sensing_limit": 1}}, "planner.avoid.sensing_limit"),
+    ({"escape": {"crumbs": 2.5}}, "planner.escape.crumbs"),
+    ({"replan": 3}, "planner.replan"),
+    ({"tuning": {}}, "planner.tuning"),
+])
+def test_bad_tuning_is_one_line_naming_file_field_value(planner, where) -> None:
+    doc = copy.deepcopy(BASE)
+    doc["planner"] = planner
+    with pytest.raises(MissionError) as exc:
+        mission_from_dict(doc, "bad.yaml")
+    msg = str(exc.value)
+    assert msg.startswith(f"bad.yaml: {where}: ") and "\n" not in msg
+
+
+def test_replace_path_changes_one_leaf() -> None:
+    p = replace_path(PlannerParams(), "avoid.buffer", 0.7)
+    assert p.avoid.buffer == 0.7 and p.avoid.latency == PlannerParams().avoid.latency
+    assert p.replan == PlannerParams().replan
+
+
+def test_the_planner_uses_the_tree() -> None:
+    """The sensing-limited speed follows avoid.latency and avoid.min_safe_speed."""
+    lim = VehicleLimits(15.0, 4.0, 0.2, 15.0)
+    route = np.array([[0.0, 0, 0], [100.0, 0, 0]])
+    huge = Obstacles(("big",), np.array([[0.0, 40, 0]]), np.zeros((1, 3)), np.array([30.0]))
+    base = PlannerParams()
+    floor = replace_path(base, "avoid.min_safe_speed", 1.25)
+    assert VoscPlanner(route, lim, base).safe_speed(huge) == pytest.approx(0.5)
+    assert VoscPlanner(route, lim, floor).safe_speed(huge) == pytest.approx(1.25)
+    slow = replace_path(base, "avoid.latency", 0.5)
+    assert (VoscPlanner(route, lim, slow).safe_speed(Obstacles.empty())
+            < VoscPlanner(route, lim, base).safe_speed(Obstacles.empty()))
