@@ -50,7 +50,7 @@ def test_the_tree_has_the_planner_tuning() -> None:
               "avoid.min_safe_speed", "escape.backoff_speed", "escape.stuck_time",
               "tracking.gain", "avoid.sensing_limit", "escape.enabled"):
         assert k in names
-    for _, f, t in LEAVES:  # every leaf documents itself
+    for _, f, _t in LEAVES:  # every leaf documents itself
         assert f.metadata["doc"] and "unit" in f.metadata
 
 
