@@ -18,7 +18,7 @@ Pure: dt is an argument.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,46 +37,62 @@ class FeedforwardParams:
     guard: float = 0.95  # share of speed_limit above which no acceleration along the velocity
 
 
+@dataclass(frozen=True)
+class FeedforwardState:
+    """What the feed-forward carries from one setpoint to the next: the integral term
+    (m/s^2 per axis) and the last command (m/s; None before the first)."""
+
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    last: np.ndarray | None = None
+
+
+def feedforward_step(p: FeedforwardParams, state: FeedforwardState, cmd: np.ndarray,
+                     flown: np.ndarray, dt: float) -> tuple[np.ndarray, FeedforwardState]:
+    """(acceleration (ENU, m/s^2) for the velocity setpoint `cmd`, the next state).
+    cmd, flown: commanded and measured velocity (m/s); dt: s since the last setpoint."""
+    integral = state.integral
+    cmd = np.asarray(cmd, float)
+    dt = max(float(dt), 1e-3)
+    rate = np.zeros(3) if state.last is None else (cmd - state.last) / dt
+    last = cmd.copy()
+    flown = np.asarray(flown, float)
+    err = cmd - flown
+    if np.all(np.isfinite(err)):
+        err = np.where(np.abs(err) > p.deadband, err, 0.0)
+        gain = np.where(err * integral < 0.0, p.integral_gain * p.unwind, p.integral_gain)
+        step = gain * err * dt
+        # unwinding stops at zero: it never turns into a push the other way by itself
+        unwound = np.where((integral != 0.0) & (np.sign(integral + step)
+                                                != np.sign(integral)),
+                           0.0, integral + step)
+        integral = np.clip(np.where(err * integral < 0.0, unwound, integral + step),
+                           -p.integral_max, p.integral_max)
+    acc = p.rate_gain * rate + integral
+    speed = float(np.linalg.norm(flown)) if np.all(np.isfinite(flown)) else 0.0
+    if speed > p.guard * p.speed_limit:
+        along = float(acc @ flown) / speed
+        if along > 0.0:  # only decelerating along the velocity near the limit
+            acc = acc - along * flown / speed
+            ahead = float(integral @ flown) / speed
+            if ahead > 0.0:
+                integral = integral - ahead * flown / speed
+    n = float(np.linalg.norm(acc))
+    acc = acc * (p.max_accel / n) if n > p.max_accel else acc
+    return acc, FeedforwardState(integral, last)
+
+
 class AccelFeedforward:
-    """Per step: acceleration feed-forward (ENU, m/s^2) for the velocity setpoint `cmd`."""
+    """Per step: acceleration feed-forward (ENU, m/s^2) for the velocity setpoint `cmd`
+    (`feedforward_step` with the state kept here)."""
 
     def __init__(self, params: FeedforwardParams) -> None:
         self.p = params
-        self._integral = np.zeros(3)
-        self._last: np.ndarray | None = None
+        self.state = FeedforwardState()
 
     def reset(self) -> None:
-        self._integral[:] = 0.0
-        self._last = None
+        self.state = FeedforwardState()
 
     def __call__(self, cmd: np.ndarray, flown: np.ndarray, dt: float) -> np.ndarray:
         """cmd, flown: commanded and measured velocity (m/s); dt: s since the last setpoint."""
-        p = self.p
-        cmd = np.asarray(cmd, float)
-        dt = max(float(dt), 1e-3)
-        rate = np.zeros(3) if self._last is None else (cmd - self._last) / dt
-        self._last = cmd.copy()
-        flown = np.asarray(flown, float)
-        err = cmd - flown
-        if np.all(np.isfinite(err)):
-            err = np.where(np.abs(err) > p.deadband, err, 0.0)
-            gain = np.where(err * self._integral < 0.0, p.integral_gain * p.unwind, p.integral_gain)
-            step = gain * err * dt
-            # unwinding stops at zero: it never turns into a push the other way by itself
-            unwound = np.where((self._integral != 0.0) & (np.sign(self._integral + step)
-                                                          != np.sign(self._integral)),
-                               0.0, self._integral + step)
-            self._integral = np.clip(np.where(err * self._integral < 0.0, unwound,
-                                              self._integral + step),
-                                     -p.integral_max, p.integral_max)
-        acc = p.rate_gain * rate + self._integral
-        speed = float(np.linalg.norm(flown)) if np.all(np.isfinite(flown)) else 0.0
-        if speed > p.guard * p.speed_limit:
-            along = float(acc @ flown) / speed
-            if along > 0.0:  # only decelerating along the velocity near the limit
-                acc = acc - along * flown / speed
-                ahead = float(self._integral @ flown) / speed
-                if ahead > 0.0:
-                    self._integral = self._integral - ahead * flown / speed
-        n = float(np.linalg.norm(acc))
-        return acc * (p.max_accel / n) if n > p.max_accel else acc
+        acc, self.state = feedforward_step(self.p, self.state, cmd, flown, dt)
+        return acc
