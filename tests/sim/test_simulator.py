@@ -20,6 +20,7 @@ from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import Obstacles, PlanDecision
 from vosc_mission.mission import parse_mission
 from vosc_mission.plots import find_run_files, modes_at
+from vosc_mission.service.step import PlanOutcome, StepState, compute_setpoint, step_limits
 from vosc_mission.sim import metrics
 from vosc_mission.sim.simulator import (
     OBSTACLES_HEADER,
@@ -444,7 +445,12 @@ def test_geofence_violation_reported(tmp_path: Path) -> None:
                        out_dir=tmp_path)
     z = metrics.read_trajectory(tmp_path / "trajectory.csv").position[:, 2]
     assert s.geofence_violation_m == pytest.approx(z.max() - 1.0, abs=1e-5)
-    assert s.geofence_violation_m > 10.0
+    # the setpoint step (as in the service) holds the climb at the fence: the plant's lag
+    # overshoots it by millimetres, where the planner alone would climb on for ever
+    assert 0.0 < s.geofence_violation_m < 0.05
+    free = run_simulation(mission(), ConstantPlanner([0.0, 0.0, 1.0]), rate_hz=10.0)
+    assert metrics.box_violation(np.zeros((1, 3)) + [0, 0, free.path_length_m],
+                                 np.array([-1.0, -1, -1]), np.array([25.0, 1, 1])) > 10.0
     inside = run_simulation(mission(extra=fence), HoverPlanner(), rate_hz=10.0)
     assert inside.geofence_violation_m == 0.0
     assert run_simulation(mission(), HoverPlanner(), rate_hz=10.0).geofence_violation_m is None
@@ -474,11 +480,12 @@ def test_clearance_matches_the_continuous_motion(obs) -> None:
     dt, n_sub = 1 / rate, 101
     taus = np.linspace(0.0, dt, n_sub)
     times, points = [], []
+    state, shaping = StepState(), step_limits(m)
     for k in range(s.steps):
-        cmd = planner.plan(k * dt, p, v, None).velocity
-        speed = np.linalg.norm(cmd)
-        if speed > m.vehicle.max_speed:
-            cmd = cmd * m.vehicle.max_speed / speed
+        out = PlanOutcome(planner.plan(k * dt, p, v, None), 0.0)
+        sp = compute_setpoint(state, shaping, position=p, velocity=v, in_air=True,
+                              outcome=out, dt=dt, send_dt=dt)
+        cmd, state = sp.command, sp.state
         p1, v1, a = point_mass_step(p, v, cmd, dt, m.vehicle.max_accel, PLANT_LAG_S)
         sub = taus if k < s.steps - 1 else taus[:1]
         times.append(k * dt + sub)

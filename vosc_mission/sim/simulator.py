@@ -3,9 +3,11 @@
 Each step of dt = 1/rate_hz s: the obstacles' true states come from mission.world(seed)
 at mission time t; the vehicle senses those whose centre is within vehicle.sensing_range
 (optionally with Gaussian position noise and the matching covariance); the planner decides
-a velocity command (its wall-clock decision time is measured); the point-mass plant
-(core.plant.point_mass_step, mission max_accel, lag PLANT_LAG_S) tracks that command,
-clipped to max_speed as an autopilot would.
+a velocity command (its wall-clock decision time is measured); the service's setpoint step
+(service.step.compute_setpoint: a failed decision brakes, speed clamp, acceleration limit
+against the last command, geofence; no PX4 box, never late: lock step) shapes it as
+`vosc fly-mission` would send it; the point-mass plant (core.plant.point_mass_step,
+mission max_accel, lag PLANT_LAG_S) tracks that setpoint.
 
 The run stops when the goal is reached (the planner says so, or the route monitor
 core.route.RouteMonitor, which follows the vehicle's progress along the route, saw every
@@ -34,6 +36,7 @@ from vosc_mission.core.world import World
 from vosc_mission.mcaplog import write_simulation
 from vosc_mission.mission import Mission
 from vosc_mission.planners import make_planner
+from vosc_mission.service.step import StepState, compute_setpoint, plan_once, step_limits
 from vosc_mission.sim import metrics
 
 PLANT_LAG_S = 0.1  # s, first-order lag of the velocity tracking (a short autopilot lag)
@@ -71,14 +74,14 @@ class SimSummary:
     seed: int | None
     mission: str
     steps: int  # rows of trajectory.csv
-    end_reason: str  # goal | timeout | planner_done (planner stopped off the goal)
+    end_reason: str  # goal | timeout | planner_done (planner stopped off the goal) | geofence
     contact_t_s: float | None
     contact_id: str | None  # obstacle of the first contact
     min_clearance_t_s: float | None
     min_clearance_id: str | None
     final_distance_m: float  # to the goal, at the end
     plan_ms_max: float
-    cmd_clipped: int  # commands above max_speed that the sim clipped
+    cmd_clipped: int  # planner commands above max_speed that the setpoint step clipped
     obstacles: int
     rate_hz: float
     time_budget_s: float
@@ -158,6 +161,8 @@ def run_simulation(
     budget = time_budget(mission)
     max_steps = int(math.ceil(budget * rate_hz)) + 1
     n_obs = len(world)
+    shaping = step_limits(mission)  # the service's setpoint step, lock step: never late
+    state = StepState()
 
     t_log = np.zeros(max_steps)
     pos_log = np.zeros((max_steps, 3))
@@ -181,30 +186,32 @@ def run_simulation(
         t = k * dt
         truth = world.at(t)
         sensed = _sense(truth, p, limits.sensing_range, noise, rng)
-        start = time.perf_counter()
-        decision = plan_obj.plan(t, p.copy(), v.copy(), sensed)
-        plan_s[k] = time.perf_counter() - start
-        cmd = np.asarray(decision.velocity, float).reshape(3)
-        if not np.isfinite(cmd).all():
-            raise SimulationError(
-                f"planner {planner_name!r} returned a non-finite velocity {cmd.tolist()} "
-                f"at t = {t:.3f} s"
-            )
-        speed = float(np.linalg.norm(cmd))
-        if speed > limits.max_speed * (1.0 + 1e-6):
-            cmd = cmd * (limits.max_speed / speed)
-            clipped += 1
+        outcome = plan_once(plan_obj, t, p.copy(), v.copy(), sensed, time.perf_counter)
+        sp = compute_setpoint(state, shaping, position=p, velocity=v, in_air=True,
+                              outcome=outcome, dt=dt, send_dt=dt)
+        if sp.fatal_kind == "planner":
+            raise SimulationError(f"planner {planner_name!r}: {sp.fatal} at t = {t:.3f} s")
+        state = sp.state
+        decision = sp.decision
+        plan_s[k] = outcome.plan_s
+        cmd = sp.command
+        clipped += sp.clipped
         t_log[k], pos_log[k], vel_log[k], cmd_log[k] = t, p, v, cmd
         obs_log[k], obs_vel_log[k] = truth.position, truth.velocity
-        threats[k], replanned[k], sensed_n[k] = decision.threats, decision.replanned, len(sensed)
-        modes.append(decision.mode)
+        if decision is not None:
+            threats[k], replanned[k] = decision.threats, decision.replanned
+        sensed_n[k] = len(sensed)
+        modes.append(sp.mode)
         k += 1
         monitor.update(t, p)
         if monitor.goal_reached:
             end_reason = "goal"
             break
-        if decision.goal_reached:
+        if decision is not None and decision.goal_reached:
             end_reason = "planner_done"
+            break
+        if sp.fatal is not None:  # the service would end the mission here (geofence)
+            end_reason = sp.fatal_kind or "aborted"
             break
         if k >= max_steps:
             break
