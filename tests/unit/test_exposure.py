@@ -180,7 +180,7 @@ def test_no_module_unpickles_evaluates_or_runs_a_shell() -> None:
 
 def test_every_yaml_loader_is_a_safe_loader() -> None:
     """The mission loader's classes derive from SafeLoader/CSafeLoader; python tags fail."""
-    import vosc_mission.mission as mission_mod
+    import vosc_mission.mission_yaml as mission_mod
 
     safe = tuple(c for c in (yaml.SafeLoader, getattr(yaml, "CSafeLoader", None)) if c)
     loaders = [v for v in vars(mission_mod).values()

@@ -14,7 +14,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-import vosc_mission.mission as mission_module
+import vosc_mission.mission_yaml as mission_module
 from vosc_mission.cli import app
 from vosc_mission.mission import (
     MAX_FILE_BYTES,
@@ -230,8 +230,8 @@ BAD_TEXT: list[tuple[str, str | bytes, str, str]] = [
 def test_bad_text(label: str, text: str | bytes, field: str, word: str, libyaml: bool,
                   monkeypatch: pytest.MonkeyPatch) -> None:
     if not libyaml:  # the slow fallback: same refusals (node cap scaled down to keep it quick)
-        monkeypatch.setattr("vosc_mission.mission._CSafeLoader", None)
-        monkeypatch.setattr("vosc_mission.mission.MAX_EVENTS", 20_000)
+        monkeypatch.setattr("vosc_mission.mission_yaml._CSafeLoader", None)
+        monkeypatch.setattr("vosc_mission.mission_yaml.MAX_EVENTS", 20_000)
     elif mission_module._CSafeLoader is None:
         pytest.fail("PyYAML was built without libyaml (pip install pyyaml from a wheel)")
     with pytest.raises(MissionError) as info:
