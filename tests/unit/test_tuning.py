@@ -102,3 +102,14 @@ def test_the_planner_uses_the_tree() -> None:
     slow = replace_path(base, "avoid.latency", 0.5)
     assert (VoscPlanner(route, lim, slow).safe_speed(Obstacles.empty())
             < VoscPlanner(route, lim, base).safe_speed(Obstacles.empty()))
+
+
+def test_docs_list_every_field() -> None:
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "tuning.md").read_text()
+    for path, _, _ in LEAVES:
+        section, _, name = path.rpartition(".")
+        assert f"| `{name}` |" in doc, path
+        if section:
+            assert f"### `planner.{section}`" in doc, path
