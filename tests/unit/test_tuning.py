@@ -113,3 +113,22 @@ def test_docs_list_every_field() -> None:
         assert f"| `{name}` |" in doc, path
         if section:
             assert f"### `planner.{section}`" in doc, path
+
+
+def test_a_sweep_reaches_nested_tuning_by_dotted_path(tmp_path) -> None:
+    from vosc_mission.sim.sweep import iter_tasks
+    from vosc_mission.sim.sweep_spec import load_spec
+
+    spec_file = tmp_path / "spec.yaml"
+    spec_file.write_text("planners: [vosc]\nfamilies: [{family: exp1-single-dynamic}]\n"
+                         "grid: {avoid.buffer: [0.2, 0.45], replan.period: [0.25]}\n")
+    spec = load_spec(spec_file)
+    assert spec.params == ("avoid.buffer", "replan.period")
+    got = sorted((t.mission.planner.avoid.buffer, t.mission.planner.replan.period)
+                 for t in iter_tasks(spec))
+    assert got == [(0.2, 0.25), (0.45, 0.25)]
+    spec_file.write_text("planners: [vosc]\nfamilies: [{family: exp1-single-dynamic}]\n"
+                         "grid: {avoid.buffer: [-1.0]}\n")
+    with pytest.raises(MissionError) as exc:
+        load_spec(spec_file)
+    assert str(exc.value).startswith(f"{spec_file}: grid.avoid.buffer: ")

@@ -15,8 +15,9 @@ naming the spec file, the field (dotted path such as `grid.risk[2]`) and the val
       margin: [0.0, 0.1, 0.3]  # m
     random: {samples: 20, seed: 0, risk: [0.01, 0.2], margin: [0.0, 0.5]}  # uniform
 
-Any PlannerParams field may be swept (risk, margin m, expansion, spacing m, cruise_speed
-m/s, horizon s, goal_tolerance m); each value is checked with the mission parser's own
+Any number of the planner's tuning may be swept (risk, margin m, expansion, spacing m,
+cruise_speed m/s, horizon s, goal_tolerance m, and the nested records by dotted path:
+avoid.buffer m, replan.period s, ...: docs/tuning.md); each value is checked with the mission parser's own
 bounds against every family's vehicle.
 """
 
@@ -32,15 +33,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from vosc_mission.core.tuning import leaves, replace_path
 from vosc_mission.core.types import PlannerParams
-from vosc_mission.mission import (
-    _V,
-    Mission,
-    MissionError,
-    _planner,
-    _show,
-    load_mission,
-)
+from vosc_mission.mission import Mission, MissionError, load_mission
+from vosc_mission.mission_check import _V, _planner, _show
 from vosc_mission.sim.bench import (
     DENSE,
     EXP1,
@@ -55,7 +51,9 @@ from vosc_mission.sim.bench import (
     default_missions_dir,
 )
 
-PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlannerParams))
+# every number of the planner's tuning tree, nested ones by dotted path (avoid.buffer)
+PARAM_NAMES: tuple[str, ...] = tuple(k for k, _, t in leaves(PlannerParams)
+                                     if t not in (bool, int))
 KNOWN_FAMILIES: tuple[str, ...] = (EXP1, EXP2, EXP3, DENSE, NOISY, FAST)
 DEFAULT_COUNTS = {EXP3: (2, 3, 4, 5, 6, 7, 8), DENSE: (16, 32), NOISY: (4, 8), FAST: (2, 4)}
 MAX_RUNS = 10_000_000  # runs in one spec (absurd beyond)
@@ -304,11 +302,12 @@ def _random(v: _V, value: Any) -> tuple[tuple[str, ...], tuple[tuple[float, ...]
 def _check_points(v: _V, sc: Scenario, params: tuple[str, ...],
                   points: tuple[tuple[float, ...], ...], section: str) -> None:
     """Each value within the mission parser's bounds for this scenario's vehicle."""
-    base = {k: x for k, x in dataclasses.asdict(sc.mission.planner).items() if x is not None}
     for j, name in enumerate(params):
         for x in sorted({pt[j] for pt in points}):
+            changed = replace_path(sc.mission.planner, name, x)
+            doc = {k: y for k, y in dataclasses.asdict(changed).items() if y is not None}
             try:
-                _planner(_V(v.source), {**base, name: x}, sc.mission.vehicle)
+                _planner(_V(v.source), doc, sc.mission.vehicle)
             except MissionError as exc:
                 raise v.fail(f"{section}.{name}", f"{exc.message} (for {sc.experiment})"
                              ) from None
@@ -318,6 +317,7 @@ def apply_point(mission: Mission, params: tuple[str, ...], point: tuple[float, .
     """The mission with its planner section's `params` set to `point`."""
     if not params:
         return mission
-    return dataclasses.replace(
-        mission, planner=dataclasses.replace(mission.planner, **dict(zip(params, point,
-                                                                         strict=True))))
+    planner = mission.planner
+    for name, x in zip(params, point, strict=True):
+        planner = replace_path(planner, name, x)
+    return dataclasses.replace(mission, planner=planner)
