@@ -132,3 +132,27 @@ def test_a_sweep_reaches_nested_tuning_by_dotted_path(tmp_path) -> None:
     with pytest.raises(MissionError) as exc:
         load_spec(spec_file)
     assert str(exc.value).startswith(f"{spec_file}: grid.avoid.buffer: ")
+
+
+def test_holding_the_goal_decides_with_the_flights_tuning() -> None:
+    """At the goal, an obstacle coming at the vehicle is avoided with the same decision
+    as in flight: its avoid.surprise inflation changes the hold's answer."""
+    lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
+    route = np.array([[0.0, 0, 5], [20.0, 0, 5]])
+    goal = route[-1]
+    obs = Obstacles(("o",), np.array([[26.0, 0.4, 5.0]]), np.array([[-3.0, 0, 0]]),
+                    np.array([1.0]))
+
+    def hold_velocity(params: PlannerParams) -> np.ndarray:
+        pl = VoscPlanner(route, lim, params)
+        d = pl.plan(0.0, goal, np.zeros(3), Obstacles.empty())
+        for k in range(1, 5):
+            d = pl.plan(0.1 * k, goal, np.zeros(3), obs)
+        assert d.mode == "done" and d.goal_reached
+        return d.velocity
+
+    base = PlannerParams()
+    calm = hold_velocity(replace_path(base, "avoid.surprise", 0.0))
+    wary = hold_velocity(replace_path(base, "avoid.surprise", 2.0))
+    assert np.linalg.norm(hold_velocity(base)) > 0.0  # it moves out of the way
+    assert not np.allclose(calm, wary)
