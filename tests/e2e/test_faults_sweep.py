@@ -73,18 +73,19 @@ def test_planner_hang_mid_avoidance_watchdog_brakes_then_holds(tmp_path: Path) -
     assert not verdict.contact, verdict
 
 
-def test_planner_overrunning_its_period_brakes_those_cycles_and_flies_on(tmp_path: Path) -> None:
-    """Every decision from t = 2 s to 3 s takes 30 ms more (period 20 ms)."""
+def test_planner_overrunning_its_period_flies_those_decisions_and_goes_on(tmp_path: Path) -> None:
+    """Every decision from t = 2 s to 3 s takes 30 ms more (period 20 ms): late, but within
+    the 0.1 s command latency the planner allows for, so each is flown, not braked."""
     proc, log = _slow_planner_fly(tmp_path, 2.0, 1.0, 0.03)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     got = assert_log_readable(log, summary=True)
-    late = [r for r in got["trajectory"] if r["mode"] == "brake_late"]
-    assert all(float(r["cmd_vx"]) == float(r["cmd_vy"]) == float(r["cmd_vz"]) == 0.0 for r in late)
-    injected = [r for r in late if 1.9 <= float(r["t"]) <= 3.2]
-    assert len(injected) >= 10, [r["t"] for r in late]
-    # (a few genuinely late decisions elsewhere are possible on a loaded machine)
-    assert len(late) - len(injected) <= 5, [r["t"] for r in late]
-    assert "late_decision" in _names(got["events"])
+    late = [e for e in got["events"] if e["event"] == "late_decision"]  # (rate-limited log)
+    assert late and all(e["flown"] for e in late if 1.9 <= e["t"] <= 3.2), late
+    injected = [r for r in got["trajectory"]
+                if 1.9 <= float(r["t"]) <= 3.2 and float(r["plan_ms"]) > 20.0]
+    assert len(injected) >= 10, len(injected)
+    assert not any(r["mode"] == "brake_late" for r in injected)
+    assert all(abs(float(r["cmd_vx"])) + abs(float(r["cmd_vy"])) > 0.0 for r in injected)
     s = got["summary"]
     assert s["exit_code"] == 0 and s["goal_reached"] is True
     assert "watchdog_hold" not in _names(got["events"])  # a setpoint every 30-50 ms: no stall
@@ -94,16 +95,17 @@ def test_planner_overrunning_its_period_brakes_those_cycles_and_flies_on(tmp_pat
 
 
 def test_planner_always_late_brakes_then_ends_the_mission_saying_so(tmp_path: Path) -> None:
-    """A planner that never makes its period (from t = 1 s every decision 30 ms over): the
-    vehicle stays braked, and after MAX_LATE_DECISIONS in a row the mission ends in Hold,
-    exit 3, "planner too slow" (--timeout 20 s is only a backstop)."""
-    proc, log = _slow_planner_fly(tmp_path, 1.0, 1e6, 0.03, "--timeout", "20")
+    """A planner that never makes its period by more than the latency it allows for (from
+    t = 1 s every decision 120 ms over): the vehicle stays braked, and after
+    MAX_LATE_DECISIONS in a row the mission ends in Hold, exit 3, "planner too slow"
+    (--timeout 30 s is only a backstop)."""
+    proc, log = _slow_planner_fly(tmp_path, 1.0, 1e6, 0.12, "--timeout", "30")
     assert proc.returncode == 3, proc.stdout + proc.stderr
     assert "planner too slow" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     got = assert_log_readable(log, summary=True)
     after = [r for r in got["trajectory"] if float(r["t"]) > 1.1]
     assert after and all(r["mode"].startswith("brake") for r in after), {r["mode"] for r in after}
-    assert float(got["trajectory"][-1]["t"]) < 1.0 + MAX_LATE_DECISIONS * 0.06 + 1.0
+    assert float(got["trajectory"][-1]["t"]) < 1.0 + MAX_LATE_DECISIONS * 0.16 + 1.0
     assert "planner too slow" in got["summary"]["reason"]
     states = mock_states(log / "vehicle")
     assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]

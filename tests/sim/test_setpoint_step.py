@@ -81,6 +81,28 @@ def test_late_decisions_brake_only_with_a_period() -> None:
     assert _step(StepState(), _go([1.0, 0, 0], plan_s=10.0), lock_step).reason is None
 
 
+def test_a_decision_late_by_less_than_the_planned_latency_is_flown_and_counted() -> None:
+    lim = StepLimits(max_speed=5.0, max_accel=100.0, period=0.02, late_flown=0.1)
+    sp = _step(StepState(), _go([1.0, 0, 0], plan_s=0.05), lim)
+    assert sp.reason is None and sp.mode != "brake_late"
+    np.testing.assert_allclose(sp.command, [1.0, 0, 0])
+    assert sp.events == (("late_decision", {"plan_ms": 50.0, "flown": True}),)
+    assert sp.state.late == 1  # still counts towards MAX_LATE_DECISIONS
+    sp = _step(sp.state, _go([1.0, 0, 0], plan_s=0.15), lim)
+    assert sp.mode == "brake_late" and sp.state.late == 2
+    np.testing.assert_array_equal(sp.command, ZERO)
+    assert sp.events == (("late_decision", {"plan_ms": 150.0, "flown": False}),)
+
+
+def test_the_service_flies_late_decisions_within_the_planners_latency() -> None:
+    from vosc_mission.mission import load_mission
+    from vosc_mission.service.step import step_limits
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "cases"
+                           / "head_on.yaml")
+    assert step_limits(mission, period=0.02).late_flown == mission.planner.avoid.latency
+
+
 def test_ground_start_lifts_off_and_the_box_scales_keeping_direction() -> None:
     sp = _step(StepState(command=np.array([2.0, 0, 0])), _go([2.0, 0, 0]), in_air=False)
     dv = np.array([-2.0, 0.0, 0.6])  # towards straight up at 0.6 m/s, max_accel dt of it

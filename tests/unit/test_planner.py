@@ -156,8 +156,9 @@ def test_hard_cases_without_contact(case):
 
 
 def test_algorithm1_insertion_point_geometry():
-    """Every accepted local replan puts its insertion point at k R~ from the obstacle centre
-    predicted (constant velocity) at the closest approach, and starts from the vehicle."""
+    """Every accepted local replan puts its insertion point at k R~ (pushed out by the
+    passing-time slack) from the obstacle centre predicted (constant velocity) at the time
+    the local spline passes it."""
     lim = VehicleLimits(4.0, 5.0, 0.2, 12.0)
     params = PlannerParams()
     route = np.array([[0.0, 0, 5], [50.0, 0, 5]])
@@ -168,6 +169,7 @@ def test_algorithm1_insertion_point_geometry():
         World.free(["o0"], [[8, 0, 5]], [[1.0, 0, 0]], [1.0]),  # overtaking
     ]
     checked = 0
+    rounds = 0.0
     for world in worlds:
         pl = VoscPlanner(route, lim, params)
         ok, clearance, _, decisions, path = fly(pl, world, lim, 60.0)
@@ -181,13 +183,61 @@ def test_algorithm1_insertion_point_geometry():
             speed = float(np.linalg.norm(truth.velocity[j]))
             r_inf = (truth.radius[j] + lim.body_radius + params.margin
                      + PlannerParams().avoid.surprise * speed)
-            centre = truth.position[j] + truth.velocity[j] * d.detail["t_insertion"]
+            t_pass = d.detail["t_insertion"]
+            centre = truth.position[j] + truth.velocity[j] * t_pass
             q = np.array([d.detail[f"insertion_{c}"] for c in "xyz"])
-            assert np.linalg.norm(q - centre) == pytest.approx(params.expansion * r_inf,
-                                                               rel=1e-6)
+            side = (q - centre) / np.linalg.norm(q - centre)
+            # k R~, plus what the obstacle covers across the side between the two estimates
+            # of the passing time (closest approach under v*, the spline's own)
+            slack = abs(t_pass - d.detail["t_closest"])
+            expected = params.expansion * r_inf + abs(truth.velocity[j] @ side) * slack
+            assert np.linalg.norm(q - centre) == pytest.approx(expected, rel=1e-6)
             assert d.detail["t_guidance"] >= 0.0 and d.detail["local_min_gap"] >= 0.0
+            rounds += d.detail["pass_rounds"]
             checked += 1
     assert checked >= 2  # the scenarios do trigger accepted replans
+    assert rounds > checked  # the passing time was refined at least once
+
+
+def test_overtaking_replan_passes_the_obstacle_when_predicted():
+    """Overtaking a slower obstacle: the local spline reaches the insertion point (half its
+    duration) when the obstacle was predicted there, and is then k R~ from its centre. The
+    closest approach under v* alone comes too early: the spline is slower than v*, the
+    obstacle farther ahead by then, and the rejoin leg cut in before it was passed."""
+    lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
+    params = PlannerParams()
+    route = np.array([[0.0, 0, 10], [100.0, 0, 10]])
+    world = World.free(["slow"], [[30, 0, 10]], [[2.0, 0, 0]], [2.0])
+    pl = VoscPlanner(route, lim, params)
+    ok, clearance, _, decisions, path = fly(pl, world, lim, 60.0)
+    assert ok and clearance > 0.0
+    accepted = [(i, d) for i, d in enumerate(decisions) if d.replanned]
+    assert accepted
+    r_inf_min = 2.0 + lim.body_radius + params.margin + params.avoid.surprise * 2.0
+    for i, d in accepted:
+        t_pass, duration = d.detail["t_insertion"], d.detail["local_duration"]
+        assert abs(0.5 * duration - t_pass) <= params.replan.pass_tolerance
+        assert t_pass > d.detail["t_closest"]  # the spline is slower than v*
+        centre = world.at(i * DT + t_pass).position[0]
+        q = np.array([d.detail[f"insertion_{c}"] for c in "xyz"])
+        assert np.linalg.norm(q - centre) >= params.expansion * r_inf_min - 1e-9
+
+
+def test_passing_time_rounds_stop_for_an_obstacle_overtaking_us():
+    """An obstacle faster than the vehicle coming from behind has no passing-time fixed
+    point (each later time puts it farther ahead and the spline grows longer): the rounds
+    stop at once and the paper's closest-approach plan is flown, no contact."""
+    lim = VehicleLimits(5.0, 5.0, 0.3, 15.0)
+    route = np.array([[0.0, 0, 10], [100.0, 0, 10]])
+    world = World.free(["fast"], [[-40, 0, 10]], [[10.0, 0, 0]], [2.0])
+    pl = VoscPlanner(route, lim, PlannerParams())
+    ok, clearance, _, decisions, _ = fly(pl, world, lim, 60.0)
+    assert ok and clearance > 0.0
+    accepted = [d for d in decisions if d.replanned]
+    assert accepted
+    for d in accepted:
+        assert d.detail["pass_rounds"] == 1.0
+        assert d.detail["t_insertion"] == d.detail["t_closest"]
 
 
 @pytest.mark.parametrize("bad", ["nan-position", "inf-velocity", "negative-radius",

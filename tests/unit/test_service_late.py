@@ -1,4 +1,5 @@
-"""A planner that never makes its period: the service brakes every late cycle and, after
+"""A planner that never makes its period, by more than the command latency the planner
+allows for (avoid.latency): the service brakes every late cycle and, after
 MAX_LATE_DECISIONS in a row, ends the mission saying so (Hold, exit 3)."""
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ class LatePlanner(GoalPlanner):
 
 def test_a_planner_always_over_its_period_ends_the_mission_in_hold(tmp_path: Path) -> None:
     link = FakeLink()
-    result, events = fly(tmp_path, link, LatePlanner([4, 0, 1], speed=0.5, at=0.3, sleep_s=0.025))
+    result, events = fly(tmp_path, link, LatePlanner([4, 0, 1], speed=0.5, at=0.3, sleep_s=0.11))
     assert result.code == ExitCode.FAILED and "planner too slow" in result.reason, result.reason
     late = [json.loads(e) for e in events if '"late_decision"' in e]
-    assert late and all(e["plan_ms"] > 20.0 for e in late)
+    assert late and all(e["plan_ms"] > 100.0 and not e["flown"] for e in late)
     # every setpoint from the first late decision on was a brake
     with (tmp_path / "log" / "trajectory.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from vosc_mission.core.bspline import local_bspline
+from vosc_mission.core.bspline import LocalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, cones_of, risk_quantile
 from vosc_mission.core.escape import TrapMonitor, cluster_sphere
 from vosc_mission.core.follower import RouteTracking
@@ -263,8 +263,10 @@ class VoscPlanner(RouteTracking):
         """Algorithm 1, one round: a local B-spline around the most urgent threat.
 
         Guidance time T = smallest time to collision (Eq. 30); the obstacle is predicted at
-        the closest approach under the VOSC velocity v* (Eq. 28); the insertion point lies
-        at k R~ from that centre (Eq. 29) on the side v* passes (replaced by the paper's
+        the time the vehicle passes it (Eq. 28): the closest approach under the VOSC
+        velocity v*, refined to the time the local spline itself reaches the insertion
+        point; the insertion point lies at k R~ from that centre (Eq. 29), pushed out by
+        the obstacle's motion across in the time between the two estimates, on the side v* passes (replaced by the paper's
         side, opposite the obstacle's motion, when the obstacle crosses our way and that
         side is within 60 deg of the VOSC one: for an obstacle moving along our way it
         would send us backwards); one point, as in the paper (two more flanking it on
@@ -283,7 +285,7 @@ class VoscPlanner(RouteTracking):
         i = int(thr[np.argmin(cones.ttc[thr])])
         detail["t_guidance"] = float(cones.ttc[i])
         detail["t_change"] = float(np.linalg.norm(v_star - v)) / self.limits.max_accel
-        d, vo, radius = cones.d[i], cones.v_obs[i], float(cones.radius[i])
+        d, vo = cones.d[i], cones.v_obs[i]
         vr = v_star - vo
         vv = float(vr @ vr)
         if vv < 1e-12:
@@ -300,61 +302,46 @@ class VoscPlanner(RouteTracking):
         crossing = abs(float(vo @ v_star)) <= 0.5 * so * float(np.linalg.norm(v_star))
         if so > 0.1 and crossing and float(-vo @ side) / so >= 0.5:
             side = -vo / so  # the paper's side, for crossing obstacles on the VOSC side
-        k = self.params.expansion
-        centres = (p + d)[None] + vo[None] * t_ca  # Eq. 28, the obstacle at t_ca
-        vias = centres + k * radius * side  # Eq. 29: the insertion point
-        q = vias[0]
-        g, gt = self.trajectory, self._global
-        s0 = gt.progress
-        # where the obstacle and the last via lie along the route: the first stretch ahead
-        # within two sensing ranges (a route that comes back must not rejoin its return leg)
-        reach = 2.0 * self.limits.sensing_range + 2.0 * k * radius
-        t_c = gt.follow(centres[0], s0, reach, rise=k * radius)
-        t_q = gt.follow(vias[-1], s0, reach, rise=k * radius)
-        if max(t_c, t_q) <= s0 + 1e-3:
-            return False  # nothing ahead to go around: leave it to the velocity filter
         obs_now = p + cones.d
-        # Rejoin: the first global point (0.25 s grid) past the obstacle that is clear of all
-        # sensed obstacles by k R~ and about as far from the last via as the legs between
-        # vias are long (the local spline is uniform in time: even legs, even speed).
-        leg = float(np.mean(np.linalg.norm(np.diff(np.vstack([p[None], vias]), axis=0),
-                                           axis=1)))
-        t0 = max(t_c, t_q)
-        ts = np.minimum(t0 + 0.25 * np.arange(1, 81), g.duration)
-        pts = gt.pos[np.minimum(np.rint(ts / gt._dt).astype(int), len(gt.pos) - 1)]
-        ahead = (t_ca + ts - t0)[:, None, None]
-        gap = (np.linalg.norm(pts[:, None, :] - (obs_now[None] + cones.v_obs[None] * ahead),
-                              axis=2) - k * cones.radius[None])
-        far = np.linalg.norm(pts - vias[-1], axis=1) >= leg
-        ok = np.flatnonzero((gap > 0.0).all(axis=1) & far)
-        t_join = float(ts[ok[0]] if len(ok) else ts[-1])
-        p_j, v_j = gt.state(t_join)
-        v0 = clip_norm(v_star, self.limits.max_speed)
-        poly = float(np.sum(np.linalg.norm(np.diff(np.vstack([p[None], vias, p_j[None]]),
-                                                   axis=0), axis=1)))
-        t_est = 1.15 * max(poly / max(self.cruise, 1e-3),
-                           float(np.linalg.norm(v_j - v0)) / self.limits.max_accel, 0.1)
-        try:  # a duration guess first (one limit check), the full search only if it fails
-            lt = local_bspline(p, v0, vias, p_j, v_j, self.cruise, self.limits.max_accel,
-                               duration=t_est)
-            if not lt.feasible:
-                lt = local_bspline(p, v0, vias, p_j, v_j, self.cruise, self.limits.max_accel)
-        except ValueError:
+        # Eq. 28 predicts the obstacle at the time the vehicle is abreast of it. The local
+        # spline is uniform in time and passes the insertion point at half its duration,
+        # which the closest approach under v* (t_ca) only estimates: a spline slower than
+        # v* arrives later, when an obstacle moving our way is farther ahead, and its rejoin
+        # leg then cuts in before the obstacle is passed. So the passing time is refined to
+        # the spline's own, for at most replan.pass_rounds rounds, until within
+        # replan.pass_tolerance. A round is kept only while the rounds contract (an obstacle
+        # faster than the spline along its way, one overtaking us, has no such fixed point)
+        # and only if its spline is accepted; the first round is the paper's.
+        rp = self.params.replan
+        plan, t_pass, rounds, t_try = None, t_ca, 0, t_ca
+        residual = math.inf  # s, |passing time of the kept spline - the time it assumed|
+        for _ in range(rp.pass_rounds):
+            attempt = self._insertion(p, v_star, obs_now, cones, i, side, t_try,
+                                      abs(t_try - t_ca))
+            gap = -math.inf if attempt is None else self._local_gap(p, attempt, obs_now, cones)
+            if rounds == 0 and attempt is not None:
+                if gap == -math.inf:
+                    detail["local_rejected"] = 1.0  # a detour longer than 3x the direct way
+                else:
+                    detail["local_min_gap"] = gap
+            if not gap >= 0.0:
+                break
+            t_spline = 0.5 * attempt[0].duration  # the insertion point is the middle knot
+            if abs(t_spline - t_try) >= residual:
+                break  # not contracting: keep the previous round
+            residual = abs(t_spline - t_try)
+            plan, t_pass, rounds = attempt, t_try, rounds + 1
+            detail["local_min_gap"] = gap
+            if residual <= rp.pass_tolerance:
+                break
+            t_try = t_spline
+        detail["t_closest"] = t_ca
+        if plan is None:
             return False
-        direct = float(np.linalg.norm(p_j - p)) / max(self.cruise, 1e-3)
-        if lt.duration > 3.0 * direct + 2.0:
-            detail["local_rejected"] = 1.0  # a detour longer than twice the direct way
-            return False
-        ts = np.linspace(0.0, lt.duration, 41)
-        path = np.asarray(lt.position(ts), float)
-        obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
-        gap = np.linalg.norm(path[:, None, :] - obs_at, axis=2) - cones.radius[None]
-        detail["local_min_gap"] = float(gap.min())
+        lt, q, t_join = plan
         detail.update({"insertion_x": float(q[0]), "insertion_y": float(q[1]),
-                       "insertion_z": float(q[2]), "t_insertion": t_ca, "t_rejoin": t_join,
-                       "local_duration": float(lt.duration)})
-        if gap.min() < 0.0:
-            return False
+                       "insertion_z": float(q[2]), "t_insertion": t_pass, "t_rejoin": t_join,
+                       "local_duration": float(lt.duration), "pass_rounds": float(rounds)})
         trk = self.params.tracking
         self._local = Tracker(lt, max(self.cruise, float(np.linalg.norm(v_star))),
                               self.limits.max_accel, gain=trk.gain, lead=trk.lead,
@@ -362,6 +349,73 @@ class VoscPlanner(RouteTracking):
         self._rejoin_t = t_join
         self.replans += 1
         return True
+
+    def _insertion(self, p: np.ndarray, v_star: np.ndarray, obs_now: np.ndarray,
+                   cones: Cones, i: int, side: np.ndarray, t_pass: float, slack: float,
+                   ) -> tuple[LocalTrajectory, np.ndarray, float] | None:
+        """(local spline, insertion point, rejoin time on the global trajectory) around
+        obstacle `i` passed `t_pass` s from now (Eqs. 28-29); None when there is nothing
+        ahead to go around or no spline can be built.
+
+        The insertion point lies at k R~ from the obstacle predicted at t_pass, pushed out
+        by what the obstacle covers across the passing side in `slack` s (the spread of the
+        passing-time estimates): k R~ kept for a pass that early or late.
+        """
+        vo, radius = cones.v_obs[i], float(cones.radius[i])
+        k = self.params.expansion
+        centre = obs_now[i] + vo * t_pass  # Eq. 28
+        q = centre + (k * radius + abs(float(vo @ side)) * slack) * side  # Eq. 29
+        g, gt = self.trajectory, self._global
+        s0 = gt.progress
+        # where the obstacle and the insertion point lie along the route: the first stretch
+        # ahead within two sensing ranges (a route that comes back must not rejoin its
+        # return leg)
+        reach = 2.0 * self.limits.sensing_range + 2.0 * k * radius
+        t_c = gt.follow(centre, s0, reach, rise=k * radius)
+        t_q = gt.follow(q, s0, reach, rise=k * radius)
+        if max(t_c, t_q) <= s0 + 1e-3:
+            return None  # nothing ahead to go around: leave it to the velocity filter
+        # Rejoin: the first global point (0.25 s grid) past the obstacle that is clear of all
+        # sensed obstacles by k R~ and at least as far from the insertion point as it is
+        # from the vehicle (the local spline is uniform in time: even legs, even speed).
+        leg = float(np.linalg.norm(q - p))
+        t0 = max(t_c, t_q)
+        ts = np.minimum(t0 + 0.25 * np.arange(1, 81), g.duration)
+        pts = gt.pos[np.minimum(np.rint(ts / gt._dt).astype(int), len(gt.pos) - 1)]
+        ahead = (t_pass + ts - t0)[:, None, None]
+        gap = (np.linalg.norm(pts[:, None, :] - (obs_now[None] + cones.v_obs[None] * ahead),
+                              axis=2) - k * cones.radius[None])
+        far = np.linalg.norm(pts - q, axis=1) >= leg
+        ok = np.flatnonzero((gap > 0.0).all(axis=1) & far)
+        t_join = float(ts[ok[0]] if len(ok) else ts[-1])
+        p_j, v_j = gt.state(t_join)
+        v0 = clip_norm(v_star, self.limits.max_speed)
+        poly = float(np.linalg.norm(q - p) + np.linalg.norm(p_j - q))
+        t_est = 1.15 * max(poly / max(self.cruise, 1e-3),
+                           float(np.linalg.norm(v_j - v0)) / self.limits.max_accel, 0.1)
+        try:  # a duration guess first (one limit check), the full search only if it fails
+            lt = local_bspline(p, v0, q, p_j, v_j, self.cruise, self.limits.max_accel,
+                               duration=t_est)
+            if not lt.feasible:
+                lt = local_bspline(p, v0, q, p_j, v_j, self.cruise, self.limits.max_accel)
+        except ValueError:
+            return None
+        return lt, q, t_join
+
+    def _local_gap(self, p: np.ndarray, plan: tuple[LocalTrajectory, np.ndarray, float],
+                   obs_now: np.ndarray, cones: Cones) -> float:
+        """Smallest gap (m) between the local spline of `plan` and every R~ sphere predicted
+        at constant velocity (41 samples); -inf for a detour longer than three times the
+        direct time + 2 s."""
+        lt = plan[0]
+        direct = float(np.linalg.norm(lt.goal - p)) / max(self.cruise, 1e-3)
+        if lt.duration > 3.0 * direct + 2.0:
+            return -math.inf
+        ts = np.linspace(0.0, lt.duration, 41)
+        path = np.asarray(lt.position(ts), float)
+        obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
+        return float((np.linalg.norm(path[:, None, :] - obs_at, axis=2)
+                      - cones.radius[None]).min())
 
     def plan(self, t: float, position: np.ndarray, velocity: np.ndarray,
              obstacles: Obstacles) -> PlanDecision:

@@ -43,6 +43,11 @@ class ReplanTuning:
                               "vehicle is dropped", gt=0, le=1000)
     sample_dt: float = knob(0.05, "s", "sampling step of a local trajectory's tracker",
                             gt=0, le=1)
+    pass_rounds: int = knob(3, "", "rounds fitting the obstacle's predicted passing time "
+                            "(Eq. 28) to the local spline's own (1: the closest approach "
+                            "under v* only)", ge=1, le=20)
+    pass_tolerance: float = knob(0.1, "s", "passing-time agreement that ends those rounds",
+                                 gt=0, le=10)
 
 
 @dataclass(frozen=True)

@@ -37,8 +37,10 @@ GEOFENCE_BREACH_M = 1.0  # m outside the geofence that ends the mission
 
 @dataclass(frozen=True)
 class StepLimits:
-    """What shapes every setpoint. period (s): a decision slower than this brakes (None:
-    never late, as in the lock-step simulation); feedforward: None sends no acceleration."""
+    """What shapes every setpoint. period (s): a decision slower than this is late (None:
+    never late, as in the lock-step simulation); a late one is still flown when it took no
+    longer than `late_flown` s (the command latency the planner's cones already allow
+    for: avoid.latency), slower ones brake; feedforward: None sends no acceleration."""
 
     max_speed: float  # m/s
     max_accel: float  # m/s^2
@@ -46,6 +48,7 @@ class StepLimits:
     geofence: tuple[np.ndarray, np.ndarray] | None = None  # (lower, upper) ENU m
     period: float | None = None
     feedforward: FeedforwardParams | None = None
+    late_flown: float = 0.0  # s
 
 
 def step_limits(mission: Any, envelope: Envelope | None = None, period: float | None = None,
@@ -56,7 +59,7 @@ def step_limits(mission: Any, envelope: Envelope | None = None, period: float | 
     ff = (FeedforwardParams(max_accel=lim.max_accel, speed_limit=lim.max_speed)
           if feedforward else None)
     return StepLimits(lim.max_speed, lim.max_accel, envelope or Envelope(), mission.geofence,
-                      period, ff)
+                      period, ff, late_flown=float(mission.planner.avoid.latency))
 
 
 @dataclass(frozen=True)
@@ -145,8 +148,15 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         else:
             failures = 0
             if limits.period is not None and plan_s > limits.period:
-                brake = "brake_late"  # the decision stays: its threats and goal count
-                events.append(("late_decision", {"plan_ms": round(plan_s * 1e3, 2)}))
+                # a decision a little late is still the newest answer, and the cones allow
+                # for that much delay: braking to zero instead would throw the vehicle off
+                # the plan it was proven safe on (a late replan on PX4 SITL did, and the
+                # vehicle lost 1.2 m/s beside the obstacle it was passing)
+                flown = plan_s <= limits.late_flown
+                if not flown:
+                    brake = "brake_late"  # the decision stays: its threats and goal count
+                events.append(("late_decision", {"plan_ms": round(plan_s * 1e3, 2),
+                                                 "flown": flown}))
                 late += 1
                 if late >= MAX_LATE_DECISIONS:
                     fatal, kind = (f"planner too slow: {late} decisions in a row over the "
