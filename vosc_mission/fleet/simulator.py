@@ -191,6 +191,7 @@ def run_fleet(
             progress(min((t + dt) / budget, 1.0))
 
     t_log, pos, vel, cmd_log, obs_log = t_log[:k], pos[:k], vel[:k], cmd_log[:k], obs_log[:k]
+    threats, replanned, sensed_n, plan_s = threats[:k], replanned[:k], sensed_n[:k], plan_s[:k]
     out = Path(out_dir) if out_dir is not None else None
     rows = {}
     pair_gap = np.full((n, n), np.inf)
@@ -230,7 +231,7 @@ def run_fleet(
                       mcap=mcap)
     fleet_summary = _fleet_summary(fleet, name, share, used_seed, rate_hz, budget, k, t_log,
                                    rows, pair_gap, pair_t, obstacle_gap, obstacle_contacts,
-                                   plan_s[:k])
+                                   plan_s)
     if out is not None:
         _write_world(out, fleet_summary, t_log, world, obs_log)
     if progress is not None:
