@@ -5,7 +5,8 @@ states): the obstacles' true states come from fleet.world(seed) at mission time 
 vehicle senses the obstacles and its peers (position, velocity, body radius) whose centre
 is within its sensing range, through the single-vehicle simulator's sensing model
 (sim.simulator); for the VOSC planner the peers are cooperative obstacles
-(fleet.reciprocity.cooperative_view: reciprocal velocity and the right-hand tie-break),
+(fleet.reciprocity.cooperative_view: reciprocal velocity and the right-hand tie-break;
+fleet.planner: no local replanning around a threatening peer),
 for ORCA they are passed as they are (ORCA's own reciprocity takes half); the planner's
 command, clipped to max_speed, drives the same point-mass plant as the single-vehicle
 simulator. Vehicles keep flying after their goal (they hold it, and still get out of the
@@ -31,6 +32,7 @@ from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.core.world import World
 from vosc_mission.fleet.mission import FleetMission
+from vosc_mission.fleet.planner import CooperativeVoscPlanner
 from vosc_mission.fleet.reciprocity import concat, cooperative_view
 from vosc_mission.planners import make_planner
 from vosc_mission.sim import metrics
@@ -82,8 +84,14 @@ class FleetSummary:
         return asdict(self)
 
 
-def _planner_for(name: str | Callable[[object], Planner], mission) -> Planner:
-    return make_planner(name, mission) if isinstance(name, str) else name(mission)
+def fleet_planner(name: str, mission, peer_ids: tuple[str, ...]) -> Planner:
+    """A fresh planner `name` for one fleet vehicle: "vosc" is the CooperativeVoscPlanner
+    (no local replanning around a threatening peer: fleet.planner), every other name
+    the registry's planner (vosc_mission.planners)."""
+    if name == "vosc":
+        return CooperativeVoscPlanner(mission.route, mission.vehicle, mission.planner,
+                                      mission.waypoints, peer_ids)
+    return make_planner(name, mission)
 
 
 def run_fleet(
@@ -120,7 +128,8 @@ def run_fleet(
 
     missions = [v.mission for v in fleet.vehicles]
     n = len(missions)
-    plans = [_planner_for(planner, m) for m in missions]
+    plans = [fleet_planner(planner, m, fleet.ids) if isinstance(planner, str) else planner(m)
+             for m in missions]
     monitors = [RouteMonitor(m.route, m.vehicle, m.planner, m.waypoints) for m in missions]
     radius = fleet.body_radius
     ids = fleet.ids
