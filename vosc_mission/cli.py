@@ -28,14 +28,17 @@ def main() -> None:
 @app.command()
 def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> None:
     """Check a mission file and say what is wrong with it (exit 0 ok, 2 bad)."""
-    from vosc_mission.mission import MissionError, describe_mission, load_mission
+    from vosc_mission.fleet.mission import FleetMission, describe_fleet, load_any
+    from vosc_mission.mission import MissionError, describe_mission
 
     try:
-        loaded = load_mission(mission)
+        loaded = load_any(mission)  # a single-vehicle mission, or a fleet (`vehicles:`)
     except MissionError as err:
         typer.echo(str(err), err=True)
         raise typer.Exit(2) from None
-    typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
+    fleet = isinstance(loaded, FleetMission)
+    typer.echo(f"ok: {loaded.source}: "
+               f"{describe_fleet(loaded) if fleet else describe_mission(loaded)}")
 
 
 @app.command("compile")
@@ -87,6 +90,12 @@ def simulate(
         typer.echo(f"vosc simulate: --out: {out} holds a flight log (events.jsonl); "
                    "give another directory (nothing was overwritten)", err=True)
         raise typer.Exit(2)
+    from vosc_mission.fleet.mission import is_fleet_file
+
+    if is_fleet_file(mission):  # every vehicle in one world: DIR/<id>/, docs/fleet.md
+        from vosc_mission.fleet.commands import simulate_fleet_cmd
+
+        raise typer.Exit(simulate_fleet_cmd(mission, planner, out, seed, rate, quiet))
     raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
 
 
@@ -217,6 +226,20 @@ def bench_latency(
     raise typer.Exit(
         latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock, flush_mb)
     )
+
+
+@bench_app.command("fleet")
+def bench_fleet(
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md)"),
+    swap: Optional[str] = typer.Option(None, "--swap", help="Antipodal swap sizes (default 2,4,8,16,32)"),
+    streams: Optional[str] = typer.Option(None, "--streams", help="Vehicles per crossing stream (default 3,5)"),
+    planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca"),
+    keep_runs: bool = typer.Option(False, "--keep-runs", help="Write DIR/<scenario>/<planner>/ runs"),
+) -> None:
+    """Fleets: antipodal swap and crossing streams, VOSC against ORCA (exit 0 ran, 2 bad input)."""
+    from vosc_mission.fleet.commands import bench_fleet_cmd
+
+    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs))
 
 
 @app.command("fly-mission")
