@@ -42,7 +42,8 @@ def reciprocal_velocity(v_self: np.ndarray, v_peer: np.ndarray, share: float = S
 def right_hand(line_of_sight: np.ndarray) -> np.ndarray:
     """Unit vectors (N, 3) to the right of each line of sight (N, 3) (from the vehicle to
     its peer): los x up, or los x east for a peer nearly above or below. Antisymmetric:
-    right_hand(-d) = -right_hand(d), so two peers agree on which side each passes."""
+    right_hand(-d) = -right_hand(d), so two peers agree on which side each passes. A zero
+    line of sight (a peer at the vehicle's own position) gives a zero vector."""
     d = np.asarray(line_of_sight, float).reshape(-1, 3)
     n = np.linalg.norm(d, axis=1, keepdims=True)
     u = d / np.maximum(n, 1e-12)
