@@ -33,7 +33,7 @@ from vosc_mission.core.types import Obstacles, Planner
 from vosc_mission.core.world import World
 from vosc_mission.fleet.mission import FleetMission
 from vosc_mission.fleet.planner import CooperativeVoscPlanner
-from vosc_mission.fleet.reciprocity import concat, cooperative_view
+from vosc_mission.fleet.reciprocity import TIE_SHIFT, concat, cooperative_view
 from vosc_mission.planners import make_planner
 from vosc_mission.sim import metrics
 from vosc_mission.sim.simulator import (
@@ -105,12 +105,14 @@ def run_fleet(
     world: World | None = None,
     mcap: bool = True,
     reciprocal: bool | None = None,
+    tie_shift: float = TIE_SHIFT,
 ) -> FleetSummary:
     """Fly every vehicle of `fleet` with its own `planner` (a registry name, or a factory
     taking the vehicle's Mission) in lock step; see the module docstring.
 
     share overrides fleet.share; reciprocal (default: planner in RECIPROCAL_PLANNERS)
-    says whether peers enter the planner through fleet.reciprocity.cooperative_view.
+    says whether peers enter the planner through fleet.reciprocity.cooperative_view
+    (with the right-hand tie-break's `tie_shift` m).
     Writes DIR/<id>/ (trajectory.csv, summary.json, obstacles.csv with the peers, and
     flight.mcap unless mcap is False), DIR/obstacles.csv and DIR/summary.json.
     """
@@ -167,7 +169,7 @@ def run_fleet(
             seen = _sense(truth, p[i], lim.sensing_range, noise, rng)
             peers = _sense(fleet_now.select(everyone != i), p[i], lim.sensing_range, noise, rng)
             if reciprocal:
-                peers = cooperative_view(p[i], v[i], peers, share)
+                peers = cooperative_view(p[i], v[i], peers, share, tie_shift)
             sensed = concat(seen, peers)
             start = time.perf_counter()
             decision = plans[i].plan(t, p[i].copy(), v[i].copy(), sensed)
