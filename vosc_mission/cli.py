@@ -233,13 +233,14 @@ def bench_fleet(
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md)"),
     swap: Optional[str] = typer.Option(None, "--swap", help="Antipodal swap sizes (default 2,4,8,16,32)"),
     streams: Optional[str] = typer.Option(None, "--streams", help="Vehicles per crossing stream (default 3,5)"),
-    planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca"),
+    planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca; vosc:S = share S"),
+    rotations: int = typer.Option(0, "--rotations", help="Also each swap on this many rotated lattices"),
     keep_runs: bool = typer.Option(False, "--keep-runs", help="Write DIR/<scenario>/<planner>/ runs"),
 ) -> None:
     """Fleets: antipodal swap and crossing streams, VOSC against ORCA (exit 0 ran, 2 bad input)."""
     from vosc_mission.fleet.commands import bench_fleet_cmd
 
-    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs))
+    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs, rotations))
 
 
 @app.command("fly-mission")

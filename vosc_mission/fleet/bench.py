@@ -4,14 +4,18 @@ Scenarios (built as fleet documents and validated by the fleet parser):
 - swap-N: N vehicles start on a sphere of radius SWAP_RADIUS m about SWAP_CENTRE (a
   Fibonacci lattice whose axis points east, so N = 2 is a level head-on pair) and fly
   straight to the opposite point: every route passes through the centre at once;
+- swap-N rotated: the same with the lattice turned by a random rotation (seeded 0, 1,
+  ...; `rotations` per size): the nominal lattice is one configuration out of many;
 - streams-K: two streams of K vehicles in trail STREAM_GAP m apart cross at right angles
   over the origin, the leaders at the crossing together.
 Every vehicle: max_speed 4 m/s, max_accel 4 m/s^2, body radius 0.3 m, sensing range 15 m,
 the default planner parameters. Planners: vosc (peers as cooperative obstacles,
-fleet.reciprocity) and orca (RVO2-3D, the peers as its own reciprocal agents). One row per
-(scenario, planner): success, vehicles at their goal, deadlocks, contacts, minimum
-vehicle-vehicle clearance, path length / straight route (worst and mean), the fleet's
-flight time and the wall time of the run. Runs are deterministic (no noise, no seed).
+fleet.reciprocity; "vosc:S" takes share S instead of the mission's 1/2) and orca
+(RVO2-3D, the peers as its own reciprocal agents). results.csv has one row per run; the
+table one per (scenario family, planner): runs that succeeded, vehicles at their goal,
+deadlocks, contacts, minimum vehicle-vehicle clearance, path length / straight route
+(worst vehicle and mean), the fleet's flight time (longest) and the wall time of the
+runs. Runs are deterministic (no noise).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vosc_mission.fleet.mission import FleetMission, fleet_from_dict
 from vosc_mission.fleet.simulator import run_fleet
@@ -35,7 +40,7 @@ STREAM_GAP = 4.0  # m between vehicles in trail
 STREAM_LEG = 40.0  # m each vehicle flies
 VEHICLE = {"max_speed": 4.0, "max_accel": 4.0, "body_radius": 0.3, "sensing_range": 15.0}
 PLANNERS = ("vosc", "orca")
-COLUMNS = ("scenario", "planner", "vehicles", "success", "reached", "deadlocks",
+COLUMNS = ("scenario", "family", "planner", "vehicles", "success", "reached", "deadlocks",
            "vehicle_contacts", "obstacle_contacts", "min_vehicle_clearance_m",
            "path_ratio_max", "path_ratio_mean", "flight_time_s", "wall_s")
 
@@ -52,16 +57,22 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.column_stack([axial, ring * np.cos(phi), ring * np.sin(phi)])
 
 
-def swap_fleet(n: int, radius: float = SWAP_RADIUS, centre=SWAP_CENTRE) -> FleetMission:
-    """The antipodal swap of n vehicles (module docstring)."""
+def swap_fleet(n: int, radius: float = SWAP_RADIUS, centre=SWAP_CENTRE,
+               rotation: int | None = None) -> FleetMission:
+    """The antipodal swap of n vehicles (module docstring); `rotation` seeds a random
+    rotation of the lattice (None: the nominal one)."""
     c = np.asarray(centre, float)
-    starts = c + radius * fibonacci_sphere(n)
+    unit = fibonacci_sphere(n)
+    if rotation is not None:
+        unit = unit @ Rotation.random(random_state=rotation).as_matrix().T
+    starts = c + radius * unit
     goals = 2.0 * c - starts
     vehicles = [{"id": f"v{i:02d}", "vehicle": dict(VEHICLE),
                  "route": [starts[i].round(6).tolist(), goals[i].round(6).tolist()]}
                 for i in range(n)]
-    return fleet_from_dict({"name": f"swap-{n}", "frame": "local_enu", "vehicles": vehicles},
-                           f"<swap-{n}>")
+    name = f"swap-{n}" if rotation is None else f"swap-{n}-r{rotation}"
+    return fleet_from_dict({"name": name, "frame": "local_enu", "vehicles": vehicles},
+                           f"<{name}>")
 
 
 def streams_fleet(k: int, gap: float = STREAM_GAP, leg: float = STREAM_LEG,
@@ -79,17 +90,32 @@ def streams_fleet(k: int, gap: float = STREAM_GAP, leg: float = STREAM_LEG,
                             "vehicles": vehicles}, f"<streams-{k}>")
 
 
-def scenarios(sizes: Sequence[int] = SWAP_SIZES,
-              streams: Sequence[int] = STREAM_SIZES) -> list[FleetMission]:
-    return [swap_fleet(n) for n in sizes] + [streams_fleet(k) for k in streams]
+def scenarios(sizes: Sequence[int] = SWAP_SIZES, streams: Sequence[int] = STREAM_SIZES,
+              rotations: int = 0) -> list[tuple[str, FleetMission]]:
+    """(family, fleet) of every run: each swap size nominal and `rotations` times rotated,
+    then the streams."""
+    out = []
+    for n in sizes:
+        out.append((f"swap-{n}", swap_fleet(n)))
+        out += [(f"swap-{n} rotated", swap_fleet(n, rotation=r)) for r in range(rotations)]
+    return out + [(f"streams-{k}", streams_fleet(k)) for k in streams]
 
 
-def run_one(fleet: FleetMission, planner: str, out_dir: Path | None = None) -> dict:
-    """One row of the benchmark (COLUMNS)."""
+def planner_spec(label: str) -> tuple[str, float | None]:
+    """("vosc", 0.75) for "vosc:0.75"; (name, None) for a plain planner name."""
+    name, _, share = label.partition(":")
+    return name, (float(share) if share else None)
+
+
+def run_one(fleet: FleetMission, planner: str, out_dir: Path | None = None,
+            family: str | None = None) -> dict:
+    """One row of the benchmark (COLUMNS); planner as planner_spec reads it."""
+    name, share = planner_spec(planner)
     t0 = time.perf_counter()
-    s = run_fleet(fleet, planner, out_dir=out_dir, mcap=False)
+    s = run_fleet(fleet, name, out_dir=out_dir, mcap=False, share=share)
     return {
-        "scenario": fleet.name, "planner": planner, "vehicles": s.vehicles,
+        "scenario": fleet.name, "family": family or fleet.name, "planner": planner,
+        "vehicles": s.vehicles,
         "success": s.success, "reached": s.reached, "deadlocks": s.deadlocks,
         "vehicle_contacts": s.vehicle_contacts, "obstacle_contacts": s.obstacle_contacts,
         "min_vehicle_clearance_m": s.min_vehicle_clearance_m,
@@ -98,7 +124,7 @@ def run_one(fleet: FleetMission, planner: str, out_dir: Path | None = None) -> d
     }
 
 
-def run_bench(out: Path, fleets: Sequence[FleetMission], planners: Sequence[str] = PLANNERS,
+def run_bench(out: Path, fleets: Sequence[tuple[str, FleetMission]], planners: Sequence[str] = PLANNERS,
               keep_runs: bool = False,
               progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
     """Every fleet with every planner, in turn; writes out/results.csv and out/table.md
@@ -106,10 +132,10 @@ def run_bench(out: Path, fleets: Sequence[FleetMission], planners: Sequence[str]
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     total = len(fleets) * len(planners)
-    for fleet in fleets:
+    for family, fleet in fleets:
         for planner in planners:
-            run_dir = out / fleet.name / planner if keep_runs else None
-            rows.append(run_one(fleet, planner, run_dir))
+            run_dir = out / fleet.name / planner.replace(":", "-") if keep_runs else None
+            rows.append(run_one(fleet, planner, run_dir, family))
             if progress is not None:
                 progress(len(rows), total, rows[-1])
     with (out / "results.csv").open("w", newline="") as fh:
@@ -125,16 +151,25 @@ def _num(x: float | None, digits: int = 2) -> str:
 
 
 def table(rows: Sequence[dict]) -> str:
-    """Markdown table of the rows."""
-    lines = ["| scenario | planner | success | at goal | deadlocks | contacts (pairs) "
-             "| min clearance m | path / straight max (mean) | flight s | wall s |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    """Markdown table, one line per (family, planner) in the order first run: runs
+    succeeded / runs, vehicles at goal, deadlocks and contacts summed, the smallest
+    clearance, the worst and the mean path ratio, the longest flight, the total wall time."""
+    groups: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
+        groups.setdefault((r["family"], r["planner"]), []).append(r)
+    lines = ["| scenario | planner | success | at goal | deadlocks | contacts | "
+             "min clearance m | path / straight max (mean) | flight s | wall s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for (family, planner), rs in groups.items():
+        gaps = [r["min_vehicle_clearance_m"] for r in rs if r["min_vehicle_clearance_m"] is not None]
         lines.append(
-            f"| {r['scenario']} | {r['planner']} | {'yes' if r['success'] else 'no'} "
-            f"| {r['reached']}/{r['vehicles']} | {r['deadlocks']} "
-            f"| {r['vehicle_contacts'] + r['obstacle_contacts']} "
-            f"| {_num(r['min_vehicle_clearance_m'])} "
-            f"| {_num(r['path_ratio_max'], 3)} ({_num(r['path_ratio_mean'], 3)}) "
-            f"| {_num(r['flight_time_s'], 1)} | {_num(r['wall_s'], 1)} |")
+            f"| {family} | {planner} | {sum(bool(r['success']) for r in rs)}/{len(rs)} "
+            f"| {sum(r['reached'] for r in rs)}/{sum(r['vehicles'] for r in rs)} "
+            f"| {sum(r['deadlocks'] for r in rs)} "
+            f"| {sum(r['vehicle_contacts'] + r['obstacle_contacts'] for r in rs)} "
+            f"| {_num(min(gaps) if gaps else None)} "
+            f"| {_num(max(r['path_ratio_max'] for r in rs), 3)} "
+            f"({_num(float(np.mean([r['path_ratio_mean'] for r in rs])), 3)}) "
+            f"| {_num(max(r['flight_time_s'] for r in rs), 1)} "
+            f"| {_num(sum(r['wall_s'] for r in rs), 1)} |")
     return "\n".join(lines) + "\n"

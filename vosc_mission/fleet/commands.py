@@ -90,7 +90,7 @@ def _sizes(text: str | None, default: tuple[int, ...], option: str) -> tuple[int
 
 
 def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners: str | None,
-                    keep_runs: bool) -> int:
+                    keep_runs: bool, rotations: int = 0) -> int:
     """`vosc bench fleet`: every scenario with every planner; 0 ran, 2 bad input."""
     from vosc_mission.fleet import bench
 
@@ -101,15 +101,28 @@ def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners:
     if any(2 * k > 64 for k in stream_sizes):
         _err(f"--streams: at most 32 vehicles per stream (got {streams!r})")
         return EXIT_BAD_INPUT
-    names = _available(_split(planners, bench.PLANNERS))
+    if not 0 <= rotations <= 1000:
+        _err(f"--rotations: must be in [0, 1000] (got {rotations})")
+        return EXIT_BAD_INPUT
+    labels = _split(planners, bench.PLANNERS)
+    try:
+        specs = [bench.planner_spec(p) for p in labels]
+    except ValueError:
+        _err(f"--planners: a share after ':' must be a number (got {planners!r})")
+        return EXIT_BAD_INPUT
+    if any(s is not None and not 0.0 < s <= 1.0 for _, s in specs):
+        _err(f"--planners: a share after ':' must be in (0, 1] (got {planners!r})")
+        return EXIT_BAD_INPUT
+    names = _available(tuple(dict.fromkeys(n for n, _ in specs)))
     if not names:
         return EXIT_BAD_INPUT
+    labels = tuple(p for p, (n, _) in zip(labels, specs, strict=True) if n in names)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         _err(f"--out: cannot create directory {out} ({exc.strerror or exc})")
         return EXIT_BAD_INPUT
-    fleets = bench.scenarios(swap_sizes, stream_sizes)
+    fleets = bench.scenarios(swap_sizes, stream_sizes, rotations)
     show = _Progress()
     start = time.monotonic()
 
@@ -119,7 +132,7 @@ def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners:
         show(f"[{done}/{total} {time.monotonic() - start:6.1f} s] {row['scenario']} "
              f"{row['planner']}: {verdict}", row["success"])
 
-    rows = bench.run_bench(out, fleets, names, keep_runs, progress)
+    rows = bench.run_bench(out, fleets, labels, keep_runs, progress)
     show.end()
     print(bench.table(rows), end="")
     _err(f"{len(rows)} runs in {time.monotonic() - start:.1f} s; wrote {out / 'results.csv'} "
