@@ -104,3 +104,16 @@ def test_cli_simulate_fleet_exit_codes(tmp_path: Path) -> None:
                               "--planner", "bspline", "--quiet"])
     assert res.exit_code == 3 and "in contact" in res.output
     assert load_fleet(REPO / "missions" / "fleet_swap_4.yaml").share == 0.5
+
+
+def test_bench_writes_one_row_per_run_and_a_line_per_family(tmp_path: Path) -> None:
+    from vosc_mission.fleet.bench import run_bench, scenarios
+
+    rows = run_bench(tmp_path, scenarios((2,), (), rotations=1), ("vosc", "vosc:0.75"))
+    assert [(r["family"], r["planner"]) for r in rows] == [
+        ("swap-2", "vosc"), ("swap-2", "vosc:0.75"),
+        ("swap-2 rotated", "vosc"), ("swap-2 rotated", "vosc:0.75")]
+    assert all(r["success"] for r in rows)
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 5
+    table = (tmp_path / "table.md").read_text()
+    assert "| swap-2 rotated | vosc:0.75 | 1/1 | 2/2 | 0 | 0 |" in table

@@ -47,7 +47,6 @@ def simulate_fleet_cmd(mission_path: Path, planner: str, out: Path | None, seed:
     2 bad input."""
     from vosc_mission.fleet.mission import MissionError, load_fleet
     from vosc_mission.fleet.simulator import run_fleet
-    from vosc_mission.planners import PlannerUnavailable, planner_class
     from vosc_mission.sim.simulator import time_budget
 
     if not rate > 0.0 or rate != rate or rate == float("inf"):
@@ -59,21 +58,36 @@ def simulate_fleet_cmd(mission_path: Path, planner: str, out: Path | None, seed:
         return _fail(str(exc))
     except ValueError as exc:  # a seed out of range
         return _fail(f"--seed: {exc}")
-    try:
-        planner_class(planner)
-    except (ValueError, PlannerUnavailable) as exc:
-        return _fail(f"--planner: {exc}")
-    if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            return _fail(f"--out: cannot create directory {out} ({exc.strerror or exc})")
+    problem = _planner_problem(planner) or _out_problem(out)
+    if problem:
+        return _fail(problem)
     budget = max(time_budget(v.mission) for v in fleet.vehicles)
     progress = None if quiet else _SimProgress(budget, sys.stderr)
     summary = run_fleet(fleet, planner, out_dir=out, seed=seed, rate_hz=rate,
                         progress=progress, world=world)
     print(describe_run(summary, out))
     return EXIT_OK if summary.success else EXIT_FAILED
+
+
+def _planner_problem(name: str) -> str | None:
+    """Why planner `name` cannot run here (None: it can)."""
+    from vosc_mission.planners import PlannerUnavailable, planner_class
+
+    try:
+        planner_class(name)
+    except (ValueError, PlannerUnavailable) as exc:
+        return f"--planner: {exc}"
+    return None
+
+
+def _out_problem(out: Path | None) -> str | None:
+    """Why the output directory cannot be made (None: made, or none asked for)."""
+    try:
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"--out: cannot create directory {out} ({exc.strerror or exc})"
+    return None
 
 
 def _sizes(text: str | None, default: tuple[int, ...], option: str) -> tuple[int, ...] | None:
@@ -117,10 +131,9 @@ def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners:
     if not names:
         return EXIT_BAD_INPUT
     labels = tuple(p for p, (n, _) in zip(labels, specs, strict=True) if n in names)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _err(f"--out: cannot create directory {out} ({exc.strerror or exc})")
+    problem = _out_problem(out)
+    if problem:
+        _err(problem)
         return EXIT_BAD_INPUT
     fleets = bench.scenarios(swap_sizes, stream_sizes, rotations)
     show = _Progress()
