@@ -10,7 +10,8 @@ import pytest
 from vosc_mission.mission import Mission, dump_mission, load_mission, parse_mission
 
 ROOT = Path(__file__).resolve().parents[2]
-FILES = sorted((ROOT / "missions").rglob("*.yaml"))
+FILES = sorted(p for p in (ROOT / "missions").rglob("*.yaml")  # fleets: test_fleet_mission
+               if not p.name.startswith("fleet_"))
 CASES = {p.stem: p for p in (ROOT / "missions" / "cases").glob("*.yaml")}
 
 

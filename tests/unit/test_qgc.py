@@ -96,7 +96,8 @@ def test_enu_geodetic_round_trip_within_a_micrometre_scale(lat, lon, alt, points
 # ------------------------------------------------------------------ plan round trips
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "missions").rglob("*.yaml")) +
+@pytest.mark.parametrize("path", sorted(p for p in (REPO / "missions").rglob("*.yaml")
+                                        if not p.name.startswith("fleet_")) +
                          [REPO / "tests/data/fly_e2e_out_and_back.yaml"], ids=lambda p: p.name)
 def test_import_of_export_is_the_route_within_1_cm(path: Path) -> None:
     m = load_mission(path)
