@@ -215,12 +215,13 @@ def _is_yaml_level(err: MissionError) -> bool:
     return err.field in ("<file>", "<yaml>") or err.field.startswith("line ")
 
 
-def load_any(path: str | Path) -> Mission | FleetMission:
-    """A single-vehicle mission, or a fleet mission when the document has `vehicles:`.
+def _read(path: str | Path) -> Mission | dict[str, Any]:
+    """The single-vehicle mission in `path`, or the fleet document (plain data) when it
+    fails only as a single-vehicle mission and has a top-level `vehicles`.
 
     The file is read and its YAML checked by `load_mission` (size, encoding, no anchors,
-    aliases or duplicate keys); a document that fails only as a single-vehicle mission
-    and has a top-level `vehicles` is then validated as a fleet. Raises MissionError.
+    aliases, duplicate keys or deep nesting) before it is parsed again here, so the fleet
+    document meets the same strict reader. Raises MissionError.
     """
     try:
         return load_mission(path)
@@ -231,7 +232,14 @@ def load_any(path: str | Path) -> Mission | FleetMission:
     data = yaml.safe_load(Path(path).read_bytes().decode("utf-8-sig"))
     if not (isinstance(data, dict) and "vehicles" in data):
         raise single
-    return fleet_from_dict(data, str(path))
+    return data
+
+
+def load_any(path: str | Path) -> Mission | FleetMission:
+    """A single-vehicle mission, or a fleet mission when the document has `vehicles:`
+    (validated as a fleet). Raises MissionError."""
+    data = _read(path)
+    return data if isinstance(data, Mission) else fleet_from_dict(data, str(path))
 
 
 def load_fleet(path: str | Path) -> FleetMission:
@@ -243,17 +251,16 @@ def load_fleet(path: str | Path) -> FleetMission:
 
 
 def is_fleet_file(path: str | Path) -> bool:
-    """True when `path` looks like a fleet mission (a readable file with a top-level
-    `vehicles:`); a bad file is left to the single-vehicle commands to report."""
+    """True when `path` holds a fleet document (valid or not: a top-level `vehicles:` in
+    YAML the strict reader accepts); anything else, bad files included, is left to the
+    single-vehicle commands to report. Files without the word 'vehicles' are not parsed."""
     try:
         with open(path, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-        if b"vehicles" not in raw:
-            return False
-        data = yaml.safe_load(raw.decode("utf-8-sig"))
-    except (OSError, ValueError, yaml.YAMLError, RecursionError):
+            if b"vehicles" not in fh.read(MAX_FILE_BYTES + 1):
+                return False
+        return isinstance(_read(path), dict)
+    except (OSError, MissionError):
         return False
-    return isinstance(data, dict) and "vehicles" in data
 
 
 def describe_fleet(fleet: FleetMission) -> str:
