@@ -70,6 +70,7 @@ def test_a_fleet_is_its_vehicles_missions_with_the_shared_obstacles() -> None:
     (lambda d: d.update(vehicles=[]), "vehicles", "non-empty"),
     (lambda d: d.update(vehicles=[d["vehicles"][0]] * 65), "vehicles", "too many"),
     (lambda d: d.update(vehicle=VEH), "vehicle", "unknown key"),
+    (lambda d: d["vehicles"].append("c"), "vehicles[2]", "must be a mapping"),
     (lambda d: d.update(obstacles=[{"id": "b", "position": [50, 0, 0], "radius": 1}]),
      "vehicles[1].id", "also an obstacle"),
     (lambda d: d.update(obstacles=[{"id": "o", "position": [0, 20, 10], "radius": 1,
@@ -82,6 +83,10 @@ def test_refused_with_one_line_naming_file_field_and_value(change, field, words)
     err = error(d)
     assert err.source == "f.yaml" and err.field == field, str(err)
     assert words in str(err)
+
+
+def test_a_top_level_that_is_no_mapping_is_the_document() -> None:
+    assert error(["vehicles"]).field == "<document>"  # type: ignore[arg-type]
 
 
 def test_load_any_tells_single_missions_fleets_and_yaml_errors_apart(tmp_path: Path) -> None:

@@ -130,8 +130,8 @@ def _vehicle_mission(source: str, i: int, vid: str, doc: dict[str, Any],
 def _mapping(source: str, value: Any, path: str, required: tuple[str, ...],
              optional: tuple[str, ...] = ()) -> dict[str, Any]:
     if not isinstance(value, dict):
-        raise MissionError(source, path, f"must be a mapping, got {type(value).__name__} "
-                           f"{_show(value)}")
+        raise MissionError(source, path or "<document>", "must be a mapping, got "
+                           f"{type(value).__name__} {_show(value)}")
     allowed = required + optional
     for key in value:
         if key not in allowed:
