@@ -117,3 +117,20 @@ def test_bench_writes_one_row_per_run_and_a_line_per_family(tmp_path: Path) -> N
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 5
     table = (tmp_path / "table.md").read_text()
     assert "| swap-2 rotated | vosc:0.75 | 1/1 | 2/2 | 0 | 0 |" in table
+
+
+def test_no_local_replanning_around_a_threatening_peer() -> None:
+    """The fleet planner's replanning hook is really reached (a rename in the core would
+    silently bring the local splines around peers back) and really skips."""
+    from vosc_mission.fleet.planner import CooperativeVoscPlanner
+
+    fleet = swap_fleet(4)
+    made: list[CooperativeVoscPlanner] = []
+
+    def factory(m):
+        made.append(CooperativeVoscPlanner(m.route, m.vehicle, m.planner, m.waypoints,
+                                           fleet.ids))
+        return made[-1]
+
+    assert run_fleet(fleet, factory, mcap=False, reciprocal=True).success
+    assert all(p.peer_replans_skipped > 0 and p.replans == 0 for p in made)
