@@ -5,6 +5,7 @@ Exit codes: 0 ok; 1 bug; 2 bad input; 3 ran but failed (contact, time-out, refus
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Optional
 
@@ -15,6 +16,33 @@ app = typer.Typer(
     no_args_is_help=True,
     help="VOSC: 3D avoidance of moving obstacles for PX4 drones, through MAVSDK.",
 )
+
+
+_LIVE_HELP = ("Serve a Foxglove live view (WebSocket, 3D scene and every flight-log channel) "
+              "on 127.0.0.1:--live-port; layout: foxglove/vosc-layout.json")
+
+
+def _with_live(command: str, live: bool, port: int, run: Callable[[], int]) -> int:
+    """run(), with the Foxglove live view serving on loopback `port` when `live` (2: it
+    cannot start: no foxglove-sdk, port taken)."""
+    if not live:
+        return run()
+    from vosc_mission.viz import live as live_view
+
+    if not 0 <= port <= 65535:
+        typer.echo(f"vosc {command}: --live-port: {port} is not a TCP port (0-65535)", err=True)
+        return 2
+    try:
+        view = live_view.serve(port)
+    except live_view.LiveViewError as exc:
+        typer.echo(f"vosc {command}: --live: {exc}", err=True)
+        return 2
+    typer.echo(f"vosc {command}: live view on {view.url} (Foxglove: Open connection, "
+               "Foxglove WebSocket)", err=True)
+    try:
+        return run()
+    finally:
+        live_view.stop()
 
 
 @app.callback()
@@ -79,6 +107,8 @@ def simulate(
     ),
     rate: float = typer.Option(50.0, "--rate", help="Simulation rate (Hz)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress lines on stderr"),
+    live: bool = typer.Option(False, "--live", help=_LIVE_HELP + " (the simulation then runs at real-time pace)"),
+    live_port: int = typer.Option(8765, "--live-port", help="TCP port of --live on 127.0.0.1 (0: a free one)"),
 ) -> None:
     """Fly a mission in the lock-step simulator (exit 0 goal without contact, 3 failed, 2 bad input)."""
     from vosc_mission.sim.commands import simulate_cmd
@@ -87,7 +117,8 @@ def simulate(
         typer.echo(f"vosc simulate: --out: {out} holds a flight log (events.jsonl); "
                    "give another directory (nothing was overwritten)", err=True)
         raise typer.Exit(2)
-    raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
+    raise typer.Exit(_with_live("simulate", live, live_port,
+                                lambda: simulate_cmd(mission, planner, out, seed, rate, quiet)))
 
 
 @app.command()
@@ -250,13 +281,15 @@ def fly_mission(
     mock_plant: Optional[str] = typer.Option(
         None, "--mock-plant", help="Built-in mock only: px4 (default, PX4 SITL's measured response) | ideal"
     ),
+    live: bool = typer.Option(False, "--live", help=_LIVE_HELP),
+    live_port: int = typer.Option(8765, "--live-port", help="TCP port of --live on 127.0.0.1 (0: a free one)"),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
     from vosc_mission.service.app import fly_cmd
 
-    raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet,
-                             mock_plant))
+    raise typer.Exit(_with_live("fly-mission", live, live_port, lambda: fly_cmd(
+        mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout,
+        ready_timeout, tracks_timeout, virtual_obstacles, quiet, mock_plant)))
 
 
 @app.command(

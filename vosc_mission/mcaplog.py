@@ -13,12 +13,20 @@ ENU; `t` is mission time s, null before the mission starts):
   /tracks            vosc.Track         every track as received and logged (service only)
   /events            vosc.Event         t, event, fields (events.jsonl; simulator: start,
                                         mode changes, end)
+  /scene             foxglove.SceneUpdate  the 3D scene at 10 Hz: vehicle, obstacles at
+                                        their radius and inflated radius, collision cones
+  /scene/global      foxglove.SceneUpdate  the global B-spline, when it is new
+  /scene/local       foxglove.SceneUpdate  the local trajectory, when it changes
+  /planner/cones     vosc.Cones         with each /scene: t, cones[{id, apex, axis,
+                                        half_angle_deg, distance, radius, length, ttc, by}]
+                                        (vosc_mission.viz.recorder)
 
 One clock per file: log and publish times are UNIX time for `vosc fly-mission` (the
 setpoint's send time, a track's arrival, an event's time), mission time from 0 for
 `vosc simulate` (so the same run writes the same file). The summary (summary.json) is a
 metadata record `summary` with key `json`. Chunks are LZ4-compressed, CHUNK_BYTES each: a
-crash loses at most the open chunk (`mcap recover` reads the rest).
+crash loses at most the open chunk (`mcap recover` reads the rest). While a live view
+serves (vosc_mission.viz.live), every message written also goes to it.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -33,6 +42,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from vosc_mission.jsonsafe import json_safe
+from vosc_mission.viz import live as _live
+from vosc_mission.viz.scene_msgs import SCENE_UPDATE_SCHEMA
 
 CHUNK_BYTES = 256 << 10  # compressing one chunk takes ~0.3 ms (measured: docs/service.md)
 PROFILE = "vosc"
@@ -71,10 +82,22 @@ CHANNELS: dict[str, tuple[str, bytes]] = {
         "covariance": {"type": ["array", "null"], "items": {"type": "array"}}})),
     "/events": ("vosc.Event", _schema("event", {
         "t": _T, "event": {"type": "string"}, "fields": {"type": "object"}})),
+    "/scene": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
+    "/scene/global": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
+    "/scene/local": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
+    "/planner/cones": ("vosc.Cones", _schema("collision cones of the threatening obstacles", {
+        "t": _T, "cones": {"type": "array", "items": {"type": "object", "properties": {
+            "id": {"type": "string"}, "apex": _VEC, "axis": _VEC,
+            "half_angle_deg": {"type": "number"},
+            "distance": {"type": "number", "description": "apex to obstacle centre, m"},
+            "radius": {"type": "number", "description": "inflated radius R~, m"},
+            "length": {"type": "number", "description": "apex to the tangent circle, m"},
+            "ttc": {"type": "number", "description": "time to collision, s"},
+            "by": {"type": "string", "enum": ["flown", "command", "both"]}}}}})),
 }
 
 
-def _ns(seconds: float) -> int:
+def to_ns(seconds: float) -> int:
     """Seconds -> integer nanoseconds (MCAP's time); negative or non-finite -> 0."""
     return int(round(seconds * 1e9)) if math.isfinite(seconds) and seconds > 0 else 0
 
@@ -89,10 +112,11 @@ def _v(a: Any) -> list[float | None]:
 
 
 class McapLog:
-    """One flight.mcap. write() is thread-safe; close() writes the summary and the index."""
+    """One flight.mcap. write() is thread-safe; close() writes the summary and the index.
+    With `live` (default), messages also go to the process's live view while one serves."""
 
     def __init__(self, path: Path, mode: str = "xb", clock: str = "unix",
-                 metadata: dict[str, str] | None = None) -> None:
+                 metadata: dict[str, str] | None = None, live: bool = True) -> None:
         self.path = Path(path)
         self._fh: BinaryIO = self.path.open(mode)
         self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
@@ -105,20 +129,20 @@ class McapLog:
         self._w.add_metadata("clock", {"log_time": clock, **(metadata or {})})
         self._seq = 0
         self.closed = False
+        self._tee = _live.publisher() if live else None
 
     def write(self, topic: str, time_s: float, message: dict[str, Any]) -> None:
         """One message on `topic` at `time_s` (the file's clock, s)."""
-        try:
-            data = json.dumps(message, allow_nan=False, default=_default).encode()
-        except ValueError:  # a NaN or infinity somewhere: null, as in the CSV's empty cells
-            data = json.dumps(json_safe(message), allow_nan=False, default=_default).encode()
-        ns = _ns(time_s)
+        data = encode(message)
+        ns = to_ns(time_s)
         with self._lock:
             if self.closed:
                 return
             self._seq += 1
             self._w.add_message(self._ids[topic], log_time=ns, data=data, publish_time=ns,
                                 sequence=self._seq)
+        if self._tee is not None:
+            self._tee(topic, ns, data)
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
         with self._lock:
@@ -162,6 +186,14 @@ class McapLog:
         self.write("/events", time_s, {"t": t, "event": name, "fields": fields})
 
 
+def encode(message: dict[str, Any]) -> bytes:
+    """A message as the JSON the channels carry (NaN and infinities as null)."""
+    try:
+        return json.dumps(message, allow_nan=False, default=_default).encode()
+    except ValueError:  # a NaN or infinity somewhere: null, as in the CSV's empty cells
+        return json.dumps(json_safe(message), allow_nan=False, default=_default).encode()
+
+
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return _clean(obj.tolist())
@@ -185,9 +217,12 @@ def write_simulation(path: Path, t: np.ndarray, position: np.ndarray, velocity: 
                      command: np.ndarray, modes: list[str], threats: np.ndarray,
                      replanned: np.ndarray, sensed: np.ndarray, plan_s: np.ndarray,
                      ids: tuple[str, ...], obs_position: np.ndarray, obs_velocity: np.ndarray,
-                     radius: np.ndarray, summary: dict[str, Any]) -> None:
-    """flight.mcap of one simulated run (clock: mission time), overwriting an earlier one."""
-    log = McapLog(path, mode="wb", clock="mission_time")
+                     radius: np.ndarray, summary: dict[str, Any],
+                     scene: Sequence[tuple[str, float, dict[str, Any]]] = ()) -> None:
+    """flight.mcap of one simulated run (clock: mission time), overwriting an earlier one.
+    `scene`: (topic, mission time s, message) of the scene channels, in time order, put
+    in among the steps' messages (a live view, if any, had them as they were made)."""
+    log = McapLog(path, mode="wb", clock="mission_time", live=False)
     try:
         ts, pos, vel, cmd = t.tolist(), position.tolist(), velocity.tolist(), command.tolist()
         ms = (plan_s * 1e3).tolist()
@@ -198,7 +233,11 @@ def write_simulation(path: Path, t: np.ndarray, position: np.ndarray, velocity: 
                                       "planner": summary.get("planner"),
                                       "seed": summary.get("seed"), "obstacles": n})
         last_mode = None
+        j = 0
         for k, tk in enumerate(ts):
+            while j < len(scene) and scene[j][1] <= tk:
+                log.write(*scene[j])
+                j += 1
             log.write("/vehicle/state", tk, {"t": tk, "position": pos[k], "velocity": vel[k]})
             log.write("/command", tk, {"t": tk, "velocity": cmd[k]})
             log.write("/planner/decision", tk, {
@@ -212,6 +251,8 @@ def write_simulation(path: Path, t: np.ndarray, position: np.ndarray, velocity: 
             if modes[k] != last_mode:
                 log.event(tk, tk, "mode", {"mode": modes[k], "previous": last_mode})
                 last_mode = modes[k]
+        for rec in scene[j:]:
+            log.write(*rec)
         end = ts[-1] if ts else 0.0
         log.event(end, end, "end", {"reason": summary.get("end_reason"),
                                     "success": summary.get("success")})

@@ -97,6 +97,10 @@ class FlightLog:
                 m.close()
             self.event("mcap_failed", None, error=self.mcap_error)
 
+    def mcap(self, topic: str, time_s: float, message: dict[str, Any]) -> None:
+        """One message of a flight.mcap-only channel (the scene: vosc_mission.viz)."""
+        self._to_mcap("write", topic, time_s, message)
+
     def event(self, name: str, mission_t: float | None = None, **fields: Any) -> None:
         rec = {"unix": round(time.time(), 6), "t": None if mission_t is None else round(mission_t, 4),
                "event": name}

@@ -59,6 +59,7 @@ from vosc_mission.vehicle.link import (
     VehicleLink,
     VehicleState,
 )
+from vosc_mission.viz.recorder import SceneRecorder  # viz: the scene channels
 
 log = logging.getLogger(__name__)
 
@@ -140,6 +141,7 @@ class FlightService:
         self.receiver = receiver
         self.planner = planner
         self.log = flight_log
+        self.scene = SceneRecorder(mission.vehicle, mission.planner, flight_log.mcap)  # viz
         # waypoint passage along the route (progress-based), listed in the summary
         self.route_monitor = RouteMonitor(mission.route, mission.vehicle, mission.planner,
                                           mission.waypoints)
@@ -747,6 +749,7 @@ class FlightService:
         ob = c.obstacles
         if len(ob):
             self.log.obstacles(c.t, ob.ids, ob.position, ob.radius, ob.velocity, ob.covariance)
+        self.scene.on_cycle(sent_unix, c.t, c.pos, c.vel, c.cmd, ob, self.planner, c.mode)  # viz
         self.log.flush()
         if self.virtual is not None:
             self.virtual.flush()

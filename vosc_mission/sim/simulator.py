@@ -35,6 +35,7 @@ from vosc_mission.mcaplog import write_simulation
 from vosc_mission.mission import Mission
 from vosc_mission.planners import make_planner
 from vosc_mission.sim import metrics
+from vosc_mission.viz.recorder import simulation_scene
 
 PLANT_LAG_S = 0.1  # s, first-order lag of the velocity tracking (a short autopilot lag)
 TIMEOUT_FACTOR = 3.0  # x the time to fly the route's legs at cruise speed
@@ -176,6 +177,7 @@ def run_simulation(
     end_reason = "timeout"
     clipped = 0
     next_progress = PROGRESS_EVERY_S
+    scene = simulation_scene(mission, keep=out_dir is not None and mcap)  # viz: scene, live view
     k = 0
     while True:
         t = k * dt
@@ -198,6 +200,8 @@ def run_simulation(
         obs_log[k], obs_vel_log[k] = truth.position, truth.velocity
         threats[k], replanned[k], sensed_n[k] = decision.threats, decision.replanned, len(sensed)
         modes.append(decision.mode)
+        if scene is not None:  # viz: the scene channels (and the live view's pace)
+            scene.on_step(t, p, v, cmd, truth, sensed, plan_obj, decision, plan_s[k])
         k += 1
         monitor.update(t, p)
         if monitor.goal_reached:
@@ -259,6 +263,7 @@ def run_simulation(
             Path(out_dir), summary, t_log, pos_log, vel_log, cmd_log, modes,
             threats[:k], replanned[:k], sensed_n[:k], plan_s[:k], world, obs_log,
             obs_vel_log if mcap else None, mcap=mcap,
+            scene=scene.messages if scene is not None else (),  # viz: the scene channels
         )
     if progress is not None:
         progress(1.0)
@@ -281,6 +286,7 @@ def write_run(
     obs_position: np.ndarray,
     obs_velocity: np.ndarray | None = None,
     mcap: bool = True,
+    scene: tuple | list = (),
 ) -> None:
     """Write trajectory.csv, obstacles.csv, summary.json and flight.mcap (the same as typed
     channels, mission-time clock: vosc_mission.mcaplog) into out_dir (created)."""
@@ -311,5 +317,5 @@ def write_run(
         out_dir / "flight.mcap", t, position, velocity, command, modes, threats, replanned,
         sensed, plan_s, tuple(world.ids), obs_position,
         np.zeros_like(obs_position) if obs_velocity is None else obs_velocity, world.radius,
-        summary.to_dict(),
+        summary.to_dict(), scene,
     )
