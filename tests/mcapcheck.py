@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -49,8 +50,9 @@ def _close(a: list, b: list[str], what: str) -> None:
         assert (x is None and y == "") or abs(x - float(y)) <= STATE_TOL, (what, a, b)
 
 
-def check_run(run: Path, service: bool) -> dict:
-    """Assert flight.mcap holds what the CSVs hold; returns read_mcap's result."""
+def check_run(run: Path, service: bool, scene: bool = True) -> dict:
+    """Assert flight.mcap holds what the CSVs hold, and (`scene`: a run of the simulator or
+    the service's loop) a scene that matches them; returns read_mcap's result."""
     m = read_mcap(run / "flight.mcap")
     assert set(m["schemas"]) == set(CHANNELS), m["schemas"]
     assert {t: s for t, s in m["schemas"].items()} == {t: c[0] for t, c in CHANNELS.items()}
@@ -99,4 +101,50 @@ def check_run(run: Path, service: bool) -> dict:
         assert names[0] == "start" and names[-1] == "end"
         assert m["metadata"]["clock"]["log_time"] == "mission_time"
         assert times[0] == 0
+    if scene:
+        check_scene(m, [float(r["t"]) for r in traj])
     return m
+
+
+SCENE_PERIOD_S = 0.1  # vosc_mission.viz.recorder.SCENE_HZ
+
+
+def check_scene(m: dict, mission_t: list[float]) -> None:
+    """The scene channels against the vehicle and obstacle channels of the same file: one
+    /scene and one /planner/cones per 0.1 s of mission time, the vehicle where its state
+    says, each obstacle at its logged centre and radius, each cone with its apex on the
+    vehicle, its axis at the obstacle and the half-angle asin(R~/d)."""
+    msgs, times = m["messages"], m["log_times"]
+    scenes, cones = msgs["/scene"], msgs["/planner/cones"]
+    span = mission_t[-1] - mission_t[0]
+    assert abs(len(scenes) - (span / SCENE_PERIOD_S + 1)) <= 2, (len(scenes), span)
+    assert len(cones) == len(scenes) and times["/planner/cones"] == times["/scene"]
+    assert len(msgs["/scene/global"]) >= 1 and times["/scene/global"][0] <= times["/scene"][0]
+    states = dict(zip(times["/vehicle/state"], msgs["/vehicle/state"], strict=True))
+    obstacles = dict(zip(times["/obstacles"], msgs["/obstacles"], strict=True))
+    for ns, scene, cone in zip(times["/scene"], scenes, cones, strict=True):
+        assert [d["type"] for d in scene["deletions"]] == [1]  # the topic is cleared first
+        ents = {e["id"]: e for e in scene["entities"]}
+        pos = states[ns]["position"]
+        _near(ents["vehicle"]["spheres"][0]["pose"]["position"], pos, "vehicle")
+        seen = {o["id"]: o for o in obstacles[ns]["obstacles"]} if ns in obstacles else {}
+        drawn = {k.split("/", 1)[1]: e for k, e in ents.items() if k.startswith("obstacle/")}
+        assert set(drawn) == set(seen) or len(drawn) == 64, (set(drawn), set(seen))
+        for oid, e in drawn.items():
+            _near(e["spheres"][0]["pose"]["position"], seen[oid]["position"], oid)
+            assert abs(e["spheres"][0]["size"]["x"] - 2 * seen[oid]["radius"]) < 1e-6
+            assert e["spheres"][1]["size"]["x"] > e["spheres"][0]["size"]["x"]  # R~ > R
+        assert {f"cone/{c['id']}" for c in cone["cones"]} == {k for k in ents if k.startswith("cone/")}
+        for c in cone["cones"]:
+            _near(c["apex"], pos, "cone apex")
+            d = [a - b for a, b in zip(seen[c["id"]]["position"], pos, strict=True)]
+            dist = sum(x * x for x in d) ** 0.5
+            assert abs(c["distance"] - dist) < 1e-3
+            assert sum(a * b / dist for a, b in zip(c["axis"], d, strict=True)) > 1 - 1e-3
+            assert c["radius"] > seen[c["id"]]["radius"] and c["distance"] > c["radius"]
+            assert abs(math.radians(c["half_angle_deg"]) - math.asin(c["radius"] / dist)) < 1e-3
+
+
+def _near(a: dict | list, b: list, what: str) -> None:
+    a = [a["x"], a["y"], a["z"]] if isinstance(a, dict) else a
+    assert all(abs(x - y) <= 1e-3 for x, y in zip(a, b, strict=True)), (what, a, b)

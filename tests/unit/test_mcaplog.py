@@ -68,7 +68,7 @@ def _fly_synthetic(log: FlightLog, cycles: int) -> None:
 def test_flight_log_writes_the_same_log_as_mcap(tmp_path: Path) -> None:
     log = FlightLog(tmp_path)
     _fly_synthetic(log, 120)
-    m = check_run(tmp_path, service=True)
+    m = check_run(tmp_path, service=True, scene=False)  # FlightLog alone: no loop, no scene
     assert len(m["messages"]["/tracks"]) == 240
     cov = [tr["covariance"] for tr in m["messages"]["/tracks"]]
     assert cov[0] is None and cov[1] == [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]
