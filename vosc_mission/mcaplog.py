@@ -17,7 +17,8 @@ ENU; `t` is mission time s, null before the mission starts):
                                         their radius and inflated radius, collision cones
   /scene/global      foxglove.SceneUpdate  the global B-spline, when it is new
   /scene/local       foxglove.SceneUpdate  the local trajectory, when it changes
-  /planner/cones     vosc.Cones         with each /scene: t, cones[{id, apex, axis,
+  /planner/cones     vosc.Cones         with each /scene: t, speed_mps, command_mps,
+                                        clearance_m, nearest_id, cones[{id, apex, axis,
                                         half_angle_deg, distance, radius, length, ttc, by}]
                                         (vosc_mission.viz.recorder)
 
@@ -86,7 +87,10 @@ CHANNELS: dict[str, tuple[str, bytes]] = {
     "/scene/global": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
     "/scene/local": ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
     "/planner/cones": ("vosc.Cones", _schema("collision cones of the threatening obstacles", {
-        "t": _T, "cones": {"type": "array", "items": {"type": "object", "properties": {
+        "t": _T, "speed_mps": _NUM, "command_mps": _NUM,
+        "clearance_m": {"type": ["number", "null"],
+                        "description": "nearest obstacle: centre distance - radius - body, m"},
+        "nearest_id": {"type": ["string", "null"]}, "cones": {"type": "array", "items": {"type": "object", "properties": {
             "id": {"type": "string"}, "apex": _VEC, "axis": _VEC,
             "half_angle_deg": {"type": "number"},
             "distance": {"type": "number", "description": "apex to obstacle centre, m"},

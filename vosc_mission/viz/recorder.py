@@ -12,7 +12,8 @@ Channels (the sink's topics; mcaplog.CHANNELS registers them):
                                         trajectory is new (start, rebuilt at connect)
   /scene/local    foxglove.SceneUpdate  entity `local` when the planner made a new local
                                         trajectory, its deletion when it dropped it
-  /planner/cones  vosc.Cones            with each /scene: the cones drawn, as numbers
+  /planner/cones  vosc.Cones            with each /scene: the cones drawn, as numbers,
+                                        and the speed, command and clearance (plots)
 
 The cones are the relative collision cones of core.cones (apex at the vehicle, axis to
 the obstacle centre, half-angle asin(R~/d)) with the radii the VOSC planner avoids (its
@@ -162,7 +163,11 @@ class SceneRecorder:
         ents += self._obstacles(time_s, pos, obstacles, inflated,
                                 body + float(prm.margin))
         self.sink("/scene", time_s, sm.update(time_s, ents, clear=True))
-        self.sink("/planner/cones", time_s, {"t": round(t, 4), "cones": cones})
+        near, clearance = _nearest(pos, obstacles, body)
+        self.sink("/planner/cones", time_s, {
+            "t": round(t, 4), "speed_mps": round(float(np.linalg.norm(vel)), 4),
+            "command_mps": round(float(np.linalg.norm(cmd)), 4), "clearance_m": clearance,
+            "nearest_id": near, "cones": cones})
         self.scenes += 1
 
     def _obstacles(self, time_s: float, pos: np.ndarray, obs: Obstacles,
@@ -186,6 +191,15 @@ class SceneRecorder:
                 spheres=[sm.sphere(c, r, sm.OBSTACLE), sm.sphere(c, big, sm.INFLATED)],
                 arrows=[sm.arrow(c, v * ARROW_S, sm.OBSTACLE_VEL, 0.08)]))
         return out
+
+
+def _nearest(pos: np.ndarray, obs: Obstacles, body: float) -> tuple[str | None, float | None]:
+    """(id, clearance m: centre distance - radius - body radius) of the nearest obstacle."""
+    if len(obs) == 0:
+        return None, None
+    gap = np.linalg.norm(obs.position - pos, axis=1) - obs.radius - body
+    k = int(np.argmin(gap))
+    return obs.ids[k], round(float(gap[k]), 4)
 
 
 class SimulationScene:
