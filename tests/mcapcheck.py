@@ -107,6 +107,7 @@ def check_run(run: Path, service: bool, scene: bool = True) -> dict:
 
 
 SCENE_PERIOD_S = 0.1  # vosc_mission.viz.recorder.SCENE_HZ
+MAX_OBSTACLES = 24  # vosc_mission.viz.recorder.MAX_OBSTACLES: the nearest ones drawn
 
 
 def check_scene(m: dict, mission_t: list[float]) -> None:
@@ -129,7 +130,7 @@ def check_scene(m: dict, mission_t: list[float]) -> None:
         _near(ents["vehicle"]["spheres"][0]["pose"]["position"], pos, "vehicle")
         seen = {o["id"]: o for o in obstacles[ns]["obstacles"]} if ns in obstacles else {}
         drawn = {k.split("/", 1)[1]: e for k, e in ents.items() if k.startswith("obstacle/")}
-        assert set(drawn) == set(seen) or len(drawn) == 64, (set(drawn), set(seen))
+        assert set(drawn) == set(seen) or (len(drawn) == MAX_OBSTACLES and set(drawn) < set(seen))
         for oid, e in drawn.items():
             _near(e["spheres"][0]["pose"]["position"], seen[oid]["position"], oid)
             assert abs(e["spheres"][0]["size"]["x"] - 2 * seen[oid]["radius"]) < 1e-6

@@ -5,9 +5,7 @@ and the mission's obstacles at their radius while the run goes on."""
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
-import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -16,64 +14,13 @@ import pytest
 import yaml
 
 pytest.importorskip("foxglove")
-websockets = pytest.importorskip("websockets")
+pytest.importorskip("websockets")
+
+from tests.e2e.live_client import free_tcp_port, receive_scenes  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[2]
-SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30's server speaks
-MESSAGE_DATA = 0x01  # server binary opcode: u32 subscription id, u64 log time ns, payload
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-async def _connect(port: int, deadline: float):
-    """Connect once the server listens (the command starts it before loading anything)."""
-    loop = asyncio.get_running_loop()
-    while True:
-        try:
-            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
-                                            max_size=None)
-        except OSError:
-            if loop.time() > deadline:
-                raise
-            await asyncio.sleep(0.1)
-
-
-async def receive_scenes(port: int, topics: tuple[str, ...], want: int,
-                         timeout: float) -> dict[str, list[dict]]:
-    """Subscribe to `topics`; return their decoded messages once `want` of the first came."""
-    deadline = asyncio.get_running_loop().time() + timeout
-    ws = await _connect(port, deadline)
-    try:
-        assert ws.subprotocol == SUBPROTOCOL
-        info = json.loads(await asyncio.wait_for(ws.recv(), timeout))
-        assert info["op"] == "serverInfo"
-        channels: dict[str, dict] = {}
-        while not all(t in channels for t in topics):
-            msg = json.loads(await asyncio.wait_for(ws.recv(), timeout))
-            if msg["op"] == "advertise":
-                channels.update({c["topic"]: c for c in msg["channels"]})
-        for t in topics:
-            assert channels[t]["encoding"] == "json"
-        assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
-        sub = {i: t for i, t in enumerate(topics, start=1)}
-        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": i, "channelId": channels[t]["id"]} for i, t in sub.items()]}))
-        got: dict[str, list[dict]] = {t: [] for t in topics}
-        while len(got[topics[0]]) < want:
-            left = deadline - asyncio.get_running_loop().time()
-            frame = await asyncio.wait_for(ws.recv(), max(left, 0.01))
-            if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
-                sid, _log_ns = struct.unpack_from("<IQ", frame, 1)
-                got[sub[sid]].append(json.loads(frame[13:]))
-        return got
-    finally:
-        await ws.close()
 
 
 def _check_scene(scenes: list[dict], mission: Path) -> None:

@@ -35,9 +35,11 @@ def test_arrow_and_cone_orientations_turn_their_axis_onto_the_direction(d: list)
     u = d / np.linalg.norm(d)
     qx, qz = sm.quat_x_to(d), sm.quat_z_to(d)
     for q in (qx, qz):
-        assert abs(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 - 1) < 1e-9
-    assert np.allclose(_rotate(qx, np.array([1.0, 0, 0])), u, atol=1e-7)
-    assert np.allclose(_rotate(qz, np.array([0, 0, 1.0])), u, atol=1e-7)
+        assert abs(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 - 1) < 1e-5  # 6 decimals
+    assert np.allclose(_rotate(qx, np.array([1.0, 0, 0])), u, atol=1e-5)
+    assert np.allclose(_rotate(qz, np.array([0, 0, 1.0])), u, atol=1e-5)
+    batch = sm.quats_x_to(d[None])[0]  # the vectorised form, as the obstacles' arrows use
+    assert np.allclose(batch, [qx["x"], qx["y"], qx["z"], qx["w"]], atol=1e-5)
 
 
 def test_opposite_directions_are_half_turns() -> None:
@@ -64,10 +66,10 @@ def test_the_cone_touches_the_sphere_it_is_the_cone_of(d: float, share: float) -
     centre = np.array([c["pose"]["position"][k] for k in "xyz"])
     axis_up = _rotate(c["pose"]["orientation"], np.array([0, 0, 1.0]))
     apex = centre + axis_up * c["size"]["z"] / 2  # top_scale 0: the apex is at +z
-    assert np.allclose(apex, 0.0, atol=1e-9)
+    assert np.allclose(apex, 0.0, atol=1e-3)  # 0.1 mm and 6-decimal quaternions
     base_centre = centre - axis_up * c["size"]["z"] / 2
     rim = base_centre + np.array([c["size"]["x"] / 2, 0, 0])  # a point of the base circle
-    assert abs(np.linalg.norm(rim - [0, d, 0]) - r) < 1e-9
+    assert abs(np.linalg.norm(rim - [0, d, 0]) - r) < 2e-3
 
 
 def test_the_schema_names_every_field_the_messages_carry() -> None:
@@ -75,7 +77,8 @@ def test_the_schema_names_every_field_the_messages_carry() -> None:
     ent_props = schema["properties"]["entities"]["items"]["properties"]
     e = sm.entity(1.5, "x", {"k": 1}, spheres=[sm.sphere([0, 0, 0], 1.0, sm.OBSTACLE)],
                   lines=[sm.line_strip(np.zeros((2, 3)), sm.GLOBAL)])
-    assert set(e) == set(ent_props)
+    assert set(e) <= set(ent_props) and {"spheres", "lines", "id", "timestamp"} <= set(e)
+    assert "arrows" not in e  # an empty kind is left out
     assert set(e["spheres"][0]) == set(ent_props["spheres"]["items"]["properties"])
     assert set(e["lines"][0]) == set(ent_props["lines"]["items"]["properties"])
     assert e["timestamp"] == {"sec": 1, "nsec": 500_000_000}

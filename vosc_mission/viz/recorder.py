@@ -41,7 +41,7 @@ from vosc_mission.viz import scene_msgs as sm
 
 SCENE_HZ = 10.0  # /scene and /planner/cones per second of mission time
 ARROW_S = 1.0  # s: a velocity arrow is the distance covered in this time
-MAX_OBSTACLES = 64  # nearest obstacles drawn per scene (bounds the per-tick cost)
+MAX_OBSTACLES = 24  # nearest obstacles drawn per scene (bounds the per-tick cost)
 PATH_STEP_S = 0.1  # s between the global trajectory's drawn points
 MAX_PATH_POINTS = 2000
 MAX_LOCAL_POINTS = 300
@@ -176,21 +176,26 @@ class SceneRecorder:
         n = len(obs)
         if n == 0:
             return []
-        order = np.arange(n)
+        idx = np.arange(n)
         if n > MAX_OBSTACLES:
             gap = np.linalg.norm(obs.position - pos, axis=1) - obs.radius
-            order = np.argpartition(gap, MAX_OBSTACLES - 1)[:MAX_OBSTACLES]
-        out = []
-        for i in order.tolist():
-            oid, c, v = obs.ids[i], obs.position[i], obs.velocity[i]
-            r = float(obs.radius[i])
-            big = inflated.get(oid, r + SURPRISE * float(np.linalg.norm(v)) + extra)
-            out.append(sm.entity(
-                time_s, f"obstacle/{oid}", {"radius_m": round(r, 3), "inflated_m": round(big, 3),
-                                            "speed_mps": round(float(np.linalg.norm(v)), 3)},
-                spheres=[sm.sphere(c, r, sm.OBSTACLE), sm.sphere(c, big, sm.INFLATED)],
-                arrows=[sm.arrow(c, v * ARROW_S, sm.OBSTACLE_VEL, 0.08)]))
-        return out
+            idx = np.sort(np.argpartition(gap, MAX_OBSTACLES - 1)[:MAX_OBSTACLES])
+        c, v, r = obs.position[idx], obs.velocity[idx], obs.radius[idx]
+        ids = [obs.ids[i] for i in idx.tolist()]
+        speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+        default = r + SURPRISE * speed + extra  # R~ without a covariance (not sensed)
+        big = np.array([inflated.get(oid, d) for oid, d in zip(ids, default.tolist(),
+                                                                strict=True)])
+        real = sm.spheres(c, r, sm.OBSTACLE)
+        shell = sm.spheres(c, big, sm.INFLATED)
+        arrow = sm.arrows(c, v * ARROW_S, sm.OBSTACLE_VEL, 0.08)
+        meta = zip(np.round(r, 3).tolist(), np.round(big, 3).tolist(),
+                   np.round(speed, 3).tolist(), strict=True)
+        return [sm.entity(time_s, f"obstacle/{oid}",
+                          {"radius_m": ri, "inflated_m": bi, "speed_mps": si},
+                          spheres=[a, b], arrows=[w])
+                for oid, a, b, w, (ri, bi, si) in zip(ids, real, shell, arrow, meta,
+                                                      strict=True)]
 
 
 def _nearest(pos: np.ndarray, obs: Obstacles, body: float) -> tuple[str | None, float | None]:

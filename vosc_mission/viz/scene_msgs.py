@@ -6,6 +6,8 @@ Frame FRAME (local ENU: x east, y north, z up), units m, m/s, s. Times are
 arrow points along its pose's +x, a cylinder's axis is its pose's +z (top_scale 0 makes
 it a cone with the apex at +z), a sphere's size is its diameter; a SceneUpdate's
 deletions are applied before its entities, and deleting ALL clears only its own topic.
+Message size is the scene's cost (JSON encoding is most of it): numbers are rounded to
+DECIMALS, empty primitive lists are left out.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ FRAME = "enu"
 SCHEMA_NAME = "foxglove.SceneUpdate"
 DELETE_ID, DELETE_ALL = 0, 1  # SceneEntityDeletion.type
 LINE_STRIP = 0  # LinePrimitive.type
+DECIMALS = 4  # m, m/s: positions and sizes to 0.1 mm (short JSON numbers encode faster)
 
 Color = tuple[float, float, float, float]
 VEHICLE: Color = (0.1, 0.1, 0.1, 1.0)
@@ -41,7 +44,12 @@ def stamp(seconds: float) -> dict[str, int]:
 
 
 def _xyz(p: Sequence[float]) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+    return {"x": round(float(p[0]), DECIMALS), "y": round(float(p[1]), DECIMALS),
+            "z": round(float(p[2]), DECIMALS)}
+
+
+def _quat(x: float, y: float, z: float, w: float) -> dict[str, float]:
+    return {"x": round(x, 6), "y": round(y, 6), "z": round(z, 6), "w": round(w, 6)}
 
 
 def _rgba(c: Color) -> dict[str, float]:
@@ -58,8 +66,7 @@ def quat_x_to(d: np.ndarray) -> dict[str, float]:
     if w < 1e-9:  # opposite to +x: half a turn about z
         return {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0}
     q = np.array([0.0, -u[2], u[1], w])  # axis x * u, w = 1 + cos
-    q /= np.linalg.norm(q)
-    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+    return _quat(*(q / np.linalg.norm(q)).tolist())
 
 
 def quat_z_to(d: np.ndarray) -> dict[str, float]:
@@ -72,15 +79,55 @@ def quat_z_to(d: np.ndarray) -> dict[str, float]:
     if w < 1e-9:  # opposite to +z: half a turn about x
         return {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
     q = np.array([-u[1], u[0], 0.0, w])  # axis z * u, w = 1 + cos
-    q /= np.linalg.norm(q)
-    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+    return _quat(*(q / np.linalg.norm(q)).tolist())
 
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 
+def quats_x_to(d: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions x, y, z, w turning +x onto each row of d (N, 3) (quat_x_to)."""
+    n = np.sqrt(np.einsum("ij,ij->i", d, d))
+    u = d / np.where(n > 1e-12, n, 1.0)[:, None]
+    q = np.stack([np.zeros(len(d)), -u[:, 2], u[:, 1], 1.0 + u[:, 0]], axis=1)
+    q[n <= 1e-12] = (0.0, 0.0, 0.0, 1.0)
+    q[(n > 1e-12) & (q[:, 3] < 1e-9)] = (0.0, 0.0, 1.0, 0.0)
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def spheres(centres: np.ndarray, radii: np.ndarray, color: Color) -> list[dict[str, Any]]:
+    """One SpherePrimitive per row of centres (N, 3) m with radii (N,) m."""
+    rgba = _rgba(color)
+    c = np.round(np.asarray(centres, float), DECIMALS).tolist()
+    d = np.round(2.0 * np.maximum(np.asarray(radii, float), 0.0), DECIMALS).tolist()
+    return [{"pose": {"position": {"x": x, "y": y, "z": z}, "orientation": _IDENTITY},
+             "size": {"x": di, "y": di, "z": di}, "color": rgba}
+            for (x, y, z), di in zip(c, d, strict=True)]
+
+
+def arrows(starts: np.ndarray, vectors: np.ndarray, color: Color,
+           diameter: float = 0.08) -> list[dict[str, Any] | None]:
+    """arrow() for each row of starts and vectors (N, 3) m (None where shorter than 1 cm)."""
+    rgba = _rgba(color)
+    v = np.asarray(vectors, float)
+    length = np.sqrt(np.einsum("ij,ij->i", v, v))
+    head = np.minimum(0.3 * length, 4.0 * diameter)
+    q = np.round(quats_x_to(v), 6).tolist()
+    s = np.round(np.asarray(starts, float), DECIMALS).tolist()
+    shaft = np.round(length - head, DECIMALS).tolist()
+    head_l = np.round(head, DECIMALS).tolist()
+    out: list[dict[str, Any] | None] = []
+    for (x, y, z), (qx, qy, qz, qw), sl, hl, ok in zip(s, q, shaft, head_l,
+                                                       (length >= 0.01).tolist(), strict=True):
+        out.append({"pose": {"position": {"x": x, "y": y, "z": z},
+                             "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
+                    "shaft_length": sl, "shaft_diameter": diameter, "head_length": hl,
+                    "head_diameter": 2.5 * diameter, "color": rgba} if ok else None)
+    return out
+
+
 def sphere(centre: Sequence[float], radius: float, color: Color) -> dict[str, Any]:
-    d = 2.0 * max(float(radius), 0.0)
+    d = round(2.0 * max(float(radius), 0.0), DECIMALS)
     return {"pose": {"position": _xyz(centre), "orientation": _IDENTITY},
             "size": {"x": d, "y": d, "z": d}, "color": _rgba(color)}
 
@@ -93,37 +140,42 @@ def arrow(start: Sequence[float], vector: np.ndarray, color: Color,
         return None
     head = min(0.3 * length, 4.0 * diameter)
     return {"pose": {"position": _xyz(start), "orientation": quat_x_to(vector)},
-            "shaft_length": length - head, "shaft_diameter": diameter,
-            "head_length": head, "head_diameter": 2.5 * diameter, "color": _rgba(color)}
+            "shaft_length": round(length - head, DECIMALS), "shaft_diameter": diameter,
+            "head_length": round(head, DECIMALS), "head_diameter": 2.5 * diameter, "color": _rgba(color)}
 
 
 def cone(apex: np.ndarray, axis: np.ndarray, half_angle: float, length: float,
          color: Color) -> dict[str, Any]:
     """A cone (CylinderPrimitive, top_scale 0) with its apex at `apex` (3,), opening along the
     unit `axis` (3,) with `half_angle` (rad), cut `length` m from the apex."""
-    base = 2.0 * length * math.tan(min(max(half_angle, 0.0), 1.5))
+    base = round(2.0 * length * math.tan(min(max(half_angle, 0.0), 1.5)), DECIMALS)
     centre = apex + axis * (0.5 * length)
     return {"pose": {"position": _xyz(centre), "orientation": quat_z_to(-axis)},
-            "size": {"x": base, "y": base, "z": float(length)}, "bottom_scale": 1.0,
+            "size": {"x": base, "y": base, "z": round(float(length), DECIMALS)}, "bottom_scale": 1.0,
             "top_scale": 0.0, "color": _rgba(color)}
 
 
 def line_strip(points: np.ndarray, color: Color, thickness: float = 0.08) -> dict[str, Any]:
     return {"type": LINE_STRIP, "pose": {"position": _xyz((0, 0, 0)), "orientation": _IDENTITY},
             "thickness": thickness, "scale_invariant": False,
-            "points": [{"x": x, "y": y, "z": z} for x, y, z in np.asarray(points, float).tolist()],
+            "points": [{"x": x, "y": y, "z": z}
+                       for x, y, z in np.round(np.asarray(points, float), DECIMALS).tolist()],
             "color": _rgba(color), "colors": [], "indices": []}
 
 
 def entity(time_s: float, entity_id: str, metadata: dict[str, Any] | None = None,
            **primitives: list[dict[str, Any]]) -> dict[str, Any]:
-    """A SceneEntity in FRAME; `primitives`: spheres=[...], arrows=[...], cylinders=[...]..."""
+    """A SceneEntity in FRAME; `primitives`: spheres=[...], arrows=[...], cylinders=[...]...
+    (None items are dropped; a kind without items is left out of the message, which
+    Foxglove reads as empty, as any field a JSON message omits)."""
     out: dict[str, Any] = {
         "timestamp": stamp(time_s), "frame_id": FRAME, "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
         "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()]}
-    for kind in _PRIMITIVES:
-        out[kind] = [p for p in primitives.get(kind, ()) if p is not None]
+    for kind, got in primitives.items():  # empty kinds left out: Foxglove fills them in
+        kept = [p for p in got if p is not None]
+        if kept:
+            out[kind] = kept
     return out
 
 
