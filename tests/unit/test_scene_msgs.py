@@ -138,3 +138,19 @@ def test_a_simulated_avoidance_logs_its_cones_and_each_local_trajectory(tmp_path
                      strict=True))
     modes = {decisions[times[id(c)]]["mode"] for c in with_cones}
     assert "avoid" in modes
+
+
+def test_the_scene_picture_reads_the_scene_channels(tmp_path: Path) -> None:
+    from vosc_mission.scene import read_scene, render_scene
+
+    mission = load_mission(ROOT / "missions" / "cases" / "head_on.yaml")
+    summary = run_simulation(mission, "vosc", out_dir=tmp_path)
+    log = read_scene(tmp_path / "flight.mcap")
+    assert np.allclose(log.global_path[0], mission.route[0], atol=1e-3)
+    assert np.allclose(log.global_path[-1], mission.route[-1], atol=1e-3)
+    assert sum(p is not None for _, p in log.local_paths) == summary.replans
+    t_cone = next(t for t, cones in log.cones if cones)
+    assert all(big[oid] > 0 for _, big in log.inflated for oid in big)
+    out = render_scene(tmp_path / "flight.mcap", tmp_path / "s.png", at_s=t_cone,
+                       route=mission.route, zoom_m=10.0)
+    assert out.stat().st_size > 10_000
