@@ -11,8 +11,9 @@ flight log's offboard_started .. end_of_mission), the messages the client receiv
 the timing figures of tests/e2e/timing_figures.py (setpoint interval jitter as sent and as
 the mock's kernel received them). --per-cycle: SceneRecorder.on_cycle into a flight.mcap
 in-process, 50 Hz of mission time for 60 s, against 1, 8 and 64 obstacles, without and
-with a live view serving (no client): p50 / p99 / max of all passes, mean of the 10 Hz
-scene passes (ms).
+with a live view serving (no client): p50 / p99 / max of all passes (wall clock), and of
+the 10 Hz scene passes the wall-clock median and the CPU time (thread) median and p90, ms
+(on a loaded machine the wall clock holds the waits for a core too).
 """
 
 from __future__ import annotations
@@ -103,19 +104,22 @@ def per_cycle(out: Path, n_obstacles: int, live: bool) -> dict:
                             rng.uniform(-1, 1, (n_obstacles, 3)), np.full(n_obstacles, 1.0),
                             np.broadcast_to(np.eye(3) * 0.01, (n_obstacles, 3, 3)).copy())
             before = rec.scenes
-            c0 = time.perf_counter()
+            c0, u0 = time.perf_counter(), time.thread_time()
             rec.on_cycle(1e9 + t, t, p, np.ones(3), np.ones(3), obs, planner, "track")
-            dt = time.perf_counter() - c0
+            dt, du = time.perf_counter() - c0, time.thread_time() - u0
             cost.append(dt)
-            if rec.scenes > before:
-                ticks.append(dt)
+            if rec.scenes > before and k > 0:  # the first pass compiles the cone kernel
+                ticks.append((dt, du))
         log.close()
     finally:
         live_view.stop()
-    ms = np.array(cost) * 1e3
+    ms = np.array(cost[1:]) * 1e3
+    wall, cpu = (np.array(x) * 1e3 for x in zip(*ticks, strict=True))
     return {"obstacles": n_obstacles, "live": live, "p50_ms": round(float(np.median(ms)), 4),
             "p99_ms": round(float(np.percentile(ms, 99)), 3), "max_ms": round(float(ms.max()), 3),
-            "scene_pass_mean_ms": round(float(np.mean(ticks)) * 1e3, 3)}
+            "scene_pass_p50_ms": round(float(np.median(wall)), 3),
+            "scene_pass_cpu_p50_ms": round(float(np.median(cpu)), 3),
+            "scene_pass_cpu_p90_ms": round(float(np.percentile(cpu, 90)), 3)}
 
 
 def main(argv: list[str] | None = None) -> int:
