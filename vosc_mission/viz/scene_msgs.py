@@ -48,55 +48,50 @@ def _xyz(p: Sequence[float]) -> dict[str, float]:
             "z": round(float(p[2]), DECIMALS)}
 
 
-def _quat(x: float, y: float, z: float, w: float) -> dict[str, float]:
-    return {"x": round(x, 6), "y": round(y, 6), "z": round(z, 6), "w": round(w, 6)}
-
-
 def _rgba(c: Color) -> dict[str, float]:
     return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
 
 
+_X, _Z = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+
+
+def _turns(axis: np.ndarray, half_turn: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions x, y, z, w turning the unit `axis` onto each row of d (N, 3):
+    (axis x u, 1 + axis . u) normalised; identity for d = 0, half a turn about `half_turn`
+    (perpendicular to axis) for d opposite to it."""
+    n = np.sqrt(np.einsum("ij,ij->i", d, d))
+    u = d / np.where(n > 1e-12, n, 1.0)[:, None]
+    q = np.concatenate([np.cross(axis, u), (1.0 + u @ axis)[:, None]], axis=1)
+    q[n <= 1e-12] = (0.0, 0.0, 0.0, 1.0)
+    q[(n > 1e-12) & (q[:, 3] < 1e-9)] = (*half_turn, 0.0)
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def _quat(q: np.ndarray) -> dict[str, float]:
+    x, y, z, w = np.round(q, 6).tolist()
+    return {"x": x, "y": y, "z": z, "w": w}
+
+
+def quats_x_to(d: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions x, y, z, w turning +x onto each row of d (N, 3) (arrows)."""
+    return _turns(_X, _Z, np.asarray(d, float))
+
+
 def quat_x_to(d: np.ndarray) -> dict[str, float]:
     """Unit quaternion turning +x onto the direction d (3,) (identity for d = 0)."""
-    n = float(np.linalg.norm(d))
-    if n < 1e-12:
-        return {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    u = d / n
-    w = 1.0 + float(u[0])
-    if w < 1e-9:  # opposite to +x: half a turn about z
-        return {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0}
-    q = np.array([0.0, -u[2], u[1], w])  # axis x * u, w = 1 + cos
-    return _quat(*(q / np.linalg.norm(q)).tolist())
+    return _quat(_turns(_X, _Z, np.asarray(d, float).reshape(1, 3))[0])
 
 
 def quat_z_to(d: np.ndarray) -> dict[str, float]:
     """Unit quaternion turning +z onto the direction d (3,) (identity for d = 0)."""
-    n = float(np.linalg.norm(d))
-    if n < 1e-12:
-        return {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    u = d / n
-    w = 1.0 + float(u[2])
-    if w < 1e-9:  # opposite to +z: half a turn about x
-        return {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
-    q = np.array([-u[1], u[0], 0.0, w])  # axis z * u, w = 1 + cos
-    return _quat(*(q / np.linalg.norm(q)).tolist())
+    return _quat(_turns(_Z, _X, np.asarray(d, float).reshape(1, 3))[0])
 
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 
-def quats_x_to(d: np.ndarray) -> np.ndarray:
-    """(N, 4) quaternions x, y, z, w turning +x onto each row of d (N, 3) (quat_x_to)."""
-    n = np.sqrt(np.einsum("ij,ij->i", d, d))
-    u = d / np.where(n > 1e-12, n, 1.0)[:, None]
-    q = np.stack([np.zeros(len(d)), -u[:, 2], u[:, 1], 1.0 + u[:, 0]], axis=1)
-    q[n <= 1e-12] = (0.0, 0.0, 0.0, 1.0)
-    q[(n > 1e-12) & (q[:, 3] < 1e-9)] = (0.0, 0.0, 1.0, 0.0)
-    return q / np.linalg.norm(q, axis=1)[:, None]
-
-
 def spheres(centres: np.ndarray, radii: np.ndarray, color: Color) -> list[dict[str, Any]]:
-    """One SpherePrimitive per row of centres (N, 3) m with radii (N,) m."""
+    """SpherePrimitives, one per row of centres (N, 3) m with radii (N,) m."""
     rgba = _rgba(color)
     c = np.round(np.asarray(centres, float), DECIMALS).tolist()
     d = np.round(2.0 * np.maximum(np.asarray(radii, float), 0.0), DECIMALS).tolist()
@@ -107,7 +102,8 @@ def spheres(centres: np.ndarray, radii: np.ndarray, color: Color) -> list[dict[s
 
 def arrows(starts: np.ndarray, vectors: np.ndarray, color: Color,
            diameter: float = 0.08) -> list[dict[str, Any] | None]:
-    """arrow() for each row of starts and vectors (N, 3) m (None where shorter than 1 cm)."""
+    """ArrowPrimitives from each row of starts along each row of vectors (N, 3) m (head 30 %
+    of the length, at most 4 shaft diameters; None where shorter than 1 cm)."""
     rgba = _rgba(color)
     v = np.asarray(vectors, float)
     length = np.sqrt(np.einsum("ij,ij->i", v, v))
@@ -127,21 +123,15 @@ def arrows(starts: np.ndarray, vectors: np.ndarray, color: Color,
 
 
 def sphere(centre: Sequence[float], radius: float, color: Color) -> dict[str, Any]:
-    d = round(2.0 * max(float(radius), 0.0), DECIMALS)
-    return {"pose": {"position": _xyz(centre), "orientation": _IDENTITY},
-            "size": {"x": d, "y": d, "z": d}, "color": _rgba(color)}
+    """A SpherePrimitive at `centre` (3,) m of `radius` m."""
+    return spheres(np.asarray(centre, float).reshape(1, 3), np.array([radius]), color)[0]
 
 
 def arrow(start: Sequence[float], vector: np.ndarray, color: Color,
           diameter: float = 0.08) -> dict[str, Any] | None:
     """An arrow from `start` along `vector` (m), or None when it is shorter than 1 cm."""
-    length = float(np.linalg.norm(vector))
-    if not length >= 0.01:
-        return None
-    head = min(0.3 * length, 4.0 * diameter)
-    return {"pose": {"position": _xyz(start), "orientation": quat_x_to(vector)},
-            "shaft_length": round(length - head, DECIMALS), "shaft_diameter": diameter,
-            "head_length": round(head, DECIMALS), "head_diameter": 2.5 * diameter, "color": _rgba(color)}
+    return arrows(np.asarray(start, float).reshape(1, 3),
+                  np.asarray(vector, float).reshape(1, 3), color, diameter)[0]
 
 
 def cone(apex: np.ndarray, axis: np.ndarray, half_angle: float, length: float,
