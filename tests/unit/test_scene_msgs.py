@@ -154,3 +154,16 @@ def test_the_scene_picture_reads_the_scene_channels(tmp_path: Path) -> None:
     out = render_scene(tmp_path / "flight.mcap", tmp_path / "s.png", at_s=t_cone,
                        route=mission.route, zoom_m=10.0)
     assert out.stat().st_size > 10_000
+
+
+def test_a_failing_scene_stops_itself_and_says_so() -> None:
+    out: list[tuple[str, float, dict]] = []
+    rec = SceneRecorder(VehicleLimits(4.0, 4.0, 0.3, 15.0), PlannerParams(),
+                        lambda *m: out.append(m))
+    planner = _Planner()
+    planner.trajectory = SimpleNamespace(duration=1.0, position=lambda t: 1 / 0)
+    for k in range(5):
+        rec.on_cycle(float(k), float(k), np.zeros(3), np.zeros(3), np.zeros(3),
+                     Obstacles.empty(), planner)
+    assert rec.failed is not None and rec.failed.startswith("ZeroDivisionError")
+    assert [m[0] for m in out] == ["/events"] and out[0][2]["event"] == "scene_failed"

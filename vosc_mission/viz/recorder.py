@@ -28,6 +28,7 @@ the messages of at most MAX_OBSTACLES obstacles (measured: docs/foxglove.md).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from typing import Any
@@ -69,6 +70,7 @@ class SceneRecorder:
         self._global_src: Any = None
         self._local_src: Any = None
         self.scenes = 0  # /scene messages made
+        self.failed: str | None = None  # why the scene stopped, if it did
         self.paths = 0  # /scene/global and /scene/local messages made
 
     def on_cycle(self, time_s: float, t: float, pos: np.ndarray, vel: np.ndarray,
@@ -77,7 +79,22 @@ class SceneRecorder:
         """One loop pass at mission time t (s), stamped time_s (the file's clock, s).
 
         `obstacles` are drawn (the nearest MAX_OBSTACLES); the cones are those of `sensed`
-        (default: `obstacles`), what the planner was given."""
+        (default: `obstacles`), what the planner was given. Never raises: on any failure
+        (a bug, a planner without the expected state) the scene stops, `failed` says why
+        and the event `scene_failed` goes to the sink's /events; the loop goes on."""
+        if self.failed is not None:
+            return
+        try:
+            self._cycle(time_s, t, pos, vel, cmd, obstacles, planner, mode, sensed)
+        except Exception as exc:  # noqa: BLE001 - the scene must never stop a flight
+            self.failed = f"{type(exc).__name__}: {exc}"
+            with contextlib.suppress(Exception):
+                self.sink("/events", time_s, {"t": t, "event": "scene_failed",
+                                              "fields": {"error": self.failed}})
+
+    def _cycle(self, time_s: float, t: float, pos: np.ndarray, vel: np.ndarray,
+               cmd: np.ndarray, obstacles: Obstacles, planner: Any, mode: str,
+               sensed: Obstacles | None) -> None:
         traj = getattr(planner, "trajectory", None)
         if traj is not None and traj is not self._global_src:
             self._global_src = traj
