@@ -297,6 +297,8 @@ class DeadlineLoop:
         ob = c.obstacles
         if len(ob):
             self.log.obstacles(c.t, ob.ids, ob.position, ob.radius, ob.velocity, ob.covariance)
+        self.scene.on_cycle(sent_unix, c.t, c.pos, c.vel, sp.command, ob, self.planner,
+                            sp.mode)  # viz
         self.log.flush()
         if self.virtual is not None:
             self.virtual.flush()
