@@ -1,6 +1,8 @@
-"""The `vosc` command line: thin, parses and delegates.
+"""The `vosc` command line: thin, parses and delegates to the command bodies in
+`vosc_mission.commands` (with this module the only code that writes to the terminal).
 
-Exit codes: 0 ok; 1 bug; 2 bad input; 3 ran but failed (contact, time-out, refusal...).
+Exit codes (`vosc_mission.exit_codes.ExitCode`): 0 ok; 1 bug; 2 bad input; 3 ran but
+failed (contact, time-out, refusal, not ready...); fly-mission's 4-11: docs/service.md.
 """
 
 from __future__ import annotations
@@ -9,6 +11,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
+from vosc_mission.exit_codes import ExitCode
 
 app = typer.Typer(
     add_completion=False,
@@ -34,7 +38,7 @@ def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> N
         loaded = load_mission(mission)
     except MissionError as err:
         typer.echo(str(err), err=True)
-        raise typer.Exit(2) from None
+        raise typer.Exit(ExitCode.BAD_INPUT) from None
     typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
 
 
@@ -81,12 +85,8 @@ def simulate(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress lines on stderr"),
 ) -> None:
     """Fly a mission in the lock-step simulator (exit 0 goal without contact, 3 failed, 2 bad input)."""
-    from vosc_mission.sim.commands import simulate_cmd
+    from vosc_mission.commands.simulate import simulate_cmd
 
-    if out is not None and (out / "events.jsonl").exists():  # a flight log: never overwrite it
-        typer.echo(f"vosc simulate: --out: {out} holds a flight log (events.jsonl); "
-                   "give another directory (nothing was overwritten)", err=True)
-        raise typer.Exit(2)
     raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
 
 
@@ -105,7 +105,7 @@ def plot(
     ),
 ) -> None:
     """Write DIR/trajectory_3d.png and DIR/velocity.png from a simulated or flown run."""
-    from vosc_mission.sim.commands import plot_cmd
+    from vosc_mission.commands.simulate import plot_cmd
 
     raise typer.Exit(plot_cmd(run_dir, mission, scene, at))
 
@@ -122,7 +122,7 @@ def import_plan(
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
 ) -> None:
     """Make a mission in local ENU of a QGroundControl plan (exit 0 written, 2 bad input)."""
-    from vosc_mission.plan_commands import import_plan_cmd
+    from vosc_mission.commands.plan import import_plan_cmd
 
     raise typer.Exit(import_plan_cmd(plan, out, home, name, force))
 
@@ -138,7 +138,7 @@ def export_plan(
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
 ) -> None:
     """Write a mission's route as a QGroundControl plan, to see it there before flying (exit 0, 2)."""
-    from vosc_mission.plan_commands import export_plan_cmd
+    from vosc_mission.commands.plan import export_plan_cmd
 
     raise typer.Exit(export_plan_cmd(mission, out, home, force))
 
@@ -164,7 +164,7 @@ def bench_paper(
     ),
 ) -> None:
     """Experiments 1-3 and harder families for every planner (exit 0 ran, 2 bad input)."""
-    from vosc_mission.sim.bench_cli import paper_cmd
+    from vosc_mission.commands.bench import paper_cmd
 
     raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions))
 
@@ -188,7 +188,7 @@ def bench_sweep(
     ),
 ) -> None:
     """Monte Carlo over planners x families x seeds x planner parameters (exit 0 ran, 2 bad input)."""
-    from vosc_mission.sim.sweep_cli import sweep_cmd
+    from vosc_mission.commands.sweep import sweep_cmd
 
     raise typer.Exit(sweep_cmd(spec, out, engine, scheduler, jobs, keep_runs, resume, missions))
 
@@ -212,7 +212,7 @@ def bench_latency(
     ),
 ) -> None:
     """Decision time of one plan() step against M obstacles in range, side by side."""
-    from vosc_mission.sim.bench_cli import latency_cmd
+    from vosc_mission.commands.bench import latency_cmd
 
     raise typer.Exit(
         latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock, flush_mb)
@@ -252,7 +252,7 @@ def fly_mission(
     ),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
-    from vosc_mission.service.app import fly_cmd
+    from vosc_mission.commands.fly import fly_cmd
 
     raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
                              timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet,
@@ -266,7 +266,7 @@ def fly_mission(
 )
 def mock_vehicle(ctx: typer.Context) -> None:
     """Mock PX4 vehicle over MAVLink/UDP for MAVSDK (options: vosc mock-vehicle --help; docs/mock-vehicle.md)."""
-    from vosc_mission.vehicle.mock.__main__ import main as mock_main
+    from vosc_mission.commands.mock_vehicle import main as mock_main
 
     raise typer.Exit(mock_main(list(ctx.args), prog="vosc mock-vehicle"))
 
@@ -283,7 +283,7 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="Print the report as one JSON object"),
 ) -> None:
     """Preflight: firmware, health, mode, limits; can the mission fly? (0 ready, 3 not ready, 4 no vehicle, 2 bad input)."""
-    from vosc_mission.vehicle.mavsdk_check import check_cmd
+    from vosc_mission.commands.check import check_cmd
 
     raise typer.Exit(check_cmd(connect, mission, timeout, as_json))
 

@@ -1,6 +1,6 @@
 """Preflight decision: can this vehicle fly this mission? Pure: no I/O, no clocks.
 
-`vosc check` reads a `VehicleReport` from the vehicle (vehicle/mavsdk_check.py) and hands
+`vosc check` reads a `VehicleReport` from the vehicle (vehicle/mavsdk_link.py `read_vehicle`) and hands
 it to `assess`, which returns every reason not to fly (`fail`) and every thing worth knowing
 (`warn`). The rules, with the PX4 parameter each one reads:
 

@@ -177,7 +177,7 @@ def test_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     bad.write_text("name: x\n")
     proc = run([*VOSC, "fly-mission", str(bad), "--log", str(tmp_path / "log")], timeout=60)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    from vosc_mission.service.app import fly_cmd
+    from vosc_mission.commands.fly import fly_cmd
 
     cases = [
         dict(connect="bogus://x"), dict(tracks="tcp://1.2.3.4"), dict(rate=0.0),

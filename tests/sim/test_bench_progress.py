@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from vosc_mission.sim.bench_cli import _Progress, progress_line
+from vosc_mission.commands.bench import Progress, progress_line
 
 ROW = {"experiment": "exp3-random", "planner": "vosc", "obstacles": 8, "seed": 3,
        "success": "1", "contact": "0", "end_reason": "goal"}
@@ -25,7 +25,7 @@ class Tty(io.StringIO):
 
 def test_on_a_terminal_ok_runs_share_one_line_and_failures_stay() -> None:
     out = Tty()
-    show = _Progress(out)
+    show = Progress(out)
     show("[1/3] a: ok", True)
     show("[2/3] b: CONTACT", False)
     show("[3/3] c: ok", True)
@@ -33,7 +33,7 @@ def test_on_a_terminal_ok_runs_share_one_line_and_failures_stay() -> None:
     assert out.getvalue() == ("\r[1/3] a: ok\x1b[K\r[2/3] b: CONTACT\x1b[K\n"
                               "\r[3/3] c: ok\x1b[K\n")
     plain = io.StringIO()
-    show = _Progress(plain)
+    show = Progress(plain)
     show("[1/2] a: ok", True)
     show("[2/2] b: ok", True)
     show.end()

@@ -223,7 +223,7 @@ def test_worker_killed_mid_sweep_loses_no_finished_row(tmp_path: Path):
 
 
 def test_progress_line_says_done_rate_eta_failures():
-    from vosc_mission.sim.sweep_cli import sweep_line
+    from vosc_mission.commands.sweep import sweep_line
 
     row = {"run_key": "exp3-random|vosc|n2|s0|margin=0.1", "success": 0, "contact": 1,
            "end_reason": "goal"}

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vosc_mission.cli import app
-from vosc_mission.service.app import connect_hint, fly_cmd
+from vosc_mission.commands.fly import connect_hint, fly_cmd
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "paper_single_dynamic.yaml"

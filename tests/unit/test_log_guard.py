@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from vosc_mission.service.app import fly_cmd
+from vosc_mission.commands.fly import fly_cmd
 from vosc_mission.service.flightlog import LOG_FILES, FlightLog, existing_flight_log
 
 ROOT = Path(__file__).resolve().parents[2]

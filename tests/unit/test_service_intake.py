@@ -6,6 +6,7 @@ import asyncio
 import json
 import socket
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -217,15 +218,31 @@ def test_every_vehicle_link_fulfils_the_protocol() -> None:
 
 
 def test_connection_urls_are_checked() -> None:
-    from vosc_mission.vehicle.link import LinkError
-    from vosc_mission.vehicle.mavsdk_link import check_url
+    from vosc_mission.vehicle.link import ConnectUrlError, check_url
 
     for ok in ("udpin://0.0.0.0:14540", "udpout://127.0.0.1:5", "serial:///dev/ttyAMA0:921600",
-               "tcpout://10.0.0.2:5760"):
+               "tcpout://10.0.0.2:5760", "tcpin://0.0.0.0:5760"):
         assert check_url(ok) == ok
-    for bad in ("udp://:14540", "bogus://x", "serial:///dev/ttyAMA0", "udpin://", "14540"):
-        with pytest.raises(LinkError):
+    for bad in ("udp://:14540", "tcp://h:5760", "bogus://x", "serial:///dev/ttyAMA0",
+                "udpin://", "14540"):
+        with pytest.raises(ConnectUrlError):
             check_url(bad)
+    with pytest.raises(ConnectUrlError, match="udpin://.*udpout://"):  # the replacement named
+        check_url("udp://:14540")
+
+
+@pytest.mark.parametrize("url", ["udp://:14540", "tcp://127.0.0.1:5760", "bogus://x"])
+def test_check_and_fly_mission_refuse_the_same_urls(
+        url: str, tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    from vosc_mission.commands.check import check_cmd
+    from vosc_mission.commands.fly import fly_cmd
+
+    mission = Path(__file__).resolve().parents[1] / "data" / "fly_e2e.yaml"
+    assert check_cmd(url, None, 1.0, False) == 2
+    assert fly_cmd(mission, url, None, tmp_path / "log", 50.0, "hold", "vosc", 1.0, None,
+                   quiet=True) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(url in line for line in err), err
 
 
 def test_phase_shift_puts_the_slots_just_after_a_periodic_feed() -> None:

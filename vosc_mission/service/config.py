@@ -1,28 +1,14 @@
-"""Options of the fly-mission service and its exit codes (documented in docs/service.md)."""
+"""Options of the fly-mission service; its exit codes are `vosc_mission.exit_codes.ExitCode`
+(documented in docs/service.md)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 from pathlib import Path
 
+from vosc_mission.exit_codes import ExitCode
 
-class ExitCode(IntEnum):
-    """Process exit codes of `vosc fly-mission`. The vehicle is left safe in every case."""
-
-    OK = 0  # goal reached, then held or landed as asked
-    BUG = 1  # an unexpected error (a traceback is in the log)
-    BAD_INPUT = 2  # unreadable mission, bad option or URL
-    FAILED = 3  # flew but did not finish: failsafe, vehicle left offboard, time-out
-    CONNECT_TIMEOUT = 4  # no autopilot heard on --connect within the timeout
-    NO_POSITION = 5  # no local position / not armable within the timeout
-    ARM_DENIED = 6  # the vehicle refused to arm
-    TAKEOFF_FAILED = 7  # takeoff refused or the climb did not finish
-    OFFBOARD_DENIED = 8  # the vehicle refused offboard mode
-    ALREADY_ARMED = 9  # found the vehicle armed at start: not taking control (restart safety)
-    INTERRUPTED = 10  # SIGINT / SIGTERM: offboard stopped, then held or landed
-    UNFLYABLE = 11  # PX4's speed limits leave the route unflyable: not armed, nothing commanded
-
+__all__ = ["DEFAULT_TRACKS_URL", "ExitCode", "ServiceConfig"]
 
 DEFAULT_TRACKS_URL = "udp://127.0.0.1:14640"
 

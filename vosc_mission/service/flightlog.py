@@ -41,10 +41,12 @@ LOG_FILES = ("trajectory.csv", "obstacles.csv", "tracks.csv", "events.jsonl", "s
              "flight.mcap")
 
 
-def existing_flight_log(directory: Path) -> str | None:
-    """The name of a flight-log file already in `directory`, or None (so none is overwritten)."""
+def existing_flight_log(directory: Path, ignore: tuple[str, ...] = ()) -> str | None:
+    """The name of a flight-log file already in `directory`, or None (so none is
+    overwritten). `ignore`: names the caller writes itself and may replace (`vosc simulate`
+    passes its own outputs: a flight log is still found by the files only a flight writes)."""
     for name in LOG_FILES:
-        if (Path(directory) / name).exists():
+        if name not in ignore and (Path(directory) / name).exists():
             return name
     return None
 

@@ -203,11 +203,6 @@ def write_results(rows: Iterable[dict], path: Path) -> None:
             w.writerow(r)
 
 
-def read_results(path: Path) -> list[dict]:
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 def run_paper(
     out_dir: Path,
     missions_dir: Path,
@@ -215,10 +210,10 @@ def run_paper(
     plan: Plan | None = None,
     jobs: int | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
-) -> list[dict]:
-    """The whole benchmark: runs, results.csv, table.md and the PNG plots in out_dir."""
+) -> tuple[list[dict], dict[str, Mission]]:
+    """The benchmark's runs and results.csv in out_dir; `sim.bench_report.write_report`
+    adds table.md and the PNG plots. Returns (rows, the missions by experiment)."""
     from vosc_mission.mission import load_mission
-    from vosc_mission.sim import bench_report
 
     plan = plan or Plan()
     missions = {exp: load_mission(missions_dir / f) for exp, f in MISSION_FILES.items()}
@@ -226,9 +221,7 @@ def run_paper(
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = run_specs(specs, out_dir, jobs or os.cpu_count() or 1, progress)
     write_results(rows, out_dir / "results.csv")
-    (out_dir / "table.md").write_text(bench_report.tables(rows, planners, plan))
-    bench_report.plots(rows, out_dir, planners, missions)
-    return rows
+    return rows, missions
 
 
 def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:

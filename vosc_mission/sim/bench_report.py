@@ -315,3 +315,10 @@ def _plot_family(groups: dict, exp: str, planners, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def write_report(rows: Sequence[dict], out_dir: Path, planners: Sequence[str], plan: Plan,
+                 missions: dict[str, Mission]) -> None:
+    """table.md and the PNG plots of a finished benchmark (`sim.bench.run_paper`) in out_dir."""
+    (out_dir / "table.md").write_text(tables(rows, planners, plan))
+    plots(rows, out_dir, planners, missions)

@@ -30,6 +30,33 @@ class NoPosition(LinkError):
     """The vehicle did not report a usable local position (or armable) in time."""
 
 
+class ConnectUrlError(LinkError, ValueError):
+    """The connection URL is malformed or names a scheme MAVSDK cannot open (bad input)."""
+
+
+# What `vosc check --connect` and `vosc fly-mission --connect` accept: MAVSDK 4's own
+# schemes. The older udp:// and tcp:// are deprecated by MAVSDK and refused with the
+# replacement named.
+URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+
+
+def check_url(url: str) -> str:
+    """`url` if MAVSDK can open that kind of connection, else ConnectUrlError (one line)."""
+    if url.startswith(("udp://", "tcp://")):
+        old = url.split("://", 1)[0]
+        raise ConnectUrlError(
+            f"--connect: {old}:// is deprecated by MAVSDK ({url!r}); use {old}in://HOST:PORT "
+            f"to listen (e.g. udpin://0.0.0.0:14540) or {old}out://HOST:PORT to send")
+    if not url.startswith(URL_SCHEMES) or len(url) <= url.index("://") + 3:
+        raise ConnectUrlError(
+            f"--connect: unsupported connection URL {url!r}; use udpin://0.0.0.0:14540, "
+            "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyAMA0:921600"
+        )
+    if url.startswith("serial://") and not url.rsplit(":", 1)[-1].isdigit():
+        raise ConnectUrlError(f"--connect: a serial URL needs a baud rate ({url!r})")
+    return url
+
+
 class LinkCommandError(LinkError):
     """A command was refused or not acknowledged. `.result` is the autopilot's answer."""
 

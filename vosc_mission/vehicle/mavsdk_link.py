@@ -1,4 +1,6 @@
-"""VehicleLink over MAVSDK 4.x (the native binding): the service's only MAVSDK user.
+"""The MAVSDK 4.x adapter (native binding), the only module that imports mavsdk:
+`MavsdkLink` (the VehicleLink the fly-mission service flies through) and `read_vehicle`
+(what `vosc check` reads), one log bridge and the URL check of vehicle/link.py.
 
 Telemetry comes from mavsdk.asyncio's TelemetryAsync subscriptions (async generators
 closed on exit). Offboard and Action use the synchronous plugins of the same system:
@@ -22,12 +24,14 @@ from typing import Any
 import numpy as np
 from mavsdk import Configuration as SyncConfiguration
 from mavsdk import Mavsdk as SyncMavsdk
-from mavsdk.asyncio import ComponentType, System
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError, System
+from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
 from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.info import InfoError, InfoResult
 from mavsdk.plugins.offboard import (
     AccelerationNed,
     Offboard,
@@ -37,34 +41,23 @@ from mavsdk.plugins.offboard import (
 )
 from mavsdk.plugins.param import ParamError, ParamResult
 
+from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport
 from vosc_mission.vehicle.link import (
     ArmDenied,
     ConnectTimeout,
+    ConnectUrlError,
     LinkCommandError,
     LinkError,
     NoPosition,
     OffboardDenied,
     TakeoffFailed,
     VehicleState,
+    check_url,
 )
 
 log = logging.getLogger(__name__)
 
-URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
-
-
-def check_url(url: str) -> str:
-    """`url` if MAVSDK can open that kind of connection, else LinkError (one line)."""
-    if not url.startswith(URL_SCHEMES) or len(url) <= url.index("://") + 3:
-        raise LinkError(
-            f"--connect: unsupported connection URL {url!r}; use udpin://0.0.0.0:14540, "
-            "udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyAMA0:921600"
-        )
-    if url.startswith("serial://") and not url.rsplit(":", 1)[-1].isdigit():
-        raise LinkError(f"--connect: a serial URL needs a baud rate ({url!r})")
-    return url
-
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
@@ -73,7 +66,8 @@ _log_routed = False
 
 
 def route_mavsdk_log() -> None:
-    """Send the C++ core's console messages to the Python logger "mavsdk" instead of stdout."""
+    """Send the C++ core's console messages to the Python logger "mavsdk" instead of
+    stdout (where they would spoil `vosc check --json`). Idempotent."""
     global _log_routed
     if _log_routed:
         return
@@ -81,7 +75,7 @@ def route_mavsdk_log() -> None:
 
     def forward(level: LogLevel, message: str, file: str | None, line: int) -> bool:
         _MAVSDK_LOG.log(_LEVELS.get(level, logging.INFO), "%s", message)
-        return True
+        return True  # handled: no default print
 
     log_subscribe(forward)
 
@@ -146,7 +140,7 @@ class MavsdkLink:
         try:
             await loop.run_in_executor(None, self._sdk.add_any_connection_with_handle, url)
         except MavsdkError as exc:
-            raise LinkError(f"--connect {url}: cannot open ({exc})") from None
+            raise ConnectUrlError(f"--connect {url}: cannot open ({exc})") from None
         fut: asyncio.Future = loop.create_future()
 
         def on_result(system: Any) -> None:  # MAVSDK's callback thread
@@ -334,3 +328,120 @@ class MavsdkLink:
                     plugin.destroy()
         self._offboard = self._action = None
         await asyncio.get_running_loop().run_in_executor(None, self._sdk.destroy)
+
+
+# ---- vosc check: read what the vehicle says, change nothing ---------------------------
+# Firmware version (Info), health, flight mode, armed and RC state (Telemetry) and the
+# parameters in `preflight.PARAMS` (Param), into a `preflight.VehicleReport`. It never
+# arms, takes off, sets a parameter or sends a setpoint.
+
+HEALTH_SETTLE_S = 1.5  # s: SYS_STATUS comes at >= 1 Hz; the first Health after subscribing
+#                        can be MAVSDK's initial all-false state (seen under load)
+
+
+async def _first_health(telemetry: TelemetryAsync, timeout_s: float) -> Any:
+    """The vehicle's Health (SYS_STATUS): the last message within HEALTH_SETTLE_S of the
+    first one, so a stale initial state is replaced by the next report; None on timeout."""
+    gen = telemetry.subscribe_health()
+    loop = asyncio.get_running_loop()
+    try:
+        try:
+            last = await asyncio.wait_for(gen.__anext__(), timeout_s)
+        except asyncio.TimeoutError:
+            return None
+        until = loop.time() + HEALTH_SETTLE_S
+        while (left := until - loop.time()) > 0:
+            try:
+                last = await asyncio.wait_for(gen.__anext__(), left)
+            except asyncio.TimeoutError:
+                break
+        return last
+    finally:
+        await gen.aclose()
+
+
+async def _version(info: InfoAsync, timeout_s: float) -> tuple[str | None, str | None]:
+    """(firmware text, error) from AUTOPILOT_VERSION, retried until `timeout_s` (s)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            v = await info.get_version()
+        except InfoError as e:
+            if e.result != InfoResult.INFORMATION_NOT_RECEIVED_YET:
+                return None, e.result.name
+            if time.monotonic() >= deadline:
+                return None, f"no AUTOPILOT_VERSION within {timeout_s:g} s"
+            await asyncio.sleep(0.1)
+            continue
+        text = f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
+        kind = getattr(v.flight_sw_version_type, "name", str(v.flight_sw_version_type))
+        text += f" ({kind.lower()})"
+        if v.flight_sw_git_hash:
+            text += f" git {v.flight_sw_git_hash[:12]}"
+        return text, None
+
+
+async def read_vehicle(
+    url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0
+) -> VehicleReport:
+    """Connect to `url`, wait up to `timeout_s` (s) for an autopilot and read its report.
+
+    Health and version wait at most `read_timeout_s` (s); parameters end with MAVSDK's
+    own timeout. What does not come is None in the report with the reason in `errors`.
+    Raises ConnectUrlError (bad URL), ConnectTimeout (no autopilot).
+    """
+    check_url(url)
+    route_mavsdk_log()
+    # Same component type as fly-mission (MavsdkLink): PX4 does not count it
+    # as a ground station, so disconnecting never looks like a GCS data-link loss.
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    try:
+        try:
+            await sdk.add_any_connection(url)
+        except MavsdkConnectionError as e:
+            raise ConnectUrlError(f"--connect: cannot open {url!r} ({e})") from e
+        system = await sdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise ConnectTimeout(f"no autopilot heartbeat on {url} within {timeout_s:g} s")
+        telemetry = TelemetryAsync(system)
+        info = InfoAsync(system)
+        param = ParamAsync(system)
+        errors: dict[str, str] = {}
+
+        names = list(PARAMS)
+        health_msg, (firmware, fw_error), *values = await asyncio.gather(
+            _first_health(telemetry, read_timeout_s),
+            _version(info, read_timeout_s),
+            *(read_param(param, n, n in INT_PARAMS) for n in names),
+        )
+        if fw_error:
+            errors["firmware"] = fw_error
+        if health_msg is None:
+            errors["health"] = f"no SYS_STATUS within {read_timeout_s:g} s"
+            health: dict[str, bool] = {}
+        else:
+            health = {k: bool(v) for k, v in vars(health_msg).items() if k.startswith("is_")}
+        params: dict[str, float | int | None] = {}
+        for name, (value, err) in zip(names, values, strict=True):
+            params[name] = value
+            if err:
+                errors[name] = err
+        mode = await telemetry.flight_mode()
+        armed = await telemetry.armed()
+        rc = await telemetry.rc_status()
+        return VehicleReport(
+            firmware=firmware,
+            health=health,
+            flight_mode=mode.name,
+            armed=bool(armed),
+            rc_available=bool(rc.is_available),
+            params=params,
+            errors=errors,
+        )
+    finally:
+        sdk.destroy()
+
+
+def run_check(url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0) -> VehicleReport:
+    """Blocking `read_vehicle` (what `vosc check` runs)."""
+    return asyncio.run(read_vehicle(url, timeout_s, read_timeout_s))

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -105,8 +104,7 @@ def _positive(value: float | None, what: str, lo: float = 0.0, hi: float = math.
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2 (house rule)
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
+        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.ArgumentParser:

@@ -3,7 +3,7 @@
     with start_mock(mission="missions/crossing.yaml", tracks_to="127.0.0.1:5005") as mock:
         url = mock.mavsdk_url            # "udpout://127.0.0.1:PORT" for MAVSDK
         mock.fault(link_drop=2.0)        # control port, JSON datagram
-        print(mock.status()["mode"])
+        mode = mock.status()["mode"]
 
 Keyword options map to the command-line flags (`refuse_arm=True` -> `--refuse-arm`,
 `connect_to=[...]` -> repeated `--connect-to`). No pymavlink import here.

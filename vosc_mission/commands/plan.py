@@ -12,10 +12,12 @@ import os
 import sys
 from pathlib import Path
 
+from vosc_mission.exit_codes import ExitCode
+
 
 def _fail(message: str) -> int:
     print(message, file=sys.stderr)
-    return 2
+    return ExitCode.BAD_INPUT
 
 
 def parse_home(text: str | None) -> tuple[float, float, float] | None:
@@ -76,7 +78,7 @@ def import_plan_cmd(plan_path: Path, out: Path, home: str | None, name: str | No
     lat, lon, alt = mission.home.tolist()
     print(f"{out}: {describe_mission(mission)}; local ENU about home {lat:.7f}, {lon:.7f}, "
           f"{alt:.2f} m")
-    return 0
+    return ExitCode.OK
 
 
 def export_plan_cmd(mission_path: Path, out: Path, home: str | None, force: bool) -> int:
@@ -101,4 +103,4 @@ def export_plan_cmd(mission_path: Path, out: Path, home: str | None, force: bool
     print(f"{out}: {len(mission.route)} positions in {len(items)} items about home "
           f"{lat:.7f}, {lon:.7f}, {alt:.2f} m (obstacles, geofence and vehicle limits are "
           "not part of a plan)")
-    return 0
+    return ExitCode.OK

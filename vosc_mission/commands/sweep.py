@@ -7,9 +7,9 @@ import os
 import time
 from pathlib import Path
 
-from vosc_mission.sim.bench_cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, _err, _Progress
+from vosc_mission.commands.bench import Progress, err
+from vosc_mission.exit_codes import ExitCode
 
-EXIT_STOPPED = 130  # Ctrl-C: the rows so far are kept, --resume continues
 NON_TTY_EVERY_S = 5.0  # s between progress lines when stderr is not a terminal
 
 
@@ -37,39 +37,39 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
     from vosc_mission.sim.sweep_store import finished_keys
 
     if engine not in ENGINES:
-        _err(f"--engine: local or dask (got {engine!r})")
-        return EXIT_BAD_INPUT
+        err(f"--engine: local or dask (got {engine!r})")
+        return ExitCode.BAD_INPUT
     if scheduler and engine != "dask":
-        _err("--scheduler: only with --engine dask")
-        return EXIT_BAD_INPUT
+        err("--scheduler: only with --engine dask")
+        return ExitCode.BAD_INPUT
     if jobs is not None and jobs < 1:
-        _err(f"--jobs: must be >= 1 (got {jobs})")
-        return EXIT_BAD_INPUT
+        err(f"--jobs: must be >= 1 (got {jobs})")
+        return ExitCode.BAD_INPUT
     for mod in ("pyarrow", "distributed") if engine == "dask" else ("pyarrow",):
         if importlib.util.find_spec(mod) is None:
-            _err(f"--engine {engine}: needs the Python module {mod!r}: "
+            err(f"--engine {engine}: needs the Python module {mod!r}: "
                  "pip install 'vosc-mission[sweep]'")
-            return EXIT_BAD_INPUT
+            return ExitCode.BAD_INPUT
     try:
         spec = load_spec(spec_path, missions_dir)
     except MissionError as exc:
-        _err(str(exc))
-        return EXIT_BAD_INPUT
+        err(str(exc))
+        return ExitCode.BAD_INPUT
     for i, p in enumerate(spec.planners):
         if not is_available(p):
-            _err(f"{spec.source}: planners[{i}]: {p!r} needs an optional dependency that is "
+            err(f"{spec.source}: planners[{i}]: {p!r} needs an optional dependency that is "
                  "not installed (pip install '.[bench]' for orca)")
-            return EXIT_BAD_INPUT
+            return ExitCode.BAD_INPUT
     if out.exists() and not out.is_dir():
-        _err(f"--out: {out} is not a directory")
-        return EXIT_BAD_INPUT
+        err(f"--out: {out} is not a directory")
+        return ExitCode.BAD_INPUT
     stored = len(finished_keys(out)) if (out / "results").is_dir() else 0
     if stored and not resume:
-        _err(f"--out: {out / 'results'} already holds {stored} runs: --resume to continue "
+        err(f"--out: {out / 'results'} already holds {stored} runs: --resume to continue "
              "that sweep, or choose another directory")
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
 
-    show = _Progress()
+    show = Progress()
     start = time.monotonic()
     state = {"failed": 0, "errors": 0, "last": 0.0}
 
@@ -90,7 +90,7 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
     jobs_n = jobs or os.cpu_count() or 1
     where = scheduler or (f"a LocalCluster of {jobs_n} workers" if engine == "dask"
                           else f"{jobs_n} local processes")
-    _err(f"{spec.source}: {spec.total_runs} runs ({len(spec.points)} parameter points), "
+    err(f"{spec.source}: {spec.total_runs} runs ({len(spec.points)} parameter points), "
          f"engine {engine} on {where}")
     try:
         res = run_sweep(spec, out, engine=engine, jobs=jobs, scheduler=scheduler,
@@ -98,21 +98,21 @@ def sweep_cmd(spec_path: Path, out: Path, engine: str, scheduler: str | None,
     except KeyboardInterrupt:
         show.end()
         written = write_report(spec, out)
-        _err(f"stopped after {time.monotonic() - start:.1f} s: {len(finished_keys(out))} runs "
+        err(f"stopped after {time.monotonic() - start:.1f} s: {len(finished_keys(out))} runs "
              f"kept in {out / 'results'} (report of those: {', '.join(map(str, written))}); "
              "the same command with --resume continues")
-        return EXIT_STOPPED
+        return ExitCode.STOPPED
     except OSError as exc:  # scheduler unreachable, disk full...
         show.end()
-        _err(f"sweep failed: {type(exc).__name__}: {exc}")
-        return EXIT_FAILED
+        err(f"sweep failed: {type(exc).__name__}: {exc}")
+        return ExitCode.FAILED
     show.end()
     written = write_report(spec, out)
     rate = res.ran / res.elapsed_s if res.elapsed_s > 0 else float("nan")
-    _err(f"{res.ran} runs in {res.elapsed_s:.1f} s ({rate:.1f} runs/s), {res.skipped} "
+    err(f"{res.ran} runs in {res.elapsed_s:.1f} s ({rate:.1f} runs/s), {res.skipped} "
          f"already stored, {res.failed} failed ({res.errors} errors); wrote "
          f"{out / 'results'}/, " + ", ".join(str(p) for p in written))
-    return EXIT_OK if res.errors == 0 else EXIT_FAILED
+    return ExitCode.OK if res.errors == 0 else ExitCode.FAILED
 
 
 def write_report(spec, out: Path) -> list[Path]:

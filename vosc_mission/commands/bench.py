@@ -9,10 +9,10 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED = 0, 2, 3
+from vosc_mission.exit_codes import ExitCode
 
 
-def _err(msg: str) -> None:
+def err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
@@ -35,7 +35,7 @@ def progress_line(done: int, total: int, elapsed_s: float, row: dict) -> str:
             f"seed={row['seed']}: {_verdict(row)}")
 
 
-class _Progress:
+class Progress:
     """Progress on stderr: on a terminal one line rewritten in place, failed and erroneous
     runs kept on lines of their own; otherwise a line per run."""
 
@@ -84,14 +84,14 @@ def _available(planners: tuple[str, ...], aliases: dict[str, str] | None = None
     known = (*PLANNER_NAMES, *aliases)
     bad = [p for p in planners if p not in known]
     if bad:
-        _err(f"--planners: unknown planner {bad[0]!r}; choose from {', '.join(known)}")
+        err(f"--planners: unknown planner {bad[0]!r}; choose from {', '.join(known)}")
         return None
     keep = []
     for p in planners:
         if is_available(aliases.get(p, p)):
             keep.append(p)
         else:
-            _err(f"skipping planner {p!r}: its optional dependency is missing "
+            err(f"skipping planner {p!r}: its optional dependency is missing "
                  "(pip install '.[bench]' for orca: PyPI jt-pyrvo23d)")
     return tuple(keep)
 
@@ -101,42 +101,44 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
     """Run the benchmark; exit 0 when it ran (failed runs are results, not errors)."""
     from vosc_mission.mission import MissionError
     from vosc_mission.sim.bench import PAPER_PLANNERS, Plan, default_missions_dir, run_paper
+    from vosc_mission.sim.bench_report import write_report
 
     if seeds is None:
         seeds = 1 if quick else 10
     if seeds < 1:
-        _err(f"--seeds: must be >= 1 (got {seeds})")
-        return EXIT_BAD_INPUT
+        err(f"--seeds: must be >= 1 (got {seeds})")
+        return ExitCode.BAD_INPUT
     if jobs is not None and jobs < 1:
-        _err(f"--jobs: must be >= 1 (got {jobs})")
-        return EXIT_BAD_INPUT
+        err(f"--jobs: must be >= 1 (got {jobs})")
+        return ExitCode.BAD_INPUT
     names = _available(_split(planners, PAPER_PLANNERS))
     if not names:
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     missions_dir = missions_dir or default_missions_dir()
     if not missions_dir.is_dir():
-        _err(f"--missions: no such directory {missions_dir}")
-        return EXIT_BAD_INPUT
+        err(f"--missions: no such directory {missions_dir}")
+        return ExitCode.BAD_INPUT
     plan = Plan.quick(seeds) if quick else Plan(seeds=seeds)
     jobs = jobs or os.cpu_count() or 1
     start = time.monotonic()
-    show = _Progress()
+    show = Progress()
 
     def progress(done: int, total: int, row: dict) -> None:
         show(progress_line(done, total, time.monotonic() - start, row), _verdict(row) == "ok")
 
     try:
-        rows = run_paper(out, missions_dir, names, plan, jobs, progress)
+        rows, missions = run_paper(out, missions_dir, names, plan, jobs, progress)
     except MissionError as exc:
         show.end()
-        _err(str(exc))
-        return EXIT_BAD_INPUT
+        err(str(exc))
+        return ExitCode.BAD_INPUT
     show.end()
+    write_report(rows, out, names, plan, missions)
     failed = sum(str(r["success"]) != "1" for r in rows)
     errors = sum(r.get("end_reason") == "error" for r in rows)
-    _err(f"{len(rows)} runs in {time.monotonic() - start:.1f} s, {failed} failed "
+    err(f"{len(rows)} runs in {time.monotonic() - start:.1f} s, {failed} failed "
          f"({errors} errors); wrote {out / 'results.csv'}, {out / 'table.md'} and the PNGs")
-    return EXIT_OK if errors == 0 else EXIT_FAILED
+    return ExitCode.OK if errors == 0 else ExitCode.FAILED
 
 
 def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | None,
@@ -152,34 +154,34 @@ def latency_cmd(as_json: bool, reps: int, planners: str | None, counts: str | No
     )
 
     if reps < 1:
-        _err(f"--reps: must be >= 1 (got {reps})")
-        return EXIT_BAD_INPUT
+        err(f"--reps: must be >= 1 (got {reps})")
+        return ExitCode.BAD_INPUT
     if clock not in ("wall", "cpu"):
-        _err(f"--clock: wall or cpu (got {clock!r})")
-        return EXIT_BAD_INPUT
+        err(f"--clock: wall or cpu (got {clock!r})")
+        return ExitCode.BAD_INPUT
     if not (math.isfinite(flush_mb) and 0.0 <= flush_mb <= 4096.0):
-        _err(f"--flush-mb: a size in MB from 0 to 4096 expected (got {flush_mb})")
-        return EXIT_BAD_INPUT
+        err(f"--flush-mb: a size in MB from 0 to 4096 expected (got {flush_mb})")
+        return ExitCode.BAD_INPUT
     try:
         ms = tuple(int(c) for c in _split(counts, tuple(map(str, OBSTACLE_COUNTS))))
     except ValueError:
-        _err(f"--counts: comma-separated integers expected (got {counts!r})")
-        return EXIT_BAD_INPUT
+        err(f"--counts: comma-separated integers expected (got {counts!r})")
+        return ExitCode.BAD_INPUT
     if any(m < 1 for m in ms):
-        _err(f"--counts: every count must be >= 1 (got {counts!r})")
-        return EXIT_BAD_INPUT
+        err(f"--counts: every count must be >= 1 (got {counts!r})")
+        return ExitCode.BAD_INPUT
     names = _available(_split(planners, LATENCY_PLANNERS), {ORCA_STEP: "orca"})
     if not names:
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     if profile:
         return _profile(names, ms, reps, seed)
-    rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=_err,
+    rows = measure_latency(names, ms, reps=reps, seed=seed, budget_s=budget, progress=err,
                            clock=clock, flush_mb=flush_mb)
     if as_json:
         print(json.dumps([r.to_dict() for r in rows]))
     else:
         print(latency_table(rows))
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _profile(names: tuple[str, ...], counts: tuple[int, ...], reps: int, seed: int) -> int:
@@ -196,4 +198,4 @@ def _profile(names: tuple[str, ...], counts: tuple[int, ...], reps: int, seed: i
             print("|---|---:|---:|---:|")
             for func, calls, own, cum in rows:
                 print(f"| `{func}` | {calls} | {100 * own:.1f} % | {100 * cum:.1f} % |")
-    return EXIT_OK
+    return ExitCode.OK

@@ -11,16 +11,20 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from vosc_mission.exit_codes import ExitCode
+
 if TYPE_CHECKING:  # pragma: no cover
     from vosc_mission.sim.simulator import SimSummary
 
+# what a simulation writes (sim/simulator.py write_run) and may replace in --out
+SIMULATION_FILES = ("trajectory.csv", "obstacles.csv", "summary.json", "flight.mcap")
 PROGRESS_AFTER_S = 1.0  # s of wall time before progress is shown (short runs stay silent)
 PROGRESS_EVERY_S = 0.5  # s of wall time between progress lines
 
 
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
-    return 2
+    return ExitCode.BAD_INPUT
 
 
 class _Progress:
@@ -101,6 +105,12 @@ def simulate_cmd(
     except (ValueError, PlannerUnavailable) as exc:
         return _fail(f"--planner: {exc}")
     if out is not None:
+        from vosc_mission.service.flightlog import existing_flight_log
+        found = existing_flight_log(out, ignore=SIMULATION_FILES)
+        if found is not None:  # a flight log: never overwrite it
+            print(f"vosc simulate: --out: {out} holds a flight log ({found}); give another "
+                  "directory (nothing was overwritten)", file=sys.stderr)
+            return ExitCode.BAD_INPUT
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -109,7 +119,7 @@ def simulate_cmd(
     summary = run_simulation(mission, planner, out_dir=out, seed=seed, rate_hz=rate,
                              progress=progress, world=world)
     print(describe(summary, out))
-    return 0 if summary.success else 3
+    return ExitCode.OK if summary.success else ExitCode.FAILED
 
 
 def plot_cmd(run_dir: Path, mission_path: Path | None, scene: bool = False,
@@ -144,4 +154,4 @@ def plot_cmd(run_dir: Path, mission_path: Path | None, scene: bool = False,
             return _fail(str(exc))
     for path in written:
         print(path)
-    return 0
+    return ExitCode.OK
