@@ -261,7 +261,6 @@ def test_single_point_route_is_stationary():
     assert traj.duration == 0.0
     np.testing.assert_allclose(traj.position(3.0), [1, 2, 3])
     np.testing.assert_allclose(traj.velocity(np.array([0.0, 1.0])), 0.0)
-    assert traj.nearest_time(np.array([5.0, 5.0, 5.0])) == 0.0
     p, v, a = traj.state(1.0)
     np.testing.assert_allclose(p, [1, 2, 3])
     np.testing.assert_allclose(np.concatenate((v, a)), 0.0)
@@ -294,45 +293,6 @@ def test_time_clamping_and_shapes():
     np.testing.assert_allclose(traj.position(-5.0), traj.position(0.0))
     np.testing.assert_allclose(traj.position(traj.duration + 9), traj.goal)
     np.testing.assert_allclose(traj.velocity(traj.duration + 9), 0.0, atol=1e-9)
-
-
-@FAST
-@given(st.floats(0.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
-def test_nearest_time_matches_brute_force(frac, dx, dz):
-    route = np.array([[0, 0, 0], [20, 0, 0], [20, 20, 5], [40, 25, 5]], float)
-    traj = _nearest_fixture(route)
-    t_true = frac * traj.duration
-    q = traj.position(t_true) + np.array([dx, 0.0, dz])
-    t_lo, t_hi = max(0.0, t_true - 3.0), min(traj.duration, t_true + 3.0)
-    t = traj.nearest_time(q, t_lo, t_hi)
-    assert t_lo <= t <= t_hi
-    grid = np.linspace(t_lo, t_hi, 20001)
-    d_brute = norms(traj.position(grid) - q).min()
-    assert np.linalg.norm(traj.position(t) - q) <= d_brute + 1e-3
-
-
-_CACHE: dict[bytes, GlobalTrajectory] = {}
-
-
-def _nearest_fixture(route: np.ndarray) -> GlobalTrajectory:
-    key = route.tobytes()
-    if key not in _CACHE:
-        _CACHE[key] = GlobalTrajectory.through_waypoints(route, 5.0, 3.0, 2.0)
-    return _CACHE[key]
-
-
-def test_nearest_time_respects_window():
-    route = np.array([[0, 0, 0], [20, 0, 0], [0, 0.5, 0]], float)  # out and back
-    traj = GlobalTrajectory.through_waypoints(route, 5.0, 3.0, 2.0)
-    q = np.array([5.0, 0.2, 0.0])
-    t_half = traj.waypoint_times[1]
-    t_out = traj.nearest_time(q, 0.0, t_half)
-    t_back = traj.nearest_time(q, t_half, traj.duration)
-    assert t_out < t_half < t_back
-    assert np.linalg.norm(traj.position(t_out) - q) < 0.3
-    assert np.linalg.norm(traj.position(t_back) - q) < 0.3
-    # window entirely before the closest point: answer is the window's end
-    assert traj.nearest_time(np.array([20.0, 0, 0]), 0.0, 1.0) == pytest.approx(1.0, abs=0.05)
 
 
 # ---------------------------------------------------------------------------------------

@@ -19,12 +19,9 @@ from vosc_mission.core.types import Obstacles
 from vosc_mission.core.vosc_kernel import relative_cones_k
 
 TINY = 1e-12  # m or m/s: below this a length counts as zero
-_UP = np.array([0.0, 0.0, 1.0])
-_min = np.minimum.reduce
 _max = np.maximum.reduce
-_any = np.logical_or.reduce
 _new = object.__new__
-_NO_COV = np.zeros((1, 3, 3))  # placeholder covariance for the kernel when there is none
+NO_COV = np.zeros((1, 3, 3))  # placeholder covariance for the kernels when there is none
 
 
 def _sum_rows(x: np.ndarray) -> np.ndarray:
@@ -107,10 +104,6 @@ class Cones:
     def __len__(self) -> int:
         return len(self.dist)
 
-    def take(self, index: np.ndarray) -> Cones:
-        """The cones at `index` (boolean mask or integer indices)."""
-        return Cones(**{k: getattr(self, k)[index] for k in self.__dataclass_fields__})
-
 
 def relative_cones(
     position: np.ndarray,
@@ -167,7 +160,7 @@ def cones_of(
     if len(obs_radius) == 0:  # nothing sensed: the same empty fields, ~1 us
         return _empty_cones(obs_position - p, v - obs_velocity, obs_velocity)
     has_cov = covariance is not None
-    cov = np.ascontiguousarray(covariance, float).reshape(-1, 3, 3) if has_cov else _NO_COV
+    cov = np.ascontiguousarray(covariance, float).reshape(-1, 3, 3) if has_cov else NO_COV
     (d, dist, u, radius, v_rel, alpha, beta, ttc, inside, in_range, approaching,
      threat) = relative_cones_k(
         p, v, np.ascontiguousarray(obs_position, float),

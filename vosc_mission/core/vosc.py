@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vosc_mission.core import vosc_kernel as kernel
-from vosc_mission.core.cones import _NO_COV, TINY, Cones
+from vosc_mission.core.cones import NO_COV, TINY, Cones
 from vosc_mission.core.guidance import RateLimiter, Tracker, as_f64
 from vosc_mission.core.types import Obstacles
 
@@ -290,7 +290,7 @@ def decide(position: np.ndarray, v_ref: np.ndarray, v_now: np.ndarray,
      n_cand) = kernel.decide_kernel(
         as_f64(position, (3,)), as_f64(v_ref, (3,)), as_f64(v_now, (3,)),
         as_f64(obstacles.position, (n, 3)), as_f64(obstacles.velocity, (n, 3)),
-        as_f64(obstacles.radius, (n,)), as_f64(cov, (n, 3, 3)) if has_cov else _NO_COV, has_cov,
+        as_f64(obstacles.radius, (n,)), as_f64(cov, (n, 3, 3)) if has_cov else NO_COV, has_cov,
         n_sensed, float(cone_range), kp)
     av = _new(Avoidance)  # the frozen dataclass's __init__ costs ~1.5 us: same object
     av.__dict__.update(velocity=v, mode=_MODES[mode], threats=threats, deflection=deflection,

@@ -97,12 +97,6 @@ class MockProcess:
             raise MockError(f"fault refused: {reply.get('error')}")
         return reply
 
-    def clear_faults(self) -> dict:
-        return self.control({"cmd": "clear"})
-
-    def set_param(self, name: str, value: float) -> dict:
-        return self.control({"cmd": "param", "name": name, "value": value})
-
     def wait_for(self, predicate, timeout: float = 5.0, period: float = 0.05) -> dict:
         """Poll status() until predicate(status) is true; returns that status or raises."""
         deadline = time.monotonic() + timeout
@@ -113,9 +107,6 @@ class MockProcess:
             time.sleep(period)
             st = self.status()
         return st
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
 
     def terminate(self, timeout: float = 5.0) -> int:
         """SIGTERM (logs flushed, exit 0), SIGKILL after `timeout` s. Returns the exit code."""
