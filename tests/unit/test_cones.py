@@ -10,12 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vosc_mission.core.cones import (
-    inflated_radius,
-    relative_cones,
-    risk_quantile,
-    time_to_collision,
-)
+from tests.oracles import inflated_radius, time_to_collision
+from vosc_mission.core.cones import relative_cones, risk_quantile
 from vosc_mission.core.types import Obstacles
 
 # Experiment 1: UAV p(t) = (5,5,5) t, obstacle (10,10,20) + (1,1,0) t, radius 5 m.
@@ -208,7 +204,7 @@ def relative_cones_def(p, v, ob: Obstacles, body_radius, margin, z, sensing_rang
     odd=st.sampled_from(["none", "on_top", "at_rest", "inside", "bad_cov", "no_cov"]),
 )
 def test_relative_cones_is_its_plain_definition(n, seed, odd):
-    """The compiled pass (core/vosc_kernel.py) is the plain vectorised definition: the
+    """The compiled pass (core/cones_kernel.py) is the plain vectorised definition: the
     same shapes, dtypes, masks and infinities, and every float within a few ulps (its
     sums and acos/asin round differently from numpy's), degenerate rows included (on
     top, at rest, inside, broken covariances, none)."""

@@ -61,7 +61,7 @@ def test_decide_is_the_steps_one_by_one(n, n_virtual, seed, with_cov, sensing_li
         cov = a @ a.transpose(0, 2, 1)
     obs = Obstacles(tuple(f"o{i}" for i in range(m)), pos, vel, rad, cov)
     cone_range = math.inf if n_virtual else LIMITS.sensing_range
-    kp = planner._kp.copy()
+    kp = planner._kp  # an immutable record
     if not sensing_limit:
         kp = decide_params(surprise=P.SURPRISE, extra=0.2 + 0.1, z=planner._z, horizon=10.0,
                            sensing_range=15.0, max_accel=5.0, latency=P.LATENCY,

@@ -10,14 +10,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from tests.oracles import min_deflection_single, vosc_parameters
 from vosc_mission.core.cones import relative_cones
 from vosc_mission.core.types import Obstacles
-from vosc_mission.core.vosc import (
-    avoid,
-    cap_intersections,
-    min_deflection_single,
-    vosc_parameters,
-)
+from vosc_mission.core.vosc import SearchBudget, avoid, cap_intersections
 
 V_UAV = np.array([5.0, 5.0, 5.0])
 V_OBS = np.array([1.0, 1.0, 0.0])
@@ -294,7 +290,7 @@ def test_cascaded_search_gives_the_full_tests_answer(seed, n, dense):
     assume(not (cones.inside & cones.in_range).any())
     kw = {"v_now": v_now, "max_accel": 5.0, "latency": 0.1, "spare": 0.2, "commit": 0.3}
     fast = avoid(v_des, cones, 6.0, 10.0, **kw)
-    full = avoid(v_des, cones, 6.0, 10.0, cascade=10**9, **kw)  # full test everywhere
+    full = avoid(v_des, cones, 6.0, 10.0, budget=SearchBudget(cascade=10**9), **kw)  # full test
     assert (fast.mode, fast.feasible) == (full.mode, full.feasible)
     assert np.allclose(fast.velocity, full.velocity, atol=1e-9)
     assert fast.min_ttc == pytest.approx(full.min_ttc, rel=1e-9, abs=1e-12)

@@ -11,15 +11,14 @@ from pathlib import Path
 SCRIPT = """
 import json
 from numba.core.registry import CPUDispatcher
-from vosc_mission.core import guidance_kernel, route_kernel, vosc_kernel
+from vosc_mission.core import kernel_jit
 from vosc_mission.core.vosc import warm_up
 from vosc_mission.mission import load_mission
 from vosc_mission.sim.simulator import run_simulation
 
-def signatures():
-    return {f"{m.__name__}.{k}": len(f.signatures)
-            for m in (vosc_kernel, guidance_kernel, route_kernel)
-            for k, f in vars(m).items() if isinstance(f, CPUDispatcher)}
+def signatures():  # every kernel of every *_kernel.py module
+    return {f"{f.py_func.__module__}.{f.py_func.__name__}": len(f.signatures)
+            for f in kernel_jit.kernels() if isinstance(f, CPUDispatcher)}
 
 warm_up()
 before = signatures()

@@ -19,59 +19,14 @@ from vosc_mission.core.types import Obstacles
 from vosc_mission.core.vosc_kernel import relative_cones_k
 
 TINY = 1e-12  # m or m/s: below this a length counts as zero
-_max = np.maximum.reduce
 _new = object.__new__
 NO_COV = np.zeros((1, 3, 3))  # placeholder covariance for the kernels when there is none
-
-
-def _sum_rows(x: np.ndarray) -> np.ndarray:
-    """x.sum(axis=1) (the same sums), without the method's Python overhead."""
-    return np.add.reduce(x, axis=1)
 
 
 def risk_quantile(risk: float) -> float:
     """z_(1-eps), the standard normal quantile for allowed risk eps (clipped to [1e-12, 0.5])."""
     eps = min(max(float(risk), 1e-12), 0.5)
     return max(NormalDist().inv_cdf(1.0 - eps), 0.0)
-
-
-def inflated_radius(
-    radius: np.ndarray, u: np.ndarray, covariance: np.ndarray | None, z: float
-) -> np.ndarray:
-    """Eq. 7: R~ = R + z * sigma_n with sigma_n^2 = u^T S u (m).
-
-    `radius` (N,) expanded radius R, `u` (N, 3) unit line of sight, `covariance` (N, 3, 3)
-    relative-position covariance in m^2 or None (no inflation). Non-finite or negative
-    projected variances count as zero.
-    """
-    radius = np.asarray(radius, float)
-    if covariance is None or z <= 0.0 or len(radius) == 0:
-        return radius
-    s = np.asarray(covariance, float).reshape(-1, 3, 3)
-    var = _sum_rows(np.matmul(s, u[:, :, None])[:, :, 0] * u)  # u^T S u
-    # fmax drops NaN and negatives (a -0.0 it may keep adds nothing to R); then +inf
-    var = np.fmax(var, 0.0)
-    if _max(var) == np.inf:
-        var[var == np.inf] = 0.0
-    return radius + z * np.sqrt(var)
-
-
-def time_to_collision(d: np.ndarray, v_rel: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Exact time (s) until the relative ray p + v_rel t first touches the sphere |x - d| = R.
-
-    `d` (N, 3) obstacle centre minus vehicle position, `v_rel` (N, 3) vehicle minus
-    obstacle velocity, `radius` (N,). 0 when already inside (|d| <= R); inf when the ray
-    misses, recedes or v_rel = 0.
-    """
-    b = np.einsum("ij,ij->i", d, v_rel)
-    a = np.einsum("ij,ij->i", v_rel, v_rel)
-    c = np.einsum("ij,ij->i", d, d) - radius * radius
-    disc = b * b - a * c
-    hit = (b > 0.0) & (disc >= 0.0) & (a > TINY * TINY)
-    # Stable root form: t = c / (b + sqrt(disc)) (avoids cancellation for grazing rays).
-    denom = np.where(hit, b + np.sqrt(np.where(hit, disc, 0.0)), 1.0)
-    ttc = np.where(hit, np.maximum(c, 0.0) / denom, np.inf)
-    return np.where(c <= 0.0, 0.0, ttc)
 
 
 @dataclass(frozen=True)

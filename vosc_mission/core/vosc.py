@@ -5,8 +5,11 @@ Velocity space, ENU, m/s; angles in rad. A cone i has apex v_obs_i (absolute vel
 space), axis u_i and half angle alpha_i; the "speed sphere" is |v| = s. Every solution
 returned by `avoid` is checked against the *exact* cones (ray/sphere test with the time
 horizon and the velocity-change model), so the cap-circle approximations only generate
-candidates. The search itself runs in `core.vosc_kernel` (compiled with numba); this
-module holds the paper's closed forms (vectorised numpy) and the `avoid` entry point.
+candidates. The search runs in the compiled kernels (`core.vosc_kernel` and the stage
+modules it imports; docs/planner.md maps each paper equation to its function); this
+module holds the Python entry points `avoid` and `decide` and the search budget.
+The paper's closed forms as plain numpy (VOSC parameters, minimum deflection) are the
+test oracles in tests/oracles.py.
 """
 
 from __future__ import annotations
@@ -17,17 +20,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from vosc_mission.core import vosc_kernel as kernel
-from vosc_mission.core.cones import NO_COV, TINY, Cones
+from vosc_mission.core.cones import NO_COV, Cones
 from vosc_mission.core.guidance import RateLimiter, Tracker, as_f64
 from vosc_mission.core.types import Obstacles
 
-CASCADE = kernel.CASCADE  # cones tested first against every candidate (see avoid)
+
+@dataclass(frozen=True)
+class SearchBudget:
+    """How much the VOSC search may try per decision (defaults: the flown ones).
+
+    samples: generatrices sampled per cone boundary; max_generators: the most urgent
+    threats whose boundaries generate candidates; batch_budget: candidates x cones per
+    batch (with hundreds of cones fewer samples and generators); cascade: cones tested
+    first against every candidate (more than 2 x cascade cones: the rest only while their
+    time bound can still matter; the answer is the same as the full test).
+    """
+
+    samples: int = kernel.SAMPLES
+    max_generators: int = kernel.MAX_GENERATORS
+    batch_budget: int = kernel.BATCH_BUDGET
+    cascade: int = kernel.CASCADE
+
+
+DEFAULT_BUDGET = SearchBudget()
 _MODES = {kernel.FREE: "free", kernel.AVOID: "avoid", kernel.SPEED: "speed",
           kernel.BRAKE: "brake", kernel.ESCAPE: "escape"}
-
-
-def _norm(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", x, x))
 
 
 def tangent_basis(u: np.ndarray, v_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -40,93 +57,6 @@ def tangent_basis(u: np.ndarray, v_rel: np.ndarray) -> tuple[np.ndarray, np.ndar
     u = np.ascontiguousarray(np.asarray(u, float).reshape(-1, 3))
     v_rel = np.ascontiguousarray(np.asarray(v_rel, float).reshape(-1, 3))
     return kernel.tangent_basis_k(u, v_rel)
-
-
-def speed_roots(v_obs: np.ndarray, e: np.ndarray, speed) -> tuple[np.ndarray, np.ndarray]:
-    """Both roots lambda of |v_obs + lambda e| = speed for unit e (Eq. 16 and its twin).
-
-    Returns (lam (N, 2), ok (N, 2)): column 0 is the paper's root
-    -|v_O| cos g + sqrt(s^2 - |v_O|^2 sin^2 g), column 1 the smaller one; ok means real
-    and positive (the point lies on the generatrix, not behind the apex).
-    """
-    ae = np.einsum("...i,...i->...", v_obs, e)
-    disc = ae * ae - np.einsum("...i,...i->...", v_obs, v_obs) + np.asarray(speed) ** 2
-    real = disc >= 0.0
-    root = np.sqrt(np.where(real, disc, 0.0))
-    lam = np.stack([-ae + root, -ae - root], axis=-1)
-    return lam, real[..., None] & (lam > 0.0)
-
-
-@dataclass(frozen=True)
-class Caps:
-    """The four VOSC parameters per cone (Eqs. 23-26) plus the points behind them.
-
-    r (T,) m/s = |AM|; azimuth, elevation (T,) rad of AM; half_size (T,) rad = angle(B,A,M);
-    axis (T, 3) unit AM; b_point, c_point (T, 3) m/s: where the near/far in-plane
-    generatrix meets the speed sphere; ok (T,): both points exist. When not ok (obstacle
-    faster than the sphere along a generatrix) the cap falls back to axis = u, half_size =
-    alpha and r = 0.
-    """
-
-    r: np.ndarray
-    azimuth: np.ndarray
-    elevation: np.ndarray
-    half_size: np.ndarray
-    axis: np.ndarray
-    b_point: np.ndarray
-    c_point: np.ndarray
-    ok: np.ndarray
-
-
-def vosc_parameters(
-    v_uav: np.ndarray, v_obs: np.ndarray, u: np.ndarray, alpha: np.ndarray, speed=None
-) -> Caps:
-    """VOSC caps on the sphere |v| = speed (default |v_uav|) for cones (v_obs, u, alpha)."""
-    v_obs = np.asarray(v_obs, float).reshape(-1, 3)
-    u = np.asarray(u, float).reshape(-1, 3)
-    alpha = np.asarray(alpha, float).reshape(-1)
-    v_uav = np.asarray(v_uav, float).reshape(3)
-    s = float(np.linalg.norm(v_uav)) if speed is None else float(speed)
-    w1, _ = tangent_basis(u, v_uav - v_obs)
-    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-    e_b, e_c = ca * u + sa * w1, ca * u - sa * w1
-    lam_b, ok_b = speed_roots(v_obs, e_b, s)
-    lam_c, ok_c = speed_roots(v_obs, e_c, s)
-    b = v_obs + lam_b[:, 0:1] * e_b
-    c = v_obs + lam_c[:, 0:1] * e_c
-    ok = ok_b[:, 0] & ok_c[:, 0]
-    m = 0.5 * (b + c)
-    r = _norm(m)
-    good = ok & (r > TINY)
-    axis = np.where(good[:, None], m / np.maximum(r, TINY)[:, None], u)
-    cos_h = np.einsum("ij,ij->i", b, axis) / max(s, TINY)
-    half = np.where(good, np.arccos(np.clip(cos_h, -1.0, 1.0)), alpha)
-    r = np.where(good, r, 0.0)
-    az = np.arctan2(axis[:, 1], axis[:, 0])
-    el = np.arctan2(axis[:, 2], np.hypot(axis[:, 0], axis[:, 1]))
-    return Caps(r, az, el, half, axis, b, c, good)
-
-
-def min_deflection_single(
-    v_uav: np.ndarray, v_obs: np.ndarray, u: np.ndarray, alpha: np.ndarray, speed=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Speed-preserving velocity on the near generatrix, per cone (Eqs. 11-17).
-
-    Returns (v_new (T, 3) m/s, side (T,)): side +1 near generatrix (point B), -1 the far
-    one (point C) when the near root does not exist, 0 when neither exists (v_new is then
-    v_uav unchanged and the caller must change speed).
-    """
-    caps = vosc_parameters(v_uav, v_obs, u, alpha, speed)
-    v_uav = np.asarray(v_uav, float).reshape(3)
-    s = float(np.linalg.norm(v_uav)) if speed is None else float(speed)
-    w1, _ = tangent_basis(u, v_uav - v_obs)
-    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-    ok_b = speed_roots(v_obs, ca * u + sa * w1, s)[1][:, 0]
-    ok_c = speed_roots(v_obs, ca * u - sa * w1, s)[1][:, 0]
-    side = np.where(ok_b, 1, np.where(ok_c, -1, 0))
-    v_new = np.where((side == 1)[:, None], caps.b_point,
-                     np.where((side == -1)[:, None], caps.c_point, v_uav))
-    return v_new, side
 
 
 def cap_intersections(
@@ -178,9 +108,7 @@ def avoid(
     cones: Cones,
     max_speed: float,
     horizon: float = np.inf,
-    samples: int = 12,
     pad: float = 1e-4,
-    max_generators: int = 8,
     v_now: np.ndarray | None = None,
     max_accel: float = np.inf,
     latency: float = 0.0,
@@ -188,7 +116,7 @@ def avoid(
     push_gain: float = 2.0,
     spare: float = 0.0,
     commit: float = 0.0,
-    cascade: int = CASCADE,
+    budget: SearchBudget = DEFAULT_BUDGET,
 ) -> Avoidance:
     """The velocity closest to `v_des` (3,) m/s that leaves every relevant cone.
 
@@ -196,9 +124,10 @@ def avoid(
     here uses v_des). Relevant cones: in sensing range, outside the radius and reachable
     within `horizon` (s) at max_speed. Order of preference: v_des itself; same speed,
     least deflection (one threat: the paper's near-generatrix point B; two or more: the
-    best of cap-circle intersections K, Eq. 27, and `samples` generatrices per cone of the
-    exact boundary of the union, refined on a 9-point finer grid, for the `max_generators`
-    most urgent threats, then once more with the cones blocking the candidates nearest
+    best of cap-circle intersections K, Eq. 27, and `budget.samples` generatrices per cone
+    of the exact boundary of the union, refined on a 9-point finer grid, for the
+    `budget.max_generators` most urgent threats, then once more with the cones blocking
+    the candidates nearest
     v_des); other speeds (0.75, 0.5, 0.25 of it, half way to and at max_speed; closest to
     v_des wins); zero velocity and eight dodges; the least bad candidate (largest time to
     collision). Inside an inflated radius: escape along the contact normal at max_speed.
@@ -218,12 +147,12 @@ def avoid(
     adds that share of the turn away from v_now to the cost. Cost: deflection (rad) plus
     half the relative speed change (standing still costs 90 deg).
 
-    With more than 2 `cascade` cones every candidate first meets the `cascade` cones with
+    With more than 2 `budget.cascade` cones every candidate first meets the cascade cones with
     the smallest lower bound on their reported time to collision, L = (2/3)(|d| - R~) /
     max(|w|, s + |v_obs|); only candidates these leave free meet the rest, and the
     least-bad choice completes the best bounds by branch and bound, so the answer is the
     same as with the full test (`cascade` large: no cascade). Candidates per batch are
-    capped near kernel.BATCH_BUDGET / cones (fewer samples and generators for hundreds
+    capped near budget.batch_budget / cones (fewer samples and generators for hundreds
     of cones).
     """
     v_des = as_f64(v_des, (3,))
@@ -236,13 +165,16 @@ def avoid(
     ramp = v_now is not None and math.isfinite(max_accel) and max_accel > 0.0
     vn = np.zeros(3) if v_now is None else as_f64(v_now, (3,))
     s_now = 0.0 if v_now is None else math.sqrt(float(vn @ vn))
+    prm = kernel.search_params(
+        max_speed=max_speed, horizon=horizon, pad=pad, buffer=buffer, push_gain=push_gain,
+        spare=spare, commit=commit, latency=latency, max_accel=max_accel,
+        samples=budget.samples, max_generators=budget.max_generators, cascade=budget.cascade,
+        batch_budget=budget.batch_budget)
     v, mode, threats, deflection, feasible, min_ttc, n_cand = kernel.avoid_kernel(
         v_des, as_f64(cones.d, (n, 3)), as_f64(cones.dist, (n,)), as_f64(cones.u, (n, 3)),
         as_f64(cones.radius, (n,)), as_f64(cones.v_obs, (n, 3)), as_f64(cones.ttc, (n,)),
-        _flags(cones.inside, n), _flags(cones.in_range, n),
-        float(max_speed), float(horizon), int(samples), float(pad), int(max_generators),
-        ramp, vn, float(max_accel) if ramp else 1.0, float(latency), float(buffer),
-        float(push_gain), float(spare), float(commit), int(cascade), s_now)
+        _flags(cones.inside, n), _flags(cones.in_range, n), prm,
+        kernel.Motion(ramp, vn, s_now))
     return Avoidance(v, _MODES[mode], int(threats), float(deflection), bool(feasible),
                      float(min_ttc), int(n_cand))
 
@@ -251,36 +183,33 @@ def decide_params(*, surprise: float, extra: float, z: float, horizon: float,
                   sensing_range: float, max_accel: float, latency: float,
                   min_safe_speed: float, cruise: float, sensing_limit: bool,
                   max_speed: float, buffer: float, spare: float, commit: float,
-                  samples: int = 12, pad: float = 1e-4, max_generators: int = 8,
-                  push_gain: float = 2.0, cascade: int = CASCADE) -> np.ndarray:
-    """The constant parameter vector of `decide` (kernel.K_* slots): surprise (s),
-    extra = body radius + margin (m), z (risk quantile), horizon (s), sensing_range (m),
-    max_accel (m/s^2), latency (s), min_safe_speed and cruise (m/s; the sensing-limited
-    speed lies in [min(min_safe_speed, cruise), cruise]), sensing_limit (cap the
-    reference at it), then `avoid`'s arguments of the same names."""
-    kp = np.zeros(kernel.NK)
-    kp[kernel.K_SURPRISE], kp[kernel.K_EXTRA], kp[kernel.K_Z] = surprise, extra, z
-    kp[kernel.K_HOR], kp[kernel.K_RANGE], kp[kernel.K_AMAX] = horizon, sensing_range, max_accel
-    kp[kernel.K_LAT], kp[kernel.K_CRUISE] = latency, cruise
-    kp[kernel.K_FLOOR] = min(min_safe_speed, cruise)
-    kp[kernel.K_CAP] = 1.0 if sensing_limit else 0.0
-    kp[kernel.K_VMAX], kp[kernel.K_SAMPLES], kp[kernel.K_PAD] = max_speed, samples, pad
-    kp[kernel.K_NGEN], kp[kernel.K_BUFFER], kp[kernel.K_PUSH] = max_generators, buffer, push_gain
-    kp[kernel.K_SPARE], kp[kernel.K_COMMIT], kp[kernel.K_CASCADE] = spare, commit, cascade
-    return kp
+                  pad: float = 1e-4, push_gain: float = 2.0,
+                  budget: SearchBudget = DEFAULT_BUDGET) -> kernel.SearchParams:
+    """The parameter record of `decide`: surprise (s), extra = body radius + margin (m),
+    z (risk quantile), horizon (s), sensing_range (m), max_accel (m/s^2), latency (s),
+    min_safe_speed and cruise (m/s; the sensing-limited speed lies in
+    [min(min_safe_speed, cruise), cruise]), sensing_limit (cap the reference at it),
+    then `avoid`'s arguments of the same names."""
+    return kernel.search_params(
+        max_speed=max_speed, horizon=horizon, pad=pad, buffer=buffer, push_gain=push_gain,
+        spare=spare, commit=commit, latency=latency, max_accel=max_accel,
+        samples=budget.samples, max_generators=budget.max_generators, cascade=budget.cascade,
+        batch_budget=budget.batch_budget, surprise=surprise, extra=extra, z=z,
+        sensing_range=sensing_range, floor=min(min_safe_speed, cruise), cruise=cruise,
+        cap=sensing_limit)
 
 
 _new = object.__new__
 
 
 def decide(position: np.ndarray, v_ref: np.ndarray, v_now: np.ndarray,
-           obstacles: Obstacles, n_sensed: int, cone_range: float, kp: np.ndarray
+           obstacles: Obstacles, n_sensed: int, cone_range: float, kp: kernel.SearchParams
            ) -> tuple[Avoidance, np.ndarray, float]:
     """(avoidance, capped v_ref (3,) m/s, sensing-limited speed m/s) of one planner step
     in one compiled call (kernel.decide_kernel): the radii inflated by `surprise` s of
     each obstacle's speed, v_ref capped at the sensing-limited speed of the first
     `n_sensed` obstacles, their relative cones for the capped v_ref (centres beyond
-    cone_range m never threats) and `avoid` from v_now, with the parameters kp
+    cone_range m never threats) and `avoid` from v_now, with the parameter record kp
     (`decide_params`). The same numbers as those steps one by one (VoscPlanner's
     reference path: _surprise_radii, safe_speed, clip_norm, cones_of, avoid)."""
     n = len(obstacles.radius)
