@@ -200,7 +200,7 @@ def test_every_vehicle_link_fulfils_the_protocol() -> None:
     """Contract: the MAVSDK adapter and the test fake have every VehicleLink method, same shape."""
     import inspect
 
-    from tests.unit.test_service_loop import FakeLink
+    from tests.fakes import FakeLink
     from vosc_mission.vehicle.link import VehicleLink
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 

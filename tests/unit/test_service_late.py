@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.unit.test_service_loop import FakeLink, GoalPlanner, fly
+from tests.fakes import FakeLink, GoalPlanner, fly
 from vosc_mission.service.config import ExitCode
 from vosc_mission.service.runner import MAX_LATE_DECISIONS
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.unit.test_service_loop import MISSION_YAML, FakeLink, GoalPlanner
+from tests.fakes import MISSION_YAML, FakeLink, GoalPlanner
 from vosc_mission.core.types import Obstacles
 from vosc_mission.envelope import Envelope, slowest_leg, unflyable
 from vosc_mission.mission import load_mission

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.unit.test_service_loop import MISSION_YAML, FakeLink, GoalPlanner
+from tests.fakes import MISSION_YAML, FakeLink, GoalPlanner
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.mission import load_mission
 from vosc_mission.service.config import ExitCode, ServiceConfig
