@@ -1,4 +1,4 @@
-"""Strict reader for a flight log (issue 6: "the flight log up to the fault is intact and
+"""Strict reader for a flight log (docs/robustness.md: "the flight log up to the fault is intact and
 readable"): every line of every CSV and JSONL file is parsed, not just the columns a plot
 needs. Shared by the fault tests."""
 

@@ -1,4 +1,4 @@
-"""`vosc fly-mission` with a planner made slow on purpose (fault injection for issue 6).
+"""`vosc fly-mission` with a planner made slow on purpose (fault injection, docs/robustness.md).
 
     python -m tests.e2e.slow_planner AT FOR SLEEP_S fly-mission MISSION ...
 

@@ -1,4 +1,4 @@
-"""Issue 6 sweep: faults the other e2e files do not inject, through the mock vehicle and
+"""The fault sweep (docs/robustness.md): faults the other e2e files do not inject, through the mock vehicle and
 the real MAVSDK. Each test: the vehicle ends safe, the service says what happened (exit
 code, stderr line, events.jsonl, summary.json) and every line of the flight log parses.
 

@@ -1,4 +1,4 @@
-"""Faults injected through the mock vehicle during `vosc fly-mission` (issue 6 sweep).
+"""Faults injected through the mock vehicle during `vosc fly-mission` (the fault sweep of docs/robustness.md).
 
 Each test: the vehicle ends safe (Hold, or disarmed on the ground), the service says what
 happened (exit code, events.jsonl) and the flight log up to the fault is readable.

@@ -30,12 +30,18 @@ def test_custom_mode_words_are_px4s() -> None:
     assert px4.split_custom_mode(px4.HOLD) == (px4.MAIN_AUTO, px4.SUB_LOITER)
 
 
-@given(st.integers(-(2**31), 2**31 - 1))
+@given(st.one_of(st.integers(-(2**31), 2**31 - 1),  # and the NaN bit patterns, often
+                 st.integers(0, 2**23 - 1).map(lambda m: 0x7F800001 + m - (m == 2**23 - 1)),
+                 st.integers(0, 2**23 - 2).map(lambda m: -(2**23) + m)))
 def test_int_params_travel_bytewise(value: int) -> None:
+    """PX4 puts an INT32 parameter's bytes in the float field. Every value comes back
+    exactly, except the bit patterns of a signalling NaN: a Python float (64 bits, as
+    pymavlink packs it) quiets them, setting bit 22."""
     raw = px4.encode_param(value, px4.PARAM_INT32)
-    assert struct.pack("<f", raw) == struct.pack("<i", value) or math.isnan(raw)
-    if not math.isnan(raw):
-        assert px4.decode_param(raw, px4.PARAM_INT32) == value
+    bits = value & 0xFFFFFFFF
+    signalling = (bits & 0x7F800000) == 0x7F800000 and bits & 0x3FFFFF and not bits & 0x400000
+    want = struct.unpack("<i", struct.pack("<I", bits | 0x400000))[0] if signalling else value
+    assert px4.decode_param(raw, px4.PARAM_INT32) == want
 
 
 def test_float_params_are_plain_and_clamped() -> None:

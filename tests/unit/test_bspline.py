@@ -301,7 +301,6 @@ def test_time_clamping_and_shapes():
 
 
 def check_local(lt: LocalTrajectory, p0, v0, pr, vr, vmax, amax) -> None:
-    assert isinstance(lt, LocalTrajectory)
     np.testing.assert_allclose(lt.position(0.0), p0, atol=1e-8)
     np.testing.assert_allclose(lt.velocity(0.0), v0, atol=1e-8)
     np.testing.assert_allclose(lt.position(lt.duration), pr, atol=1e-8)

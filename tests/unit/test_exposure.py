@@ -1,4 +1,4 @@
-"""Exposure (issue 6): every listener binds loopback unless told otherwise, nothing
+"""Exposure (docs/robustness.md): every listener binds loopback unless told otherwise, nothing
 unpickles, evaluates or executes input, and no file path comes from input.
 
 Sockets are checked where the kernel keeps them (/proc/net/udp, udp6, tcp, tcp6), matched

@@ -1,4 +1,4 @@
-"""Hostile input (issue 6): generated and mutated missions either load as a valid, finite
+"""Hostile input (docs/robustness.md): generated and mutated missions either load as a valid, finite
 Mission or raise one one-line MissionError; never another exception, hang or NaN."""
 
 from __future__ import annotations

@@ -127,7 +127,8 @@ def test_exp1_closed_loop_reaches_goal_without_contact():
     modes = {d.mode for d in decisions}
     assert "avoid" in modes
     details = [d.detail for d in decisions if "t_guidance" in d.detail]
-    assert details and all(x["t_guidance"] >= 0.0 for x in details)
+    # a replan is guided by a threat: outside it (time > 0) and met within the horizon
+    assert details and all(0.0 < x["t_guidance"] <= pl.params.horizon for x in details)
     assert all(math.isfinite(v) for d in decisions for v in d.detail.values())
 
 
@@ -186,7 +187,8 @@ def test_algorithm1_insertion_point_geometry():
             q = np.array([d.detail[f"insertion_{c}"] for c in "xyz"])
             assert np.linalg.norm(q - centre) == pytest.approx(params.expansion * r_inf,
                                                                rel=1e-6)
-            assert d.detail["t_guidance"] >= 0.0 and d.detail["local_min_gap"] >= 0.0
+            assert 0.0 < d.detail["t_guidance"] <= params.horizon  # a threat, outside it
+            assert d.detail["local_min_gap"] >= 0.0
             checked += 1
     assert checked >= 2  # the scenarios do trigger accepted replans
 

@@ -1,5 +1,5 @@
-"""Issue 6, planner: property tests over random geometry with the degenerate cases mixed
-in (zero relative velocity, an obstacle on the vehicle, coincident obstacles, hundreds of
+"""Hostile geometry for the planner (docs/robustness.md): property tests over random
+geometry with the degenerate cases mixed in (zero relative velocity, an obstacle on the vehicle, coincident obstacles, hundreds of
 obstacles, covariance or none). The whole VoscPlanner (not only the VOSC solver) must
 always return a finite command within max_speed, and, between consecutive steps, within
 max_accel * dt."""

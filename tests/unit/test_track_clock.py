@@ -1,4 +1,4 @@
-"""Track stamps from the future or the far past (issue 6): such tracks are dropped and
+"""Track stamps from the future or the far past (docs/robustness.md): such tracks are dropped and
 counted, and a feed that only brings such tracks does not count as alive, so the service
 ends the mission (Hold, exit 3, saying why) instead of flying blind."""
 
