@@ -2,5 +2,5 @@
 
 Run it with `python -m vosc_mission.vehicle.mock` / `vosc mock-vehicle`, or from Python
 with `vosc_mission.vehicle.mock.process.start_mock(...)`. The only package of the project
-that imports pymavlink (in server.py). User guide: docs/mock-vehicle.md.
+that imports pymavlink (server.py, transport.py, receive.py). User guide: docs/mock-vehicle.md.
 """
