@@ -1,6 +1,8 @@
 """The decorator of the planner's compiled kernels, and where numba caches them on disk.
 
-`kernel` is numba's ``njit(error_model="numpy")`` with no disk cache until `cache_to`
+`kernel` is numba's ``njit(error_model="numpy")`` (`stage`: the same, inlined into its
+callers, for the named steps of a larger kernel: compiled as part of their caller, they
+cost less compile time than kernels of their own) with no disk cache until `cache_to`
 names a directory; from then on every kernel, decorated before or after that call, keeps
 its compiled code there. numba binds a function's cache directory when caching is enabled
 on it, so enabling it here at run time, from a directory handed in by the caller
@@ -24,6 +26,18 @@ def kernel(fn: Callable[..., Any]) -> Any:
     from numba import njit
 
     disp = njit(error_model="numpy")(fn)
+    _KERNELS.append(disp)
+    if _DIR:
+        _enable(disp, _DIR[0])
+    return disp
+
+
+def stage(fn: Callable[..., Any]) -> Any:
+    """A kernel inlined into its callers (numba IR inlining): a step of a larger kernel,
+    named and documented on its own, that costs no compile of its own."""
+    from numba import njit
+
+    disp = njit(error_model="numpy", inline="always")(fn)
     _KERNELS.append(disp)
     if _DIR:
         _enable(disp, _DIR[0])

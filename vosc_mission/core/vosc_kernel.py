@@ -44,7 +44,7 @@ from vosc_mission.core.cones_kernel import (
     set_desired,
     tangent_basis_k,
 )
-from vosc_mission.core.kernel_jit import kernel
+from vosc_mission.core.kernel_jit import kernel, stage
 from vosc_mission.core.vosc_params_kernel import (
     AVOID,
     BATCH_BUDGET,
@@ -179,7 +179,7 @@ def clearly_free(v_des, d, dist, radius, v_obs, v_now, ramp, max_accel, latency)
 # -- the search --------------------------------------------------------------------------
 
 
-@kernel
+@stage
 def reachable_cones(d, dist, radius, v_obs, in_range, prm):
     """Rows of the relevant cones: in sensing range and reachable within the horizon at
     max_speed (|d| - R~ <= horizon x (max_speed + |v_obs|))."""
@@ -191,7 +191,7 @@ def reachable_cones(d, dist, radius, v_obs, in_range, prm):
     return np.flatnonzero(keep)
 
 
-@kernel
+@stage
 def batch_budget(prm, n_t):
     """(candidates per batch, generators, samples per generator) for n_t cones: the
     candidates x cones of one batch stay near prm.batch_budget, so hundreds of cones get
@@ -202,7 +202,7 @@ def batch_budget(prm, n_t):
     return per_batch, max_generators, samples
 
 
-@kernel
+@stage
 def contact_certain(cs, threats, latency) -> bool:
     """A threat is met during the reaction latency at the current velocity (s)."""
     for t in threats:
@@ -211,7 +211,7 @@ def contact_certain(cs, threats, latency) -> bool:
     return False
 
 
-@kernel
+@stage
 def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr, u0, vo0):
     """Contact within the latency is certain: only the least bad of stop, the dodges from
     the most urgent cone and slower v_des (CERTAIN_SHARES). The decision tuple."""
@@ -232,7 +232,7 @@ def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr, u0, vo0
     return v, BRAKE, n_thr, angle3(v_des, v), False, t, few
 
 
-@kernel
+@stage
 def near_generatrix_point(cs, prm, mo, order, v_des, s_des, threats):
     """One threat: the paper's point B, where the near generatrix meets the speed sphere
     (same speed, least deflection; Eqs. 11-17). Returns (found, velocity (3,), ttc s,
@@ -248,7 +248,7 @@ def near_generatrix_point(cs, prm, mo, order, v_des, s_des, threats):
     return False, np.zeros(3), 0.0, 1, pb, ub_b
 
 
-@kernel
+@stage
 def same_speed_boundary(cs, prm, mo, order, v_des, s_des, gen, samples, step):
     """Same speed: `samples` generatrices of every generator's exact boundary (Eqs.
     12-16) and the cap-circle intersections K of overlapping caps (Eqs. 23-27); the
@@ -276,7 +276,7 @@ def same_speed_boundary(cs, prm, mo, order, v_des, s_des, gen, samples, step):
     return found, v, t, n_eval, cand, ub, g1, p1, cp1, sp1, r1
 
 
-@kernel
+@stage
 def velocity_change_sweep(cs, prm, mo, order, v_des, s_des, step, g1, p1, cp1, sp1, r1):
     """The same generatrices with the cone re-seen after a sweep of the velocity-change
     time k = latency + tau_max / 2 x SWEEP_SHARES (tau_max = (|v_des| + |v_now|) /
@@ -305,7 +305,7 @@ def velocity_change_sweep(cs, prm, mo, order, v_des, s_des, step, g1, p1, cp1, s
     return False, np.zeros(3), 0.0, n_eval, cand, ub
 
 
-@kernel
+@stage
 def blocker_boundary(cs, prm, mo, order, v_des, s_des, gen, max_generators, samples, step,
                      same, sweep):
     """Same speed once more, with the cones that block the NEAREST_BLOCKED candidates of
@@ -351,7 +351,7 @@ def blocker_boundary(cs, prm, mo, order, v_des, s_des, gen, max_generators, samp
     return False, np.zeros(3), 0.0, n_eval, cand, ub
 
 
-@kernel
+@stage
 def other_speeds(cs, prm, mo, order, v_des, s_des, gen, per_batch):
     """Other speeds (OTHER_SPEEDS and FASTER shares; STILL_SPEEDS of max_speed when v_des is
     zero) on the boundaries of the most urgent generators, standing still, the dodges and
@@ -408,7 +408,7 @@ def other_speeds(cs, prm, mo, order, v_des, s_des, gen, per_batch):
     return False, np.zeros(3), BRAKE, 0.0, n_eval, cand, ub
 
 
-@kernel
+@stage
 def search(cs, prm, mo, v_des, s_des, threats):
     """The VOSC search among the relevant cones cs once v_des is blocked by `threats`;
     classes in order of preference, each generated only when the ones before hold nothing
