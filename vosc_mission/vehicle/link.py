@@ -44,9 +44,10 @@ def check_url(url: str) -> str:
     """`url` if MAVSDK can open that kind of connection, else ConnectUrlError (one line)."""
     if url.startswith(("udp://", "tcp://")):
         old = url.split("://", 1)[0]
+        example = "udpin://0.0.0.0:14540" if old == "udp" else "tcpout://HOST:5760"
         raise ConnectUrlError(
             f"--connect: {old}:// is deprecated by MAVSDK ({url!r}); use {old}in://HOST:PORT "
-            f"to listen (e.g. udpin://0.0.0.0:14540) or {old}out://HOST:PORT to send")
+            f"to listen or {old}out://HOST:PORT to send (e.g. {example})")
     if not url.startswith(URL_SCHEMES) or len(url) <= url.index("://") + 3:
         raise ConnectUrlError(
             f"--connect: unsupported connection URL {url!r}; use udpin://0.0.0.0:14540, "
