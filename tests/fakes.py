@@ -1,16 +1,22 @@
 """Fakes shared by the tests: a scripted vehicle link (`FakeLink`, a point-mass plant
 behind the VehicleLink contract), a planner that flies straight to the goal
 (`GoalPlanner`), a small mission (`MISSION_YAML`) and `fly`, one whole service flight
-with them."""
+with them; for the mock vehicle's tests `mock` (a mock process, with `connect` for
+MAVSDK) and `Gcs`, a pymavlink ground station."""
 
 from __future__ import annotations
 
 import asyncio
 import math
+import os
+import socket
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from pymavlink.dialects.v20 import common as mavlink
 
 from vosc_mission.core.plant import point_mass_step
 from vosc_mission.core.types import PlanDecision
@@ -20,6 +26,7 @@ from vosc_mission.service.flightlog import FlightLog
 from vosc_mission.service.receiver import TrackReceiver
 from vosc_mission.service.runner import FlightService
 from vosc_mission.vehicle.link import ArmDenied, ConnectTimeout, OffboardDenied, VehicleState
+from vosc_mission.vehicle.mock.process import start_mock
 
 MISSION_YAML = """\
 name: loop-unit
@@ -220,3 +227,111 @@ def fly(tmp_path: Path, link: FakeLink, planner, mission_text: str = MISSION_YAM
     result = asyncio.run(main())
     events = [line for line in (log_dir / "events.jsonl").read_text().splitlines()]
     return result, events
+
+
+FAST = {"health_delay": 0.0, "plant": "ideal"}  # protocol tests: no spool-up, ideal tracking
+
+
+def process_gone(pid: int) -> bool:
+    """Whether process pid has exited (a zombie counts as exited)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # A zombie still answers kill(0); look at its state.
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+@contextmanager
+def mock(**options):
+    with start_mock(**{**FAST, **options}) as handle:
+        yield handle
+    assert process_gone(handle.pid), f"mock pid {handle.pid} still running"
+
+
+async def connect(port: int, timeout: float = 5.0) -> tuple[Mavsdk, object, float]:
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    t0 = time.monotonic()
+    await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+    system = await sdk.first_autopilot(timeout_s=timeout)
+    assert system is not None, "MAVSDK found no autopilot"
+    return sdk, system, time.monotonic() - t0
+
+
+async def until(agen, predicate, timeout: float):
+    async def first():
+        async for item in agen:
+            if predicate(item):
+                return item
+
+    return await asyncio.wait_for(first(), timeout)
+
+
+async def poll(getter, predicate, timeout: float, period: float = 0.005):
+    """Poll a MAVSDK getter (its cached value) until predicate holds; returns the value."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = await getter()
+        if predicate(value):
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{getter.__name__}: still {value!r} after {timeout} s")
+        await asyncio.sleep(period)
+
+
+class Gcs:
+    """A minimal second ground station on pymavlink (sysid 250)."""
+
+    def __init__(self, port: int) -> None:
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.mav = mavlink.MAVLink(None, 250, 190)
+        self.mav.robust_parsing = True
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def hello(self) -> None:
+        self.send(self.mav.heartbeat_encode(6, 8, 0, 0, 4))
+
+    def recv(self, timeout: float):
+        """Messages (with receipt times) until `timeout` s pass without any."""
+        self.sock.settimeout(timeout)
+        try:
+            data, _ = self.sock.recvfrom(65_535)
+        except socket.timeout:
+            return []
+        now = time.monotonic()
+        return [(now, m) for m in (self.mav.parse_buffer(data) or [])]
+
+    def wait(self, kind: str, timeout: float = 3.0, pred=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, m in self.recv(0.2):
+                if m.get_type() == kind and pred(m):
+                    return t, m
+        raise AssertionError(f"no {kind} within {timeout} s")
+
+    def collect(self, seconds: float) -> list:
+        out, deadline = [], time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            out += self.recv(max(deadline - time.monotonic(), 0.01))
+        return out
+
+    def command(self, cmd: int, *params: float, timeout: float = 2.0):
+        p = list(params) + [math.nan] * (7 - len(params))
+        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
+        return self.wait("COMMAND_ACK", timeout, lambda m: m.command == cmd)[1]
+
+    def setpoint_velocity(self, n: float, e: float, d: float) -> None:
+        self.send(self.mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0x09C7, 0, 0, 0, n, e, d, 0, 0, 0, 0, 0))
+
+    def close(self) -> None:
+        self.sock.close()

@@ -21,7 +21,7 @@ import pytest
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 
-from tests.e2e.test_mock_vehicle import Gcs, connect, mock
+from tests.fakes import Gcs, connect, mock
 from vosc_mission.tracks import decode_message
 
 pytestmark = [pytest.mark.slow, pytest.mark.bench, pytest.mark.e2e]

@@ -55,7 +55,7 @@ def test_quad_plant_flies_takeoff_velocity_and_land() -> None:
 
 def test_mock_process_runs_the_quad_plant() -> None:
     pytest.importorskip("rotorpy", reason="the quad plant needs the quad extra")
-    from tests.e2e.test_mock_vehicle import Gcs, mock
+    from tests.fakes import Gcs, mock
 
     with mock(plant="quad", param={"MIS_TAKEOFF_ALT": 1.0}) as m:
         g = Gcs(m.mavlink_port)

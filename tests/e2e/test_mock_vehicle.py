@@ -9,13 +9,11 @@ import asyncio
 import csv
 import json
 import math
-import os
 import signal
 import socket
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -32,117 +30,12 @@ from mavsdk.asyncio.plugins.offboard import (
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
 
+from tests.fakes import Gcs, connect, mock, poll, process_gone, until
 from vosc_mission.tracks import TrackError, decode_message
 from vosc_mission.vehicle.mock import px4
-from vosc_mission.vehicle.mock.process import start_mock
 
 pytestmark = pytest.mark.e2e
 
-FAST = {"health_delay": 0.0, "plant": "ideal"}  # protocol tests: no spool-up, ideal tracking
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    # A zombie still answers kill(0); look at its state.
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split()[2] == "Z"
-    except FileNotFoundError:
-        return True
-
-
-@contextmanager
-def mock(**options):
-    with start_mock(**{**FAST, **options}) as handle:
-        yield handle
-    assert _gone(handle.pid), f"mock pid {handle.pid} still running"
-
-
-async def connect(port: int, timeout: float = 5.0) -> tuple[Mavsdk, object, float]:
-    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    t0 = time.monotonic()
-    await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
-    system = await sdk.first_autopilot(timeout_s=timeout)
-    assert system is not None, "MAVSDK found no autopilot"
-    return sdk, system, time.monotonic() - t0
-
-
-async def until(agen, predicate, timeout: float):
-    async def first():
-        async for item in agen:
-            if predicate(item):
-                return item
-
-    return await asyncio.wait_for(first(), timeout)
-
-
-async def poll(getter, predicate, timeout: float, period: float = 0.005):
-    """Poll a MAVSDK getter (its cached value) until predicate holds; returns the value."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = await getter()
-        if predicate(value):
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{getter.__name__}: still {value!r} after {timeout} s")
-        await asyncio.sleep(period)
-
-
-class Gcs:
-    """A minimal second ground station on pymavlink (sysid 250)."""
-
-    def __init__(self, port: int) -> None:
-        self.addr = ("127.0.0.1", port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.mav = mavlink.MAVLink(None, 250, 190)
-        self.mav.robust_parsing = True
-
-    def send(self, msg) -> None:
-        self.sock.sendto(msg.pack(self.mav), self.addr)
-        self.mav.seq = (self.mav.seq + 1) % 256
-
-    def hello(self) -> None:
-        self.send(self.mav.heartbeat_encode(6, 8, 0, 0, 4))
-
-    def recv(self, timeout: float):
-        """Messages (with receipt times) until `timeout` s pass without any."""
-        self.sock.settimeout(timeout)
-        try:
-            data, _ = self.sock.recvfrom(65_535)
-        except socket.timeout:
-            return []
-        now = time.monotonic()
-        return [(now, m) for m in (self.mav.parse_buffer(data) or [])]
-
-    def wait(self, kind: str, timeout: float = 3.0, pred=lambda m: True):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for t, m in self.recv(0.2):
-                if m.get_type() == kind and pred(m):
-                    return t, m
-        raise AssertionError(f"no {kind} within {timeout} s")
-
-    def collect(self, seconds: float) -> list:
-        out, deadline = [], time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            out += self.recv(max(deadline - time.monotonic(), 0.01))
-        return out
-
-    def command(self, cmd: int, *params: float, timeout: float = 2.0):
-        p = list(params) + [math.nan] * (7 - len(params))
-        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
-        return self.wait("COMMAND_ACK", timeout, lambda m: m.command == cmd)[1]
-
-    def setpoint_velocity(self, n: float, e: float, d: float) -> None:
-        self.send(self.mav.set_position_target_local_ned_encode(
-            0, 1, 1, 1, 0x09C7, 0, 0, 0, n, e, d, 0, 0, 0, 0, 0))
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 def test_mavsdk_full_flight_and_ground_truth(tmp_path: Path) -> None:
@@ -479,13 +372,13 @@ def test_no_orphan_when_the_parent_is_killed(tmp_path: Path) -> None:
     )
     parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     child = int(parent.stdout.readline())
-    assert not _gone(child)
+    assert not process_gone(child)
     parent.send_signal(signal.SIGKILL)
     parent.wait(5)
     deadline = time.monotonic() + 4.0
-    while not _gone(child) and time.monotonic() < deadline:
+    while not process_gone(child) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _gone(child), "mock outlived its killed parent"
+    assert process_gone(child), "mock outlived its killed parent"
 
 
 def test_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
