@@ -89,7 +89,9 @@ def per_cycle(out: Path, n_obstacles: int, live: bool) -> dict:
     mission = load_mission(ROOT / "missions" / "paper_single_dynamic.yaml")
     planner = make_planner("vosc", mission)
     if live:
-        live_view.serve(0)
+        from vosc_mission.mcaplog import CHANNELS
+
+        live_view.serve(CHANNELS, 0)
     try:
         log = McapLog(out / f"cycle-{n_obstacles}-{int(live)}.mcap", "wb")
         rec = SceneRecorder(mission.vehicle, mission.planner,

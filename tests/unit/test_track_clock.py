@@ -1,4 +1,4 @@
-"""Track stamps from the future or the far past (issue 6): such tracks are dropped and
+"""Track stamps from the future or the far past (docs/robustness.md): such tracks are dropped and
 counted, and a feed that only brings such tracks does not count as alive, so the service
 ends the mission (Hold, exit 3, saying why) instead of flying blind."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.unit.test_service_loop import MISSION_YAML, FakeLink, GoalPlanner
+from tests.fakes import MISSION_YAML, FakeLink, GoalPlanner
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.mission import load_mission
 from vosc_mission.service.config import ExitCode, ServiceConfig

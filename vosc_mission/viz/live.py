@@ -28,16 +28,17 @@ class LiveViewError(RuntimeError):
 
 
 class LiveView:
-    """A running Foxglove WebSocket server with one channel per flight-log topic."""
+    """A running Foxglove WebSocket server with one channel per flight-log topic.
 
-    def __init__(self, port: int, host: str = HOST) -> None:
+    channels: topic -> (schema name, JSON schema bytes), as mcaplog.CHANNELS."""
+
+    def __init__(self, port: int, channels: dict[str, tuple[str, bytes]],
+                 host: str = HOST) -> None:
         try:
             import foxglove
         except ImportError:
             raise LiveViewError("needs the foxglove-sdk package "
                                 "(pip install 'vosc-mission[live]')") from None
-        from vosc_mission.mcaplog import CHANNELS
-
         self._ctx = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="vosc-mission", host=host, port=port,
@@ -49,7 +50,7 @@ class LiveView:
             topic: foxglove.Channel(topic, schema=foxglove.Schema(
                 name=name, encoding="jsonschema", data=schema), message_encoding="json",
                 context=self._ctx)
-            for topic, (name, schema) in CHANNELS.items()}
+            for topic, (name, schema) in channels.items()}
         self._latched: dict[str, bytes] = {}
         self._next_latch = 0.0
         self._lock = threading.Lock()
@@ -86,12 +87,14 @@ class LiveView:
 _active: LiveView | None = None
 
 
-def serve(port: int = DEFAULT_PORT, host: str = HOST) -> LiveView:
-    """Start the process's live view on host:port (0: a free port). Raises LiveViewError."""
+def serve(channels: dict[str, tuple[str, bytes]], port: int = DEFAULT_PORT,
+          host: str = HOST) -> LiveView:
+    """Start the process's live view on host:port (0: a free port) with `channels`
+    (mcaplog.CHANNELS). Raises LiveViewError."""
     global _active
     if _active is not None:
         raise LiveViewError(f"a live view already serves on {_active.url}")
-    _active = LiveView(port, host)
+    _active = LiveView(port, channels, host)
     return _active
 
 

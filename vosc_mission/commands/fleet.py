@@ -9,11 +9,14 @@ import sys
 import time
 from pathlib import Path
 
-from vosc_mission.sim.bench_cli import _available, _err, _Progress, _split
-from vosc_mission.sim.commands import _fail
-from vosc_mission.sim.commands import _Progress as _SimProgress
+from vosc_mission.commands.bench import Progress as _Progress
+from vosc_mission.commands.bench import _available, _split
+from vosc_mission.commands.bench import err as _err
+from vosc_mission.commands.simulate import SIMULATION_FILES, _fail
+from vosc_mission.commands.simulate import _Progress as _SimProgress
+from vosc_mission.exit_codes import ExitCode
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED = 0, 2, 3
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED = ExitCode.OK, ExitCode.BAD_INPUT, ExitCode.FAILED
 
 
 def describe_run(summary, out_dir: Path | None) -> str:
@@ -81,7 +84,15 @@ def _planner_problem(name: str) -> str | None:
 
 
 def _out_problem(out: Path | None) -> str | None:
-    """Why the output directory cannot be made (None: made, or none asked for)."""
+    """Why the output directory cannot be made or must not be written (None: made, or
+    none asked for): a flight log there is never overwritten."""
+    from vosc_mission.service.flightlog import existing_flight_log
+
+    if out is not None:
+        found = existing_flight_log(out, ignore=SIMULATION_FILES)
+        if found is not None:
+            return (f"--out: {out} holds a flight log ({found}); give another directory "
+                    "(nothing was overwritten)")
     try:
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
