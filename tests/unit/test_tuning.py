@@ -156,3 +156,15 @@ def test_holding_the_goal_decides_with_the_flights_tuning() -> None:
     wary = hold_velocity(replace_path(base, "avoid.surprise", 2.0))
     assert np.linalg.norm(hold_velocity(base)) > 0.0  # it moves out of the way
     assert not np.allclose(calm, wary)
+
+
+def test_the_search_budget_is_tuning_with_the_flown_defaults() -> None:
+    from vosc_mission.core.tuning import SearchTuning
+    from vosc_mission.core.vosc import DEFAULT_BUDGET
+
+    assert dataclasses.asdict(SearchTuning()) == dataclasses.asdict(DEFAULT_BUDGET)
+    tuned = replace_path(PlannerParams(), "avoid.search.samples", 7)
+    tuned = replace_path(tuned, "avoid.search.cascade", 3)
+    route = np.array([[0.0, 0, 5], [30.0, 0, 5]])
+    kp = VoscPlanner(route, VehicleLimits(4.0, 4.0, 0.2, 12.0), tuned)._kp
+    assert (kp.samples, kp.cascade, kp.max_generators) == (7, 3, DEFAULT_BUDGET.max_generators)

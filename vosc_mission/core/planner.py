@@ -28,7 +28,13 @@ from vosc_mission.core.route import (
 )
 from vosc_mission.core.route_kernel import past_blockage_k
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
-from vosc_mission.core.vosc import Avoidance, decide, decide_params, tangent_basis
+from vosc_mission.core.vosc import (
+    Avoidance,
+    SearchBudget,
+    decide,
+    decide_params,
+    tangent_basis,
+)
 
 # The tuning (replanning, avoidance, approach, tracking, escape) is data:
 # PlannerParams' nested records (core.tuning, docs/tuning.md).
@@ -84,7 +90,9 @@ class VoscPlanner(RouteTracking):
             horizon=prm.horizon, sensing_range=lim.sensing_range, max_accel=lim.max_accel,
             latency=av.latency, min_safe_speed=av.min_safe_speed, cruise=self.cruise,
             sensing_limit=av.sensing_limit, max_speed=lim.max_speed, buffer=av.buffer,
-            spare=av.spare, commit=av.commit)
+            spare=av.spare, commit=av.commit, budget=SearchBudget(
+                samples=av.search.samples, max_generators=av.search.max_generators,
+                batch_budget=av.search.batch_budget, cascade=av.search.cascade))
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
         self._local_deadline = -math.inf

@@ -5,10 +5,6 @@ field's metadata: the mission parser builds the `planner:` section from these fi
 new field is accepted and range-checked without touching the parser), and docs/tuning.md
 lists them. Defaults are the values the planner was tuned with (docs/planner.md).
 
-Pending: the search budget of `core.vosc.avoid` (samples, max_generators, the batch
-budget, the cascade) lives in core.vosc; when it becomes a record there, it joins this
-tree as `AvoidTuning.search` (a nested record is parsed and documented like the others).
-
 Pure data, no I/O. Units: m, s, m/s, 1/s.
 """
 
@@ -51,6 +47,19 @@ class ReplanTuning:
 
 
 @dataclass(frozen=True)
+class SearchTuning:
+    """How much the VOSC search may try per decision (core.vosc.SearchBudget's fields;
+    the defaults are the flown ones, a test keeps the two equal)."""
+
+    samples: int = knob(12, "", "generatrices sampled per cone boundary", ge=6, le=64)
+    max_generators: int = knob(8, "", "most urgent threats whose boundaries generate "
+                               "candidates", ge=2, le=64)
+    batch_budget: int = knob(12_000, "", "candidates x cones per batch (hundreds of cones "
+                             "get fewer samples and generators)", ge=1_000, le=1_000_000)
+    cascade: int = knob(8, "", "cones tested first against every candidate", ge=1, le=64)
+
+
+@dataclass(frozen=True)
 class AvoidTuning:
     """The VOSC velocity filter: the room it keeps, the delay it assumes, its cost."""
 
@@ -68,6 +77,7 @@ class AvoidTuning:
                                "can still stop")
     min_safe_speed: float = knob(0.5, "m/s", "floor of the sensing-limited speed", ge=0,
                                  le=100)
+    search: SearchTuning = dataclasses.field(default_factory=lambda: SearchTuning())
 
 
 @dataclass(frozen=True)
