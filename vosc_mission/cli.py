@@ -1,20 +1,53 @@
-"""The `vosc` command line: thin, parses and delegates.
+"""The `vosc` command line: thin, parses and delegates to the command bodies in
+`vosc_mission.commands` (with this module the only code that writes to the terminal).
 
-Exit codes: 0 ok; 1 bug; 2 bad input; 3 ran but failed (contact, time-out, refusal...).
+Exit codes (`vosc_mission.exit_codes.ExitCode`): 0 ok; 1 bug; 2 bad input; 3 ran but
+failed (contact, time-out, refusal, not ready...); fly-mission's 4-11: docs/service.md.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Optional
 
 import typer
+
+from vosc_mission.exit_codes import ExitCode
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     help="VOSC: 3D avoidance of moving obstacles for PX4 drones, through MAVSDK.",
 )
+
+
+_LIVE_HELP = ("Serve a Foxglove live view (WebSocket, 3D scene and every flight-log channel) "
+              "on 127.0.0.1:--live-port; layout: foxglove/vosc-layout.json")
+
+
+def _with_live(command: str, live: bool, port: int, run: Callable[[], int]) -> int:
+    """run(), with the Foxglove live view serving on loopback `port` when `live` (2: it
+    cannot start: no foxglove-sdk, port taken)."""
+    if not live:
+        return run()
+    from vosc_mission.mcaplog import CHANNELS
+    from vosc_mission.viz import live as live_view
+
+    if not 0 <= port <= 65535:
+        typer.echo(f"vosc {command}: --live-port: {port} is not a TCP port (0-65535)", err=True)
+        return 2
+    try:
+        view = live_view.serve(CHANNELS, port)
+    except live_view.LiveViewError as exc:
+        typer.echo(f"vosc {command}: --live: {exc}", err=True)
+        return 2
+    typer.echo(f"vosc {command}: live view on {view.url} (Foxglove: Open connection, "
+               "Foxglove WebSocket)", err=True)
+    try:
+        return run()
+    finally:
+        live_view.stop()
 
 
 @app.callback()
@@ -28,14 +61,17 @@ def main() -> None:
 @app.command()
 def validate(mission: Path = typer.Argument(..., help="Mission YAML file")) -> None:
     """Check a mission file and say what is wrong with it (exit 0 ok, 2 bad)."""
-    from vosc_mission.mission import MissionError, describe_mission, load_mission
+    from vosc_mission.fleet.mission import FleetMission, describe_fleet, load_any
+    from vosc_mission.mission import MissionError, describe_mission
 
     try:
-        loaded = load_mission(mission)
+        loaded = load_any(mission)  # a single-vehicle mission, or a fleet (`vehicles:`)
     except MissionError as err:
         typer.echo(str(err), err=True)
-        raise typer.Exit(2) from None
-    typer.echo(f"ok: {loaded.source}: {describe_mission(loaded)}")
+        raise typer.Exit(ExitCode.BAD_INPUT) from None
+    fleet = isinstance(loaded, FleetMission)
+    typer.echo(f"ok: {loaded.source}: "
+               f"{describe_fleet(loaded) if fleet else describe_mission(loaded)}")
 
 
 @app.command("compile")
@@ -79,15 +115,23 @@ def simulate(
     ),
     rate: float = typer.Option(50.0, "--rate", help="Simulation rate (Hz)"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress lines on stderr"),
+    live: bool = typer.Option(False, "--live", help=_LIVE_HELP + " (the simulation then runs at real-time pace)"),
+    live_port: int = typer.Option(8765, "--live-port", help="TCP port of --live on 127.0.0.1 (0: a free one)"),
 ) -> None:
     """Fly a mission in the lock-step simulator (exit 0 goal without contact, 3 failed, 2 bad input)."""
-    from vosc_mission.sim.commands import simulate_cmd
+    from vosc_mission.commands.simulate import simulate_cmd
+    from vosc_mission.fleet.mission import is_fleet_file
 
-    if out is not None and (out / "events.jsonl").exists():  # a flight log: never overwrite it
-        typer.echo(f"vosc simulate: --out: {out} holds a flight log (events.jsonl); "
-                   "give another directory (nothing was overwritten)", err=True)
-        raise typer.Exit(2)
-    raise typer.Exit(simulate_cmd(mission, planner, out, seed, rate, quiet))
+    if is_fleet_file(mission):  # every vehicle in one world: DIR/<id>/, docs/fleet.md
+        if live:
+            typer.echo(f"vosc simulate: --live: {mission} is a fleet mission; the live view "
+                       "shows one vehicle (simulate it without --live)", err=True)
+            raise typer.Exit(ExitCode.BAD_INPUT)
+        from vosc_mission.commands.fleet import simulate_fleet_cmd
+
+        raise typer.Exit(simulate_fleet_cmd(mission, planner, out, seed, rate, quiet))
+    raise typer.Exit(_with_live("simulate", live, live_port,
+                                lambda: simulate_cmd(mission, planner, out, seed, rate, quiet)))
 
 
 @app.command()
@@ -105,7 +149,7 @@ def plot(
     ),
 ) -> None:
     """Write DIR/trajectory_3d.png and DIR/velocity.png from a simulated or flown run."""
-    from vosc_mission.sim.commands import plot_cmd
+    from vosc_mission.commands.simulate import plot_cmd
 
     raise typer.Exit(plot_cmd(run_dir, mission, scene, at))
 
@@ -122,7 +166,7 @@ def import_plan(
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
 ) -> None:
     """Make a mission in local ENU of a QGroundControl plan (exit 0 written, 2 bad input)."""
-    from vosc_mission.plan_commands import import_plan_cmd
+    from vosc_mission.commands.plan import import_plan_cmd
 
     raise typer.Exit(import_plan_cmd(plan, out, home, name, force))
 
@@ -138,7 +182,7 @@ def export_plan(
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists"),
 ) -> None:
     """Write a mission's route as a QGroundControl plan, to see it there before flying (exit 0, 2)."""
-    from vosc_mission.plan_commands import export_plan_cmd
+    from vosc_mission.commands.plan import export_plan_cmd
 
     raise typer.Exit(export_plan_cmd(mission, out, home, force))
 
@@ -164,7 +208,7 @@ def bench_paper(
     ),
 ) -> None:
     """Experiments 1-3 and harder families for every planner (exit 0 ran, 2 bad input)."""
-    from vosc_mission.sim.bench_cli import paper_cmd
+    from vosc_mission.commands.bench import paper_cmd
 
     raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions))
 
@@ -188,7 +232,7 @@ def bench_sweep(
     ),
 ) -> None:
     """Monte Carlo over planners x families x seeds x planner parameters (exit 0 ran, 2 bad input)."""
-    from vosc_mission.sim.sweep_cli import sweep_cmd
+    from vosc_mission.commands.sweep import sweep_cmd
 
     raise typer.Exit(sweep_cmd(spec, out, engine, scheduler, jobs, keep_runs, resume, missions))
 
@@ -212,11 +256,26 @@ def bench_latency(
     ),
 ) -> None:
     """Decision time of one plan() step against M obstacles in range, side by side."""
-    from vosc_mission.sim.bench_cli import latency_cmd
+    from vosc_mission.commands.bench import latency_cmd
 
     raise typer.Exit(
         latency_cmd(as_json, reps, planners, counts, seed, budget, profile, clock, flush_mb)
     )
+
+
+@bench_app.command("fleet")
+def bench_fleet(
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (results.csv, table.md)"),
+    swap: Optional[str] = typer.Option(None, "--swap", help="Antipodal swap sizes (default 2,4,8,16,32)"),
+    streams: Optional[str] = typer.Option(None, "--streams", help="Vehicles per crossing stream (default 3,5)"),
+    planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca; vosc:S = share S"),
+    rotations: int = typer.Option(0, "--rotations", help="Also each swap on this many rotated lattices"),
+    keep_runs: bool = typer.Option(False, "--keep-runs", help="Write DIR/<scenario>/<planner>/ runs"),
+) -> None:
+    """Fleets: antipodal swap and crossing streams, VOSC against ORCA (exit 0 ran, 2 bad input)."""
+    from vosc_mission.commands.fleet import bench_fleet_cmd
+
+    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs, rotations))
 
 
 @app.command("fly-mission")
@@ -250,13 +309,15 @@ def fly_mission(
     mock_plant: Optional[str] = typer.Option(
         None, "--mock-plant", help="Built-in mock only: px4 (default, PX4 SITL's measured response) | ideal"
     ),
+    live: bool = typer.Option(False, "--live", help=_LIVE_HELP),
+    live_port: int = typer.Option(8765, "--live-port", help="TCP port of --live on 127.0.0.1 (0: a free one)"),
 ) -> None:
     """Fly a mission in offboard through MAVSDK, avoiding tracked obstacles (exit codes: docs/service.md)."""
-    from vosc_mission.service.app import fly_cmd
+    from vosc_mission.commands.fly import fly_cmd
 
-    raise typer.Exit(fly_cmd(mission, connect, tracks, log, rate, on_exit, planner, connect_timeout,
-                             timeout, ready_timeout, tracks_timeout, virtual_obstacles, quiet,
-                             mock_plant))
+    raise typer.Exit(_with_live("fly-mission", live, live_port, lambda: fly_cmd(
+        mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout,
+        ready_timeout, tracks_timeout, virtual_obstacles, quiet, mock_plant)))
 
 
 @app.command(
@@ -266,7 +327,7 @@ def fly_mission(
 )
 def mock_vehicle(ctx: typer.Context) -> None:
     """Mock PX4 vehicle over MAVLink/UDP for MAVSDK (options: vosc mock-vehicle --help; docs/mock-vehicle.md)."""
-    from vosc_mission.vehicle.mock.__main__ import main as mock_main
+    from vosc_mission.commands.mock_vehicle import main as mock_main
 
     raise typer.Exit(mock_main(list(ctx.args), prog="vosc mock-vehicle"))
 
@@ -283,7 +344,7 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="Print the report as one JSON object"),
 ) -> None:
     """Preflight: firmware, health, mode, limits; can the mission fly? (0 ready, 3 not ready, 4 no vehicle, 2 bad input)."""
-    from vosc_mission.vehicle.mavsdk_check import check_cmd
+    from vosc_mission.commands.check import check_cmd
 
     raise typer.Exit(check_cmd(connect, mission, timeout, as_json))
 

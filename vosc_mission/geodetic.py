@@ -93,7 +93,7 @@ def document_to_local(v: Any, d: dict[str, Any], home: np.ndarray) -> dict[str, 
     Velocities and boxes (geofence, random_obstacles.bounds) are local ENU m about home
     already. Anything malformed is left to the parser's usual checks, except the geodetic
     values themselves (latitude, longitude, distance from home), refused here."""
-    from vosc_mission.mission import MAX_COORD, MAX_OBSTACLES, MAX_WAYPOINTS
+    from vosc_mission.mission_model import MAX_COORD, MAX_OBSTACLES, MAX_WAYPOINTS
 
     items = v.listing(d["route"], "route", MAX_WAYPOINTS)
     obstacles = d.get("obstacles")

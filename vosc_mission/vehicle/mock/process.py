@@ -3,7 +3,7 @@
     with start_mock(mission="missions/crossing.yaml", tracks_to="127.0.0.1:5005") as mock:
         url = mock.mavsdk_url            # "udpout://127.0.0.1:PORT" for MAVSDK
         mock.fault(link_drop=2.0)        # control port, JSON datagram
-        print(mock.status()["mode"])
+        mode = mock.status()["mode"]
 
 Keyword options map to the command-line flags (`refuse_arm=True` -> `--refuse-arm`,
 `connect_to=[...]` -> repeated `--connect-to`). No pymavlink import here.
@@ -97,12 +97,6 @@ class MockProcess:
             raise MockError(f"fault refused: {reply.get('error')}")
         return reply
 
-    def clear_faults(self) -> dict:
-        return self.control({"cmd": "clear"})
-
-    def set_param(self, name: str, value: float) -> dict:
-        return self.control({"cmd": "param", "name": name, "value": value})
-
     def wait_for(self, predicate, timeout: float = 5.0, period: float = 0.05) -> dict:
         """Poll status() until predicate(status) is true; returns that status or raises."""
         deadline = time.monotonic() + timeout
@@ -113,9 +107,6 @@ class MockProcess:
             time.sleep(period)
             st = self.status()
         return st
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
 
     def terminate(self, timeout: float = 5.0) -> int:
         """SIGTERM (logs flushed, exit 0), SIGKILL after `timeout` s. Returns the exit code."""
