@@ -31,7 +31,7 @@ import dask
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from vosc_mission.sim.sweep import (
+from vosc_mission.sim.sweep_tasks import (
     LOST_RETRIES,
     Notify,
     SweepTask,
