@@ -462,16 +462,16 @@ def past_blockage_def(pl: VoscPlanner, obstacles: Obstacles):
     if len(obstacles) == 0 or g.duration <= 0.0:
         return None
     horizon = 2.0 * pl.limits.sensing_range / max(pl.cruise, 1e-3)
-    step = max(1, int(round(0.2 / g._dt)))
-    i0 = int(g.progress / g._dt)
-    idx = np.arange(i0, min(i0 + int(horizon / g._dt) + 1, len(g.pos)), step)
+    step = max(1, int(round(0.2 / g.sample_step)))
+    i0 = int(g.progress / g.sample_step)
+    idx = np.arange(i0, min(i0 + int(horizon / g.sample_step) + 1, len(g.pos)), step)
     if len(idx) < 2:
         return None
     pts = g.pos[idx]
     r = obstacles.radius + pl.limits.body_radius + pl.params.margin + 0.3  # BUFFER
     diff = pts[:, None, :] - obstacles.position[None]
     blocked = (np.einsum("kni,kni->kn", diff, diff) < (r * r)[None]).any(axis=1)
-    lead = min(len(idx) - 1, max(1, int(round(g.lead / (step * g._dt)))))
+    lead = min(len(idx) - 1, max(1, int(round(g.lead / (step * g.sample_step)))))
     if not blocked[: lead + 1].any():
         return None
     first = int(np.argmax(blocked))

@@ -134,7 +134,7 @@ class Tracker:
         self.vel = np.ascontiguousarray(np.asarray(traj.velocity(self.times), float)
                                         .reshape(-1, 3))
         self.end = self.pos[-1].copy()
-        self._dt = self.duration / n if n else 1.0
+        self.sample_step = self.duration / n if n else 1.0
         # per-trajectory constants of the nearest-point search: segments and their |ab|^2
         self._ab = self.pos[1:] - self.pos[:-1]
         self._den = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
@@ -190,7 +190,7 @@ class Tracker:
         """Arc length (m) along the sampled path at time t (s)."""
         if self.duration <= 0.0:
             return 0.0
-        x = min(max(t, 0.0), self.duration) / self._dt
+        x = min(max(t, 0.0), self.duration) / self.sample_step
         i = min(int(x), len(self.times) - 2)
         return float(self.arc[i] + (x - i) * (self.arc[i + 1] - self.arc[i]))
 
@@ -205,18 +205,18 @@ class Tracker:
         """(position, velocity) at time t (s), linear between samples."""
         if self.duration <= 0.0:
             return self.pos[0], self.vel[0]
-        x = min(max(t, 0.0), self.duration) / self._dt
+        x = min(max(t, 0.0), self.duration) / self.sample_step
         i = min(int(x), len(self.times) - 2)
         f = x - i
         return (self.pos[i] + f * (self.pos[i + 1] - self.pos[i]),
                 self.vel[i] + f * (self.vel[i + 1] - self.vel[i]))
 
-    def _at(self, arr: np.ndarray, t: float) -> list[float]:
+    def sample_at(self, arr: np.ndarray, t: float) -> list[float]:
         """Row t (s) of the samples `arr` (pos or vel) as floats, linear between samples:
         the same numbers as `state`."""
         if self.duration <= 0.0:
             return arr[0].tolist()
-        x = min(max(t, 0.0), self.duration) / self._dt
+        x = min(max(t, 0.0), self.duration) / self.sample_step
         i = min(int(x), len(self.times) - 2)
         f = x - i
         (a0, a1, a2), (b0, b1, b2) = arr[i : i + 2].tolist()
@@ -233,7 +233,7 @@ class Tracker:
         reach = self._reach(t) if self.reach >= 0.0 else -1.0
         self.progress, v, near = reference_k(
             self.pos, self.vel, self._ab, self._den, self.times, self.arc, self.duration,
-            self._dt, self.progress, self.window, reach, self.FOLLOW_RISE, self.lead,
+            self.sample_step, self.progress, self.window, reach, self.FOLLOW_RISE, self.lead,
             self.gain, self.max_correction, self.cruise, self.constant_speed,
             _vec3(position))
         return v, near

@@ -79,7 +79,7 @@ class VoscPlanner(RouteTracking):
         lim, prm = self.limits, self.params
         # _past_blockage's look-ahead (step, points, lead): every 0.2 s over 2 ranges
         g = self._global
-        dt = g._dt if g._dt > 0.0 else 1.0  # a single-waypoint route has no duration
+        dt = g.sample_step if g.sample_step > 0.0 else 1.0  # a single-waypoint route has no duration
         step = max(1, int(round(0.2 / dt)))
         self._look = (step, int(2.0 * lim.sensing_range / max(self.cruise, 1e-3) / dt) + 1,
                       max(1, int(round(g.lead / (step * dt)))))
@@ -114,10 +114,10 @@ class VoscPlanner(RouteTracking):
             return False
         pos = obstacles.position[static]
         r = np.maximum(obstacles.radius[static], 0.0) + lim.body_radius + self.params.margin
-        i0 = int(g.progress / g._dt)
+        i0 = int(g.progress / g.sample_step)
         ahead = 2.0 * lim.sensing_range / max(self.cruise, 1e-3)
-        idx = np.arange(i0, min(i0 + int(ahead / g._dt) + 1, len(g.pos)),
-                        max(1, int(round(0.2 / g._dt))))
+        idx = np.arange(i0, min(i0 + int(ahead / g.sample_step) + 1, len(g.pos)),
+                        max(1, int(round(0.2 / g.sample_step))))
         sphere = cluster_sphere(p, pos, r, g.pos[idx], esc.seed_gap, esc.touch_gap)
         if sphere is None:
             self._trap.reset()
@@ -134,7 +134,7 @@ class VoscPlanner(RouteTracking):
         if len(hits):  # the first stretch inside: a route may come back through it later
             gaps = np.flatnonzero(np.diff(hits) > 1)
             hits = hits[: gaps[0] + 1] if len(gaps) else hits
-        exit_s = float(g.times[hits[-1]]) + g._dt if len(hits) else math.inf
+        exit_s = float(g.times[hits[-1]]) + g.sample_step if len(hits) else math.inf
         self._trap.trap(t, p, (centre, radius), exit_s)
         return True
 
@@ -180,7 +180,7 @@ class VoscPlanner(RouteTracking):
             loc = self._local
             blocked = False
             if len(obstacles):
-                ahead = np.array(loc._at(loc.pos, loc.progress + loc.lead))
+                ahead = np.array(loc.sample_at(loc.pos, loc.progress + loc.lead))
                 r = obstacles.radius + self.limits.body_radius + self.params.margin
                 e = obstacles.position - ahead
                 blocked = bool((np.sqrt(np.add.reduce(e * e, axis=1)) < r).any())
@@ -210,7 +210,7 @@ class VoscPlanner(RouteTracking):
         if len(obstacles) == 0 or g.duration <= 0.0:
             return None
         step, ahead, lead = self._look
-        i0 = int(g.progress / g._dt)
+        i0 = int(g.progress / g.sample_step)
         stop = min(i0 + ahead, len(g.pos))
         n_pts = len(range(i0, stop, step))
         if n_pts < 2:
@@ -389,7 +389,7 @@ class VoscPlanner(RouteTracking):
         leg = float(np.linalg.norm(q - p))
         t0 = max(t_c, t_q)
         ts = np.minimum(t0 + 0.25 * np.arange(1, 81), g.duration)
-        pts = gt.pos[np.minimum(np.rint(ts / gt._dt).astype(int), len(gt.pos) - 1)]
+        pts = gt.pos[np.minimum(np.rint(ts / gt.sample_step).astype(int), len(gt.pos) - 1)]
         ahead = (t_pass + ts - t0)[:, None, None]
         gap = (np.linalg.norm(pts[:, None, :] - (obs_now[None] + cones.v_obs[None] * ahead),
                               axis=2) - k * cones.radius[None])
