@@ -274,14 +274,14 @@ class VoscPlanner(RouteTracking):
         the time the vehicle passes it (Eq. 28): the closest approach under the VOSC
         velocity v*, refined to the time the local spline itself reaches the insertion
         point; the insertion point lies at k R~ from that centre (Eq. 29), pushed out by
-        the obstacle's motion across in the time between the two estimates, on the side v* passes (replaced by the paper's
-        side, opposite the obstacle's motion, when the obstacle crosses our way and that
-        side is within 60 deg of the VOSC one: for an obstacle moving along our way it
-        would send us backwards); one point, as in the paper (two more flanking it on
-        the same circle gave unevener legs and fewer accepted trajectories, and went).
-        The spline runs from the current position with v* through it to the first global-trajectory
-        point past the obstacle that is clear of every sensed obstacle by k R~ and about
-        a leg away; it is kept only if it is no detour of more than three times the
+        the obstacle's motion across in the time between the two estimates, on the side
+        v* passes (replaced by the paper's side, opposite the obstacle's motion, when the
+        obstacle crosses our way and that side is within 60 deg of the VOSC one: for an
+        obstacle moving along our way it would send us backwards); one point, as in the
+        paper (two more flanking it on the same circle gave unevener legs and fewer
+        accepted trajectories, and went). The spline runs from the current position with
+        v* through it to the first global-trajectory point past the obstacle that is clear
+        of every sensed obstacle by k R~ and about a leg away; it is kept only if it is no detour of more than three times the
         direct time + 2 s and its samples stay outside R~ of every obstacle predicted at
         constant velocity. Otherwise the VOSC filter alone avoids (it also stays active
         while a local trajectory is flown).
