@@ -8,8 +8,9 @@ is within its sensing range, through the single-vehicle simulator's sensing mode
 (fleet.reciprocity.cooperative_view: reciprocal velocity and the right-hand tie-break;
 fleet.planner: no local replanning around a threatening peer),
 for ORCA they are passed as they are (ORCA's own reciprocity takes half); the planner's
-command, clipped to max_speed, drives the same point-mass plant as the single-vehicle
-simulator. Vehicles keep flying after their goal (they hold it, and still get out of the
+decision is shaped by the service's setpoint step (service.step, as in the single-vehicle
+simulator: speed clamp, acceleration limit, geofence, brake on a failed decision) and drives
+the same point-mass plant. Vehicles keep flying after their goal (they hold it, and still get out of the
 way) until every one has reached its goal, stopped off it, or the time budget (the
 longest of the vehicles' single-vehicle budgets) runs out. Contact and clearance are
 judged between samples, against obstacles and peers, over the whole run.
@@ -35,10 +36,12 @@ from vosc_mission.fleet.mission import FleetMission
 from vosc_mission.fleet.planner import CooperativeVoscPlanner
 from vosc_mission.fleet.reciprocity import TIE_SHIFT, concat, cooperative_view
 from vosc_mission.planners import make_planner
+from vosc_mission.service.step import StepState, compute_setpoint, plan_once, step_limits
 from vosc_mission.sim import metrics
 from vosc_mission.sim.simulator import (
     PLANT_LAG_S,
     SimSummary,
+    SimulationError,
     _resolve_seed,
     _sense,
     route_length,
@@ -153,6 +156,8 @@ def run_fleet(
     end_k = [-1] * n  # step of the goal (or of the planner stopping off it)
     reasons = ["timeout"] * n
     clipped = [0] * n
+    shaping = [step_limits(m) for m in missions]  # the service's setpoint step, lock step
+    states = [StepState() for _ in missions]
 
     p = np.array([m.start for m in missions], float)
     v = np.zeros((n, 3))
@@ -171,25 +176,26 @@ def run_fleet(
             if reciprocal:
                 peers = cooperative_view(p[i], v[i], peers, share, tie_shift)
             sensed = concat(seen, peers)
-            start = time.perf_counter()
-            decision = plans[i].plan(t, p[i].copy(), v[i].copy(), sensed)
-            plan_s[k, i] = time.perf_counter() - start
-            c = np.asarray(decision.velocity, float).reshape(3)
-            if not np.isfinite(c).all():
-                c = np.zeros(3)  # a broken command brakes; counted as clipped
-                clipped[i] += 1
-            speed = float(np.linalg.norm(c))
-            if speed > lim.max_speed * (1.0 + 1e-6):
-                c = c * (lim.max_speed / speed)
-                clipped[i] += 1
-            cmd_log[k, i] = c
-            threats[k, i], replanned[k, i] = decision.threats, decision.replanned
+            outcome = plan_once(plans[i], t, p[i].copy(), v[i].copy(), sensed,
+                                time.perf_counter)
+            sp = compute_setpoint(states[i], shaping[i], position=p[i], velocity=v[i],
+                                  in_air=True, outcome=outcome, dt=dt, send_dt=dt)
+            if sp.fatal_kind == "planner":
+                raise SimulationError(f"vehicle {ids[i]!r}, planner {name!r}: {sp.fatal} "
+                                      f"at t = {t:.3f} s")
+            states[i] = sp.state
+            decision = sp.decision
+            plan_s[k, i] = outcome.plan_s
+            cmd_log[k, i] = sp.command
+            clipped[i] += sp.clipped
+            if decision is not None:
+                threats[k, i], replanned[k, i] = decision.threats, decision.replanned
             sensed_n[k, i] = len(sensed)
-            modes[i].append(decision.mode)
+            modes[i].append(sp.mode)
             monitors[i].update(t, p[i])
             if end_k[i] < 0 and monitors[i].goal_reached:
                 end_k[i], reasons[i] = k, "goal"
-            elif end_k[i] < 0 and decision.goal_reached:
+            elif end_k[i] < 0 and decision is not None and decision.goal_reached:
                 end_k[i], reasons[i] = k, "planner_done"
         k += 1
         if min(end_k) >= 0 or k >= max_steps:
