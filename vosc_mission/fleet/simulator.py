@@ -42,9 +42,9 @@ from vosc_mission.sim.simulator import (
     PLANT_LAG_S,
     SimSummary,
     SimulationError,
-    _resolve_seed,
-    _sense,
+    resolve_seed,
     route_length,
+    sense,
     time_budget,
     write_run,
 )
@@ -123,7 +123,7 @@ def run_fleet(
         raise ValueError(f"rate_hz must be a positive number (got {rate_hz!r})")
     dt = 1.0 / rate_hz
     first = fleet.vehicles[0].mission
-    used_seed = _resolve_seed(first, seed)
+    used_seed = resolve_seed(first, seed)
     world = fleet.world(used_seed) if world is None else world
     name = planner if isinstance(planner, str) else "custom"
     share = fleet.share if share is None else float(share)
@@ -171,8 +171,8 @@ def run_fleet(
         t_log[k], pos[k], vel[k], obs_log[k] = t, p, v, truth.position
         for i, m in enumerate(missions):
             lim = m.vehicle
-            seen = _sense(truth, p[i], lim.sensing_range, noise, rng)
-            peers = _sense(fleet_now.select(everyone != i), p[i], lim.sensing_range, noise, rng)
+            seen = sense(truth, p[i], lim.sensing_range, noise, rng)
+            peers = sense(fleet_now.select(everyone != i), p[i], lim.sensing_range, noise, rng)
             if reciprocal:
                 peers = cooperative_view(p[i], v[i], peers, share, tie_shift)
             sensed = concat(seen, peers)

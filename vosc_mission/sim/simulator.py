@@ -104,7 +104,7 @@ def time_budget(mission: Mission) -> float:
     return TIMEOUT_FACTOR * route_length(mission.route) / cruise + TIMEOUT_EXTRA_S
 
 
-def _sense(
+def sense(
     truth: Obstacles, position: np.ndarray, sensing_range: float, noise: float,
     rng: np.random.Generator,
 ) -> Obstacles:
@@ -118,7 +118,7 @@ def _sense(
     return Obstacles(seen.ids, noisy, seen.velocity, seen.radius, cov)
 
 
-def _resolve_seed(mission: Mission, seed: int | None) -> int | None:
+def resolve_seed(mission: Mission, seed: int | None) -> int | None:
     if seed is not None:
         return int(seed)
     if mission.random_obstacles is not None:
@@ -148,7 +148,7 @@ def run_simulation(
     if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number (got {rate_hz!r})")
     dt = 1.0 / rate_hz
-    used_seed = _resolve_seed(mission, seed)
+    used_seed = resolve_seed(mission, seed)
     if world is None:
         world = mission.world(used_seed)
     plan_obj = make_planner(planner, mission) if isinstance(planner, str) else planner
@@ -187,7 +187,7 @@ def run_simulation(
     while True:
         t = k * dt
         truth = world.at(t)
-        sensed = _sense(truth, p, limits.sensing_range, noise, rng)
+        sensed = sense(truth, p, limits.sensing_range, noise, rng)
         outcome = plan_once(plan_obj, t, p.copy(), v.copy(), sensed, time.perf_counter)
         sp = compute_setpoint(state, shaping, position=p, velocity=v, in_air=True,
                               outcome=outcome, dt=dt, send_dt=dt)
