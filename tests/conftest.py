@@ -4,9 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import os
+
 import pytest
+from hypothesis import settings
 
 from vosc_mission.kernel_cache import configure
+
+# CI draws the same examples on every run (a red CI then means a change broke something,
+# not an unlucky draw) and has no per-example deadline (two cores, flights in parallel).
+# Developers keep random draws, which is how new counter-examples are found.
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+settings.register_profile("dev", print_blob=True)
+settings.load_profile(os.environ.get("VOSC_HYPOTHESIS_PROFILE", "dev"))
 
 configure()  # before any test compiles a kernel: the per-user cache, as the CLI uses
 

@@ -167,3 +167,14 @@ def test_a_failing_scene_stops_itself_and_says_so() -> None:
                      Obstacles.empty(), planner)
     assert rec.failed is not None and rec.failed.startswith("ZeroDivisionError")
     assert [m[0] for m in out] == ["/events"] and out[0][2]["event"] == "scene_failed"
+
+
+def test_nearly_opposite_directions_keep_their_small_offset() -> None:
+    """A direction a hair off -z (found by hypothesis in CI) is not snapped to exact -z."""
+    d = np.array([0.0, 0.0012, -27.0])
+    u = d / np.linalg.norm(d)
+    assert np.allclose(_rotate(sm.quat_z_to(d), np.array([0, 0, 1.0])), u, atol=1e-5)
+    assert np.allclose(_rotate(sm.quat_x_to(-np.array([27.0, 0.0012, 0])),
+                               np.array([1.0, 0, 0])),
+                       -np.array([27.0, 0.0012, 0]) / np.linalg.norm([27.0, 0.0012, 0]),
+                       atol=1e-5)

@@ -63,7 +63,10 @@ def _turns(axis: np.ndarray, half_turn: np.ndarray, d: np.ndarray) -> np.ndarray
     u = d / np.where(n > 1e-12, n, 1.0)[:, None]
     q = np.concatenate([np.cross(axis, u), (1.0 + u @ axis)[:, None]], axis=1)
     q[n <= 1e-12] = (0.0, 0.0, 0.0, 1.0)
-    q[(n > 1e-12) & (q[:, 3] < 1e-9)] = (*half_turn, 0.0)
+    # Only an exact opposite leaves nothing to normalise: |q| = 2 cos(angle / 2); a
+    # direction 1e-5 rad off the opposite still has |axis x u| = 1e-5 to turn about.
+    size = np.sqrt(np.einsum("ij,ij->i", q, q))
+    q[size < 1e-9] = (*half_turn, 0.0)
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
