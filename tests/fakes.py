@@ -57,6 +57,7 @@ class FakeLink:
         self.setpoints: list[tuple[float, np.ndarray]] = []
         self.thread_brakes = 0
         self.thread_holds = 0
+        self.pos_cov: np.ndarray | None = None  # (3, 3) NED m^2, as PX4's ODOMETRY gives
         self._task: asyncio.Task | None = None
         self._scripts: list = []  # coroutine functions run once offboard starts
         self._script_tasks: list[asyncio.Task] = []
@@ -108,7 +109,7 @@ class FakeLink:
 
     def state(self) -> VehicleState:
         return VehicleState(self.pos.copy(), self.vel.copy(), self.pos_time, self.armed,
-                            self.in_air, self.mode, True, True, True)
+                            self.in_air, self.mode, True, True, True, self.pos_cov)
 
     async def arm(self) -> None:
         self.commands.append("arm")

@@ -238,3 +238,22 @@ def test_relative_cones_is_its_plain_definition(n, seed, odd):
         else:
             np.testing.assert_allclose(g, w, rtol=1e-14, atol=1e-14, err_msg=name)
             assert np.array_equal(np.signbit(g[g == 0.0]), np.signbit(w[g == 0.0])), name
+
+
+def test_the_vehicles_own_covariance_widens_the_inflation_along_the_line_of_sight() -> None:
+    """Eq. 7 with the relative covariance = track + own: an obstacle 10 m east, track
+    variance 0.04 m^2 east, own variance 0.05 m^2 east -> R~ grows by z * sqrt(0.09)."""
+    from vosc_mission.core.cones import relative_cones, risk_quantile
+    from vosc_mission.core.types import Obstacles
+
+    track = np.diag([0.04, 1.0, 1.0])[None]
+    obs = Obstacles(("a",), np.array([[10.0, 0, 0]]), np.zeros((1, 3)), np.array([1.0]), track)
+    own = np.diag([0.05, 7.0, 7.0])  # across the line of sight: no effect on R~
+    z = risk_quantile(0.05)
+    both = obs.with_own_covariance(own)
+    assert np.allclose(both.covariance[0], track[0] + own)
+    assert obs.with_own_covariance(None) is obs
+    c = relative_cones(np.zeros(3), np.zeros(3), both, 0.3, 0.1, z)
+    assert abs(c.radius[0] - (1.0 + 0.4 + z * 0.3)) < 1e-12
+    bare = Obstacles(("a",), obs.position, obs.velocity, obs.radius)  # no track covariance
+    assert np.allclose(bare.with_own_covariance(own).covariance[0], own)

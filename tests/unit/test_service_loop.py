@@ -274,3 +274,61 @@ def test_track_datagrams_reach_the_planner_as_obstacles(tmp_path: Path) -> None:
     rows = (tmp_path / "log" / "obstacles.csv").read_text().splitlines()
     assert len(rows) > 1 and rows[1].split(",")[1] == "o"
 
+
+
+class _SeenCovariance(GoalPlanner):
+    """The goal planner, remembering the covariance of every obstacle batch it was given."""
+
+    def __init__(self, goal) -> None:
+        super().__init__(goal)
+        self.seen: list = []
+
+    def plan(self, t, position, velocity, obstacles):
+        if len(obstacles):
+            self.seen.append(obstacles.covariance)
+        return super().plan(t, position, velocity, obstacles)
+
+
+@pytest.mark.parametrize("own_uncertainty", [True, False])
+def test_the_autopilots_position_covariance_is_added_to_every_obstacle(
+        tmp_path: Path, own_uncertainty: bool) -> None:
+    """PX4 reports its position covariance in NED; the planner gets it in ENU, added to the
+    obstacle's own (none here), unless the mission turns it off."""
+    from vosc_mission.core.world import World
+    from vosc_mission.service.virtual import VirtualObstacles
+
+    world = World.free(("side",), [[2.0, 3.0, 1.0]], [[0.0, 0.0, 0.0]], [0.5])
+    link = FakeLink()
+    ned = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, 0.002], [0.0, 0.002, 0.01]])
+    link.pos_cov = ned
+    planner = _SeenCovariance([4, 0, 1])
+    text = MISSION_YAML + f"planner: {{avoid: {{own_uncertainty: {str(own_uncertainty).lower()}}}}}\n"
+    result, events = fly(tmp_path, link, planner, text,
+                         virtual=lambda d: VirtualObstacles(world, d / "virtual_obstacles.csv"))
+    assert result.code == ExitCode.OK, result.reason
+    assert planner.seen
+    if not own_uncertainty:  # the virtual obstacle is known exactly: zeros, never PX4's
+        assert all(c is None or not np.any(c) for c in planner.seen)
+        assert not any('"own_covariance"' in e for e in events)
+        return
+    # ENU: east = NED's second axis, north = its first, up = minus down
+    enu = np.array([[0.09, 0.01, -0.002], [0.01, 0.04, 0.0], [-0.002, 0.0, 0.01]])
+    assert all(np.allclose(c[0], enu) for c in planner.seen)
+    logged = [json.loads(e) for e in events if '"own_covariance"' in e]
+    assert len(logged) == 1 and logged[0]["sigma_east_m"] == 0.3
+
+
+def test_pose_covariance_of_px4s_odometry_reads_as_the_position_block() -> None:
+    """The upper triangle PX4 sent on SIH (one sample), and what is refused."""
+    from vosc_mission.vehicle.mavsdk_link import position_covariance
+
+    upper = [0.0568, 0.001, 0.002, 0.0, 0.0, 0.0, 0.0567, 0.003, 0.0, 0.0, 0.0, 0.0044,
+             0.0, 0.0, 0.0, 0.00039, 0.0, 0.0, 0.00039, 0.0, 0.0346]
+    cov = position_covariance(upper)
+    assert np.allclose(cov, [[0.0568, 0.001, 0.002], [0.001, 0.0567, 0.003],
+                             [0.002, 0.003, 0.0044]])
+    assert position_covariance([math.nan] + upper[1:]) is None  # MAVLink's "unknown"
+    assert position_covariance(upper[:6]) is None
+    bad = list(upper)
+    bad[1] = 1.0  # |xy| > sqrt(xx yy): not a covariance
+    assert position_covariance(bad) is None

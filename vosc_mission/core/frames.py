@@ -24,6 +24,11 @@ def cov_enu_to_ned(cov: np.ndarray) -> np.ndarray:
     return _SWAP @ np.asarray(cov, dtype=float) @ _SWAP.T
 
 
+def cov_ned_to_enu(cov: np.ndarray) -> np.ndarray:
+    """Covariance(s) (..., 3, 3) from NED to ENU (the same involution)."""
+    return cov_enu_to_ned(cov)
+
+
 def yaw_ned_deg_from_enu_velocity(v_enu: np.ndarray, fallback_deg: float = 0.0) -> float:
     """PX4 yaw in degrees (0 = north, 90 = east) pointing along an ENU velocity.
 

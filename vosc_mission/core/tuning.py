@@ -77,6 +77,11 @@ class AvoidTuning:
                                "can still stop")
     min_safe_speed: float = knob(0.5, "m/s", "floor of the sensing-limited speed", ge=0,
                                  le=100)
+    own_uncertainty: bool = knob(True, "", "add the autopilot's own position covariance "
+                                 "(PX4's ODOMETRY) to every track's before the Eq. 7 "
+                                 "inflation: tracks and virtual obstacles given in the local "
+                                 "frame carry the estimator's error too; false for tracks "
+                                 "measured relative to the vehicle")
     search: SearchTuning = dataclasses.field(default_factory=lambda: SearchTuning())
 
 

@@ -90,6 +90,17 @@ class Obstacles:
         """The obstacles whose centre lies within `distance` metres of `point`."""
         return self.select(np.linalg.norm(self.position - point, axis=1) <= distance)
 
+    def with_own_covariance(self, own: np.ndarray | None) -> Obstacles:
+        """The same obstacles with the vehicle's own position covariance `own` (3, 3) m^2
+        (ENU) added to each one's: the relative position of a track given in the local
+        frame carries both errors (independent). Unchanged when `own` is None or empty."""
+        if own is None or len(self) == 0:
+            return self
+        own = np.asarray(own, float).reshape(3, 3)
+        base = (np.zeros((len(self), 3, 3)) if self.covariance is None
+                else np.asarray(self.covariance, float))
+        return Obstacles(self.ids, self.position, self.velocity, self.radius, base + own)
+
 
 @dataclass(frozen=True)
 class PlanDecision:

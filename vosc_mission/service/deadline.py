@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from vosc_mission.core.frames import enu_to_ned, yaw_ned_deg_from_enu_velocity
+from vosc_mission.core.frames import cov_ned_to_enu, enu_to_ned, yaw_ned_deg_from_enu_velocity
 from vosc_mission.core.types import Obstacles
 from vosc_mission.mission import Mission
 from vosc_mission.service import safety
@@ -29,7 +29,7 @@ from vosc_mission.service.timing import (
     phase_shift,
 )
 from vosc_mission.service.virtual import merge
-from vosc_mission.vehicle.link import LinkCommandError
+from vosc_mission.vehicle.link import LinkCommandError, VehicleState
 
 SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
 
@@ -207,6 +207,7 @@ class DeadlineLoop:
             raise Abort(ExitCode.FAILED, "non-finite vehicle state")
         self.route_monitor.update(t, pos)
         sensed = obstacles.within(pos, lim.sensing_range) if len(obstacles) else obstacles
+        sensed = sensed.with_own_covariance(self._own_covariance(t, st))
         brake = None
         if age > self.cfg.stale_brake:
             brake = "brake_stale"
@@ -228,6 +229,21 @@ class DeadlineLoop:
             goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
             flight_mode=st.flight_mode,
         )
+
+    def _own_covariance(self, t: float, st: VehicleState) -> np.ndarray | None:
+        """The vehicle's own position covariance (ENU, m^2) to add to the tracks', or None
+        (not reported by the autopilot, or `planner.avoid.own_uncertainty` off)."""
+        cov = st.position_covariance_ned
+        if cov is None or not self.mission.planner.avoid.own_uncertainty:
+            return None
+        cov = cov_ned_to_enu(cov)
+        if not self._own_cov_seen:
+            self._own_cov_seen = True
+            sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            self.log.event("own_covariance", t, sigma_east_m=round(float(sd[0]), 3),
+                           sigma_north_m=round(float(sd[1]), 3),
+                           sigma_up_m=round(float(sd[2]), 3))
+        return cov
 
     def _step(self, t: float, pos: np.ndarray, vel: np.ndarray, in_air: bool,
               outcome: PlanOutcome | None, now: float, send_at: float | None = None,

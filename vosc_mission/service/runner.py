@@ -108,6 +108,7 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._force = False
         self._waiter: asyncio.Future | None = None
         self._t0: float | None = None  # loop time of offboard start
+        self._own_cov_seen = False  # the autopilot's position covariance logged once
         self._offboard = False
         self._offboard_attempted = False
         self._armed_by_us = False

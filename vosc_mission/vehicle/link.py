@@ -92,6 +92,8 @@ class VehicleState:
     connected: bool
     local_position_ok: bool
     armable: bool
+    # (3, 3) m^2, local NED: the autopilot's own position covariance (None = not reported)
+    position_covariance_ned: np.ndarray | None = None
 
     def position_age(self, now: float) -> float:
         """Seconds since the last position update (inf when never)."""

@@ -58,6 +58,7 @@ from vosc_mission.vehicle.link import (
 log = logging.getLogger(__name__)
 
 TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
+ODOMETRY_RATE_HZ = 5.0  # requested ODOMETRY rate: only its position covariance is read
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
@@ -123,6 +124,7 @@ class MavsdkLink:
         self._pos = np.full(3, np.nan)
         self._vel = np.full(3, np.nan)
         self._pos_time = -math.inf
+        self._pos_cov: np.ndarray | None = None
         self._armed = False
         self._in_air = False
         self._mode = "UNKNOWN"
@@ -164,6 +166,9 @@ class MavsdkLink:
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_position_velocity_ned(TELEMETRY_RATE_HZ)
         self._spawn(self._follow(self._telemetry.subscribe_position_velocity_ned(), self._on_pv))
+        with contextlib.suppress(MavsdkError):
+            await self._telemetry.set_rate_odometry(ODOMETRY_RATE_HZ)
+        self._spawn(self._follow(self._telemetry.subscribe_odometry(), self._on_odometry))
         self._spawn(self._follow(self._telemetry.subscribe_armed(), self._on_armed))
         self._spawn(self._follow(self._telemetry.subscribe_in_air(), self._on_in_air))
         self._spawn(self._follow(self._telemetry.subscribe_flight_mode(), self._on_mode))
@@ -196,6 +201,9 @@ class MavsdkLink:
         self._vel = np.array([v.north_m_s, v.east_m_s, v.down_m_s], dtype=float)
         if np.all(np.isfinite(self._pos)) and np.all(np.isfinite(self._vel)):
             self._pos_time = time.monotonic()
+
+    def _on_odometry(self, odom: Any) -> None:
+        self._pos_cov = position_covariance(odom.pose_covariance.covariance_matrix)
 
     def _on_armed(self, armed: bool) -> None:
         self._armed = bool(armed)
@@ -232,6 +240,7 @@ class MavsdkLink:
             connected=self._connected,
             local_position_ok=self._local_ok,
             armable=self._armable,
+            position_covariance_ned=self._pos_cov,
         )
 
     async def wait_ready(self, timeout_s: float) -> VehicleState:
@@ -445,3 +454,16 @@ async def read_vehicle(
 def run_check(url: str, timeout_s: float = 10.0, read_timeout_s: float = 5.0) -> VehicleReport:
     """Blocking `read_vehicle` (what `vosc check` runs)."""
     return asyncio.run(read_vehicle(url, timeout_s, read_timeout_s))
+
+
+def position_covariance(upper: list[float]) -> np.ndarray | None:
+    """The (3, 3) position block (m^2) of a MAVLink pose covariance: the row-major upper
+    triangle of a 6x6 matrix (x, y, z, roll, pitch, yaw; 21 values). None when unknown
+    (NaN first, too short, not finite, or not positive semi-definite)."""
+    if len(upper) < 21 or not math.isfinite(upper[0]):
+        return None
+    xx, xy, xz, yy, yz, zz = (upper[i] for i in (0, 1, 2, 6, 7, 11))
+    cov = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]], dtype=float)
+    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov)[0] < -1e-9:
+        return None
+    return cov
