@@ -89,6 +89,10 @@ SLOW = [
 @pytest.mark.parametrize(("mission", "instance"), DEFAULT, ids=[m for m, _ in DEFAULT])
 def test_fly_on_px4_sitl(px4_sitl, tmp_path: Path, mission: str, instance: int) -> None:
     _assert_clean(*fly_on_sitl(px4_sitl, ROOT / "missions" / mission, instance, tmp_path))
+    # PX4's ODOMETRY reached the planner: its own position uncertainty widened the cones
+    events = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
+    own = [e for e in events if e["event"] == "own_covariance"]
+    assert len(own) == 1 and 0.0 < own[0]["sigma_east_m"] < 5.0, own
 
 
 @pytest.mark.slow
