@@ -240,9 +240,13 @@ def test_options() -> None:
     assert [(s.at, s.request) for s in cfg.scheduled] == [
         (3.0, {"tracks_drop": 1}), (5.0, {"link_drop": 2.0})]
     assert cfg.params == {"MIS_TAKEOFF_ALT": 4.0} and cfg.wind == (1.0, 0.0, 0.0)
+    assert cfg.position_sigma == 0.21  # what PX4 SIH reports in flight
+    assert parse("--position-sigma", "none").position_sigma is None
+    assert parse("--position-sigma", "0.5").position_sigma == 0.5
     for bad in (["--bind", "1.2.3.4"], ["--link-drop", "5"], ["--wind", "1,nan,0"],
                 ["--tracks-to", "127.0.0.1:0"], ["--fault-at", '1:{"x": 1}'],
-                ["--home", "95,0,0"], ["--ack-drop", "-0.1"]):
+                ["--home", "95,0,0"], ["--ack-drop", "-0.1"], ["--position-sigma", "-1"],
+                ["--position-sigma", "far"]):
         with pytest.raises(ConfigError):
             parse(*bad)
 

@@ -537,3 +537,30 @@ def test_scheduled_faults_follow_the_mission_clock() -> None:
         assert m.status()["faults"]["refuse_arm"]
         assert g.command(400, 1).result == mavlink.MAV_RESULT_DENIED
         g.close()
+
+
+@pytest.mark.parametrize(("sigma", "expected"), [("0.3", 0.09), ("none", None)])
+def test_odometry_covariance_reaches_the_service_link(sigma: str, expected) -> None:
+    """The mock reports its position variance in ODOMETRY as PX4 does; the service's
+    MAVSDK link reads it (None for MAVLink's 'unknown')."""
+    from vosc_mission.vehicle.mavsdk_link import MavsdkLink
+
+    async def read(url: str):
+        link = MavsdkLink()
+        await link.connect(url, 10.0)
+        try:
+            for _ in range(40):
+                cov = link.state().position_covariance_ned
+                if cov is not None:
+                    return cov
+                await asyncio.sleep(0.05)
+            return None
+        finally:
+            await link.close()
+
+    with mock(position_sigma=sigma) as m:
+        cov = asyncio.run(read(m.mavsdk_url))
+    if expected is None:
+        assert cov is None
+    else:
+        assert np.allclose(cov, np.eye(3) * expected, atol=1e-6)

@@ -44,6 +44,9 @@ class MockConfig:
     tracks_to: list[tuple[str, int]] = field(default_factory=list)
     track_rate: float | None = None  # Hz (default: mission perception.rate)
     track_noise: float | None = None  # m std dev (default: mission perception.position_noise)
+    # m std dev per axis of the position estimate the mock reports in ODOMETRY (PX4 SIH
+    # reported 0.21 m in flight); None = unknown. The mock's estimate itself is exact.
+    position_sigma: float | None = 0.21
     track_frame: str = "local_enu"
     track_velocity: bool = False
     log_dir: Path | None = None
@@ -58,6 +61,19 @@ class MockConfig:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s^2 ENU
     scheduled: list[ScheduledFault] = field(default_factory=list)
     exit_with_parent: bool = False
+
+
+def _sigma(text: str) -> float | None:
+    """--position-sigma: metres in [0, 100], or none."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"--position-sigma: {text!r} is neither metres nor 'none'") from None
+    if not 0.0 <= value <= 100.0:
+        raise ConfigError(f"--position-sigma: {value:g} outside [0, 100] m")
+    return value
 
 
 def _hostport(text: str, what: str) -> tuple[str, int]:
@@ -134,6 +150,9 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
     g.add_argument("--tracks-to", action="append", default=[], metavar="HOST:PORT",
                    help="send obstacle tracks (track feed v1) to HOST:PORT (repeatable)")
     g.add_argument("--track-rate", type=float, help="Hz (default: mission perception.rate)")
+    g.add_argument("--position-sigma", default="0.21", metavar="M|none",
+                   help="position std dev per axis reported in ODOMETRY's covariance "
+                        "(default 0.21 m, what PX4 SIH reports in flight; none = unknown)")
     g.add_argument("--track-noise", type=float,
                    help="position noise std dev, m (default: mission perception.position_noise)")
     g.add_argument("--track-frame", choices=("local_enu", "local_ned"), default="local_enu")
@@ -198,6 +217,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     if ns.track_noise is not None and not (0.0 <= ns.track_noise <= 100.0):
         raise ConfigError(f"--track-noise: {ns.track_noise:g} outside [0, 100] m")
     cfg.track_rate, cfg.track_noise = ns.track_rate, ns.track_noise
+    cfg.position_sigma = _sigma(ns.position_sigma)
     cfg.track_frame, cfg.track_velocity = ns.track_frame, ns.track_velocity
     _positive(ns.rate, "--rate", 1.0, 2000.0)
     _positive(ns.lag, "--lag", 0.0, 10.0)

@@ -111,6 +111,8 @@ class TelemetrySender:
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return self.mav.local_position_ned_encode(self._boot_ms(now), *map(float, p),
                                                       *map(float, v))
+        if mid == M.MAVLINK_MSG_ID_ODOMETRY:
+            return self._odometry(now, p, v, yaw)
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self._geodetic(p)
             rel = int(round((m.home[2] - p[2]) * 1000))
@@ -169,3 +171,19 @@ class TelemetrySender:
             obs = self.world.at(-1.0 if t is None else t)
             self.gt.obstacles(now, obs.ids, obs.position, obs.radius)
         self.gt.flush()
+
+    def _odometry(self, now: float, p: np.ndarray, v: np.ndarray, yaw: float):
+        """ODOMETRY as PX4 sends it on the API link (local NED, estimator type 8), its pose
+        covariance the position variance the mock claims (`position_sigma`, m per axis;
+        unknown, NaN first, when None)."""
+        sigma = self.cfg.position_sigma
+        pose = [math.nan] + [0.0] * 20
+        if sigma is not None:
+            var = sigma * sigma
+            pose = [0.0] * 21
+            pose[0] = pose[6] = pose[11] = var  # x, y, z of the row-major upper triangle
+        q = [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
+        return self.mav.odometry_encode(
+            int((now - self.boot) * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
+            *map(float, p), q, *map(float, v), 0.0, 0.0, 0.0, pose, [math.nan] + [0.0] * 20,
+            0, 8, 100)
