@@ -60,6 +60,7 @@ def fly_mock(mission: Path, work: Path) -> dict:
     log = work / "mock"
     proc = subprocess.run([*VOSC, str(mission), "--log", str(log), "--on-exit", "hold"],
                           capture_output=True, text=True, timeout=600)
+    (work / "mock.out").write_text(proc.stdout + proc.stderr)  # what the command said
     return judge_mock(log, mission, proc.returncode)
 
 
@@ -95,6 +96,7 @@ def fly_sitl(mission: Path, work: Path, instance: int) -> dict:
              "--tracks", f"udp://127.0.0.1:{_free_port()}", "--log", str(log),
              "--on-exit", "hold", "--ready-timeout", "60"],
             capture_output=True, text=True, timeout=600)
+        (work / "sitl.out").write_text(proc.stdout + proc.stderr)
         v = judge_sitl(estimate.rows(), truth.rows(), log, load_mission(mission))
     finally:
         sitl.stop()
