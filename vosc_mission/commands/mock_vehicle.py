@@ -30,11 +30,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s mock %(levelname)s %(message)s")
     from vosc_mission.mission import MissionError
-    from vosc_mission.vehicle.mock.server import MockVehicle
+    from vosc_mission.vehicle.mock.fleet import FleetMockError, make_mock
 
     try:
-        vehicle = MockVehicle(cfg)
-    except MissionError as exc:
+        vehicle = make_mock(cfg)
+    except (MissionError, FleetMockError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except ValueError as exc:  # e.g. a seed the mission's generator refuses
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         print(f"{parser.prog}: error: {cfg.mission}: {exc.strerror or exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     try:
-        vehicle.open()
+        ports = vehicle.open()
     except OSError as exc:
         print(f"{parser.prog}: error: cannot bind: {exc.strerror or exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     ready = {"event": "ready", "mavlink_port": vehicle.mavlink_port,
              "control_port": vehicle.control_port, "pid": os.getpid()}
+    if isinstance(ports, dict):  # a fleet: every vehicle's ports
+        ready["vehicles"] = ports
     sys.stdout.write(json.dumps(ready) + "\n")
     sys.stdout.flush()
     logging.getLogger("vosc.mock").info(

@@ -58,6 +58,9 @@ class MockConfig:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s^2 ENU
     scheduled: list[ScheduledFault] = field(default_factory=list)
     exit_with_parent: bool = False
+    # A fleet mission: where each vehicle's MAVLink and tracks go (vehicle id -> addresses)
+    fleet_connect: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
+    fleet_tracks: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
 
 
 def _hostport(text: str, what: str) -> tuple[str, int]:
@@ -138,6 +141,11 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
                    help="position noise std dev, m (default: mission perception.position_noise)")
     g.add_argument("--track-frame", choices=("local_enu", "local_ned"), default="local_enu")
     g.add_argument("--track-velocity", action="store_true", help="include true velocities")
+    g = p.add_argument_group("fleet (--mission is a fleet mission: every vehicle in one world)")
+    g.add_argument("--vehicle-connect", action="append", default=[], metavar="ID=HOST:PORT",
+                   help="send vehicle ID's MAVLink to HOST:PORT (repeatable; as --connect-to)")
+    g.add_argument("--vehicle-tracks", action="append", default=[], metavar="ID=HOST:PORT",
+                   help="send vehicle ID's obstacle tracks to HOST:PORT (repeatable)")
     g = p.add_argument_group("plant")
     g.add_argument("--plant", choices=("px4", "ideal", "point", "quad"), default="px4",
                    help="px4 (default): PX4 SITL's measured velocity response and PX4's "
@@ -249,4 +257,19 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         cfg.scheduled.append(ScheduledFault(at, req))
     cfg.scheduled.sort(key=lambda f: f.at)
     cfg.exit_with_parent = ns.exit_with_parent
+    cfg.fleet_connect = _per_vehicle(ns.vehicle_connect, "--vehicle-connect")
+    cfg.fleet_tracks = _per_vehicle(ns.vehicle_tracks, "--vehicle-tracks")
+    if any(port == 0 for dests in cfg.fleet_tracks.values() for _, port in dests):
+        raise ConfigError("--vehicle-tracks: port 0 is not a destination")
     return cfg
+
+
+def _per_vehicle(items: list[str], what: str) -> dict[str, list[tuple[str, int]]]:
+    """ID=HOST:PORT items -> {id: [(host, port), ...]} (ids checked against the fleet later)."""
+    table: dict[str, list[tuple[str, int]]] = {}
+    for item in items:
+        vid, sep, addr = item.partition("=")
+        if not sep or not vid:
+            raise ConfigError(f"{what}: expected ID=HOST:PORT, got {item!r}")
+        table.setdefault(vid, []).append(_hostport(addr, what))
+    return table

@@ -16,7 +16,9 @@ import select
 import socket
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -43,6 +45,9 @@ from vosc_mission.vehicle.mock.transport import (  # noqa: F401 (SO_TIMESTAMPNS,
     udp_socket,
 )
 
+if TYPE_CHECKING:
+    from vosc_mission.mission import Mission
+
 log = logging.getLogger("vosc.mock")
 
 
@@ -53,20 +58,28 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
     `python -m vosc_mission.vehicle.mock`.
     """
 
-    def __init__(self, config: MockConfig) -> None:
+    def __init__(self, config: MockConfig, mission: Mission | None = None,
+                 world: World | None = None) -> None:
+        """`mission` (else config.mission's file) places the vehicle below its first
+        waypoint; `world` (else the mission's) is what its perception reports."""
         self.cfg = config
         self.boot = time.monotonic()
         self._stop = False
-        self.mission = None
-        world = World.free((), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        self.mission = mission
+        # mission time of the world (None: this vehicle's own, from its first OFFBOARD);
+        # a fleet's vehicles share one (vehicle/mock/fleet.py)
+        self.world_clock: Callable[[float], float | None] | None = None
         start_enu = np.zeros(3)
         max_accel = config.max_accel
         sensing, noise, track_rate = math.inf, 0.0, 20.0
-        if config.mission is not None:
+        if self.mission is None and config.mission is not None:
             from vosc_mission.mission import load_mission
 
             self.mission = load_mission(config.mission)  # MissionError -> caller (exit 2)
-            world = self.mission.world(config.seed)
+        if world is None:
+            world = (World.free((), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+                     if self.mission is None else self.mission.world(config.seed))
+        if self.mission is not None:
             route0 = np.asarray(self.mission.route, float)[0]
             start_enu = np.array([route0[0], route0[1], 0.0])
             max_accel = max_accel or self.mission.vehicle.max_accel
@@ -184,56 +197,71 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
     def run(self) -> None:
         """Serve until request_stop() (or the parent dies with exit_with_parent)."""
         assert self.sock is not None and self.control is not None, "call open() first"
-        dt = 1.0 / self.cfg.rate
-        now = time.monotonic()
-        next_step, next_track = now + dt, now
-        next_log, log_period = now, 1.0 / self.cfg.log_rate
-        next_hb, next_parent = now, now + 1.0
-        self._check_state(now, force=False)
+        self.begin()
         while not self._stop:
-            now = time.monotonic()
-            wake = min(next_step, next_hb, min(self.next_due.values(), default=now + 1),
-                       next_track if self.track_sock else math.inf,
-                       next_log if self.gt else math.inf,
-                       self.pending_acks[0][0] if self.pending_acks else math.inf)
-            timeout = min(max(wake - now, 0.0), 0.05)
+            timeout = min(max(self.next_wake() - time.monotonic(), 0.0), 0.05)
             try:
-                ready, _, _ = select.select([self.sock, self.control], [], [], timeout)
+                ready, _, _ = select.select(self.sockets(), [], [], timeout)
             except InterruptedError:  # pragma: no cover - signal during select
                 continue
-            now = time.monotonic()
-            if self.sock in ready:
-                self._drain_mavlink(now)
-            if self.control in ready:
-                self._drain_control(now)
-            # Physics at a fixed step, in real time.
-            steps = 0
-            while next_step <= now:
-                self._physics(next_step, dt)
-                next_step += dt
-                steps += 1
-                if steps > 50:  # the loop stalled: drop the backlog, keep real time
-                    self.counters["late_steps"] += 1
-                    next_step = now + dt
-                    break
-            self._apply_scheduled(now)
-            self._check_state(now)
-            if now >= next_hb:
-                self._send(self._heartbeat())
-                next_hb = now + 1.0
-            self._stream(now)
-            self._flush_acks(now)
-            if self.track_sock is not None and now >= next_track:
-                self._send_tracks(now)
-                next_track = max(next_track + self.track_period, now - self.track_period)
-            if self.gt is not None and now >= next_log:
-                self._log_truth(now)
-                next_log = max(next_log + log_period, now - log_period)
-            if self.cfg.exit_with_parent and now >= next_parent:
-                next_parent = now + 1.0
-                if os.getppid() != self._parent:
-                    log.warning("parent process gone: exiting")
-                    self._stop = True
+            self.serve(ready, time.monotonic())
+
+    def sockets(self) -> list[socket.socket]:
+        """The sockets the loop waits on (MAVLink, control)."""
+        assert self.sock is not None and self.control is not None, "call open() first"
+        return [self.sock, self.control]
+
+    def begin(self, now: float | None = None) -> None:
+        """Start the loop's clocks (physics, heartbeat, tracks, logs) at monotonic `now`."""
+        now = time.monotonic() if now is None else now
+        self._dt = 1.0 / self.cfg.rate
+        self._next_step, self._next_track = now + self._dt, now
+        self._next_log, self._log_period = now, 1.0 / self.cfg.log_rate
+        self._next_hb, self._next_parent = now, now + 1.0
+        self._check_state(now, force=False)
+
+    def next_wake(self) -> float:
+        """Monotonic time of the next thing due (physics, telemetry, tracks, log, ack)."""
+        return min(self._next_step, self._next_hb,
+                   min(self.next_due.values(), default=self._next_hb),
+                   self._next_track if self.track_sock else math.inf,
+                   self._next_log if self.gt else math.inf,
+                   self.pending_acks[0][0] if self.pending_acks else math.inf)
+
+    def serve(self, ready: list, now: float) -> None:
+        """One turn of the loop: the ready sockets among `ready`, then whatever is due."""
+        if self.sock in ready:
+            self._drain_mavlink(now)
+        if self.control in ready:
+            self._drain_control(now)
+        # Physics at a fixed step, in real time.
+        steps = 0
+        while self._next_step <= now:
+            self._physics(self._next_step, self._dt)
+            self._next_step += self._dt
+            steps += 1
+            if steps > 50:  # the loop stalled: drop the backlog, keep real time
+                self.counters["late_steps"] += 1
+                self._next_step = now + self._dt
+                break
+        self._apply_scheduled(now)
+        self._check_state(now)
+        if now >= self._next_hb:
+            self._send(self._heartbeat())
+            self._next_hb = now + 1.0
+        self._stream(now)
+        self._flush_acks(now)
+        if self.track_sock is not None and now >= self._next_track:
+            self._send_tracks(now)
+            self._next_track = max(self._next_track + self.track_period, now - self.track_period)
+        if self.gt is not None and now >= self._next_log:
+            self._log_truth(now)
+            self._next_log = max(self._next_log + self._log_period, now - self._log_period)
+        if self.cfg.exit_with_parent and now >= self._next_parent:
+            self._next_parent = now + 1.0
+            if os.getppid() != self._parent:
+                log.warning("parent process gone: exiting")
+                self._stop = True
 
     # ----------------------------------------------------------------- physics
     def _physics(self, now: float, dt: float) -> None:
@@ -243,6 +271,10 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
     def mission_time(self, now: float) -> float | None:
         t0 = self.model.offboard_started_at
         return None if t0 is None else now - t0
+
+    def world_time(self, now: float) -> float | None:
+        """The obstacles' mission time at monotonic `now` (None: not started, still)."""
+        return self.mission_time(now) if self.world_clock is None else self.world_clock(now)
 
     def _apply_scheduled(self, now: float) -> None:
         t = self.mission_time(now)

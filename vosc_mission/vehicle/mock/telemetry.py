@@ -145,7 +145,7 @@ class TelemetrySender:
         return ned_to_enu(self.model.position), ned_to_enu(self.model.velocity)
 
     def _send_tracks(self, now: float) -> None:
-        t = self.mission_time(now)
+        t = self.world_time(now)
         p_enu, _ = self.vehicle_enu()
         for data in self.perception.datagrams(-1.0 if t is None else t, p_enu, time.time()):
             if self.faults.tracks_drop > 0 and self.rng.random() < self.faults.tracks_drop:
@@ -165,7 +165,7 @@ class TelemetrySender:
         p, v = self.vehicle_enu()
         self.gt.trajectory(now, p, v)
         if len(self.world):
-            t = self.mission_time(now)
+            t = self.world_time(now)
             obs = self.world.at(-1.0 if t is None else t)
             self.gt.obstacles(now, obs.ids, obs.position, obs.radius)
         self.gt.flush()
