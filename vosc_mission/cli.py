@@ -309,6 +309,15 @@ def fly_mission(
     mock_plant: Optional[str] = typer.Option(
         None, "--mock-plant", help="Built-in mock only: px4 (default, PX4 SITL's measured response) | ideal"
     ),
+    vehicle: Optional[str] = typer.Option(
+        None, "--vehicle", help="Fleet mission: the id of the vehicle this service flies (docs/fleet.md)"
+    ),
+    share: Optional[list[str]] = typer.Option(
+        None, "--share", help="Fleet: publish this vehicle's state to udp://HOST:PORT (a peer's --tracks; repeatable)"
+    ),
+    origin: Optional[str] = typer.Option(
+        None, "--origin", help="Fleet: this vehicle's local origin in the fleet's frame, E,N,U m (default 0,0,0)"
+    ),
     live: bool = typer.Option(False, "--live", help=_LIVE_HELP),
     live_port: int = typer.Option(8765, "--live-port", help="TCP port of --live on 127.0.0.1 (0: a free one)"),
 ) -> None:
@@ -317,7 +326,8 @@ def fly_mission(
 
     raise typer.Exit(_with_live("fly-mission", live, live_port, lambda: fly_cmd(
         mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout,
-        ready_timeout, tracks_timeout, virtual_obstacles, quiet, mock_plant)))
+        ready_timeout, tracks_timeout, virtual_obstacles, quiet, mock_plant, vehicle, share,
+        origin)))
 
 
 @app.command(

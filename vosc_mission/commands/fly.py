@@ -16,8 +16,10 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
             rate: float, on_exit: str, planner: str, connect_timeout: float,
             timeout: float | None, ready_timeout: float = 30.0,
             tracks_timeout: float = 1.0, virtual_obstacles: bool = False,
-            quiet: bool = False, mock_plant: str | None = None) -> int:
-    """`vosc fly-mission`: returns the exit code (docs/service.md)."""
+            quiet: bool = False, mock_plant: str | None = None, vehicle: str | None = None,
+            share: list[str] | None = None, origin: str | None = None) -> int:
+    """`vosc fly-mission`: returns the exit code (docs/service.md; a fleet's vehicle with
+    --vehicle, --share and --origin: docs/fleet.md)."""
     from vosc_mission.mission import MissionError
     from vosc_mission.service.status import AboveStatus, StatusPrinter
 
@@ -31,6 +33,11 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
                         stream=AboveStatus(printer) if printer is not None else sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        origin_enu = _origin(origin)
+    except ValueError as exc:
+        print(f"vosc fly-mission: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    try:
         try:
             result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
                                  connect_timeout, timeout, ready_timeout=ready_timeout,
@@ -38,7 +45,8 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
                                  virtual_obstacles=virtual_obstacles,
                                  progress=None if quiet else _say,
                                  on_status=None if printer is None else printer.update,
-                                 mock_args=("--plant", mock_plant) if mock_plant else ())
+                                 mock_args=("--plant", mock_plant) if mock_plant else (),
+                                 vehicle=vehicle, share=tuple(share or ()), origin=origin_enu)
         finally:
             if printer is not None:
                 printer.close()  # the last status line stays; what follows goes below it
@@ -74,8 +82,23 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
               f"{' (CONTACT)' if s.get('contact') else ''}, from the vehicle's telemetry",
               file=stream)
     if connect is None:
-        print(_ground_truth_line(mission, Path(s.get("log_dir", ""))), file=stream)
+        print(_ground_truth_line(mission, Path(s.get("log_dir", "")), vehicle), file=stream)
     return int(result.code)
+
+
+def _origin(text: str | None) -> tuple[float, float, float] | None:
+    """--origin E,N,U -> three finite floats (m), or None. ValueError (one line)."""
+    if text is None:
+        return None
+    import math
+
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"--origin: expected E,N,U (three numbers, m), got {text!r}")
+    return vals  # type: ignore[return-value]
 
 
 def connect_hint(url: str) -> str:
@@ -106,13 +129,22 @@ def _say(line: str) -> None:
     print(f"vosc fly-mission: {line}", file=sys.stderr, flush=True)
 
 
-def _ground_truth_line(mission_path: Path, log_dir: Path) -> str:
-    """One line judging the built-in mock's ground truth (goal, contact, clearance)."""
+def _ground_truth_line(mission_path: Path, log_dir: Path, vehicle: str | None = None) -> str:
+    """One line judging the built-in mock's ground truth (goal, contact, clearance); for a
+    fleet's vehicle, its own truth (LOG/vehicle/ID/) against the obstacles."""
     from vosc_mission.sim.metrics import RunLogError, judge_run
 
     truth = log_dir / "vehicle"
     try:
-        v = judge_run(truth / "trajectory.csv", truth / "obstacles.csv", load_mission(mission_path))
+        if vehicle is None:
+            mission = load_mission(mission_path)
+        else:
+            from vosc_mission.fleet.mission import load_fleet
+            from vosc_mission.fleet.service import pick_vehicle
+
+            mission = pick_vehicle(load_fleet(mission_path), vehicle).mission
+            truth = truth / vehicle
+        v = judge_run(truth / "trajectory.csv", truth / "obstacles.csv", mission)
     except (RunLogError, OSError, ValueError) as exc:
         return f"ground truth ({truth}): not judged ({exc})"
     contact = f"CONTACT at t = {v.contact_t_s:.2f} s" if v.contact else "no contact"

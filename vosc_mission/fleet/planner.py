@@ -20,6 +20,7 @@ import numpy as np
 from vosc_mission.core.planner import VoscPlanner
 from vosc_mission.core.route import WaypointSpec
 from vosc_mission.core.types import Obstacles, PlanDecision, PlannerParams, VehicleLimits
+from vosc_mission.fleet.reciprocity import SHARE, TIE_SHIFT, concat, cooperative_view
 
 
 class CooperativeVoscPlanner(VoscPlanner):
@@ -51,3 +52,28 @@ class CooperativeVoscPlanner(VoscPlanner):
             detail["peer_threat"] = 1.0
             return False
         return super()._replan(p, v, cones, av, detail)
+
+
+class PeerTrackPlanner(CooperativeVoscPlanner):
+    """The fleet vehicle's planner in the service: its peers arrive among the ordinary
+    tracks (their ids are the peer ids), and are handed to the VOSC planner through the
+    same transform as in the fleet simulator (fleet.reciprocity.cooperative_view:
+    reciprocal velocity with this vehicle's `share`, the right-hand tie-break), after the
+    obstacles that are not peers."""
+
+    def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None,
+                 waypoints: tuple[WaypointSpec, ...] | None = None,
+                 peer_ids: Iterable[str] = (), share: float = SHARE,
+                 tie_shift: float = TIE_SHIFT) -> None:
+        super().__init__(route, limits, params, waypoints, peer_ids)
+        self.share = float(share)
+        self.tie_shift = float(tie_shift)
+
+    def plan(self, t: float, position: np.ndarray, velocity: np.ndarray,
+             obstacles: Obstacles) -> PlanDecision:
+        peer = np.fromiter((i in self.peer_ids for i in obstacles.ids), bool, len(obstacles))
+        if peer.any():
+            view = cooperative_view(position, velocity, obstacles.select(peer), self.share,
+                                    self.tie_shift)
+            obstacles = concat(obstacles.select(~peer), view)
+        return super().plan(t, position, velocity, obstacles)

@@ -4,6 +4,10 @@ the mock); commands/fly.py shows it.
 Without a connection URL the built-in mock vehicle is started with the mission's world on
 free loopback ports; it sends its tracks to the service's listener (bound on port 0) and
 writes its ground truth to LOG/vehicle/. MAVSDK then connects with udpout://.
+
+A fleet mission is flown one vehicle per service (`vehicle`: its id, fleet/service.py):
+its peers' states arrive as tracks on the listener and reach the planner as cooperative
+obstacles, and its own state is published to `share` (service/share.py).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from vosc_mission.mission import Mission, load_mission
+from vosc_mission.mission import Mission
 from vosc_mission.service.config import DEFAULT_TRACKS_URL, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog, existing_flight_log
 from vosc_mission.service.receiver import TrackReceiver, parse_udp_url
@@ -40,8 +44,10 @@ def default_log_dir() -> Path:
 
 @contextlib.contextmanager
 def _vehicle(mission_path: Path, connect: str | None, tracks_port: int, log_dir: Path,
-             mock_args: Sequence[str]) -> Iterator[tuple[str, object | None]]:
-    """(connection URL, mock handle or None): the given URL, or a freshly started mock."""
+             mock_args: Sequence[str], vehicle_id: str | None = None,
+             ) -> Iterator[tuple[str, object | None]]:
+    """(connection URL, mock handle or None): the given URL, or a freshly started mock
+    (for a fleet vehicle: the fleet on the mock, with this vehicle linked to us)."""
     if connect is not None:
         yield connect, None
         return
@@ -53,10 +59,13 @@ def _vehicle(mission_path: Path, connect: str | None, tracks_port: int, log_dir:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         sdk_port = int(probe.getsockname()[1])
+    links = ({"tracks_to": f"127.0.0.1:{tracks_port}", "connect_to": [f"127.0.0.1:{sdk_port}"]}
+             if vehicle_id is None else
+             {"vehicle_tracks": [f"{vehicle_id}=127.0.0.1:{tracks_port}"],
+              "vehicle_connect": [f"{vehicle_id}=127.0.0.1:{sdk_port}"]})
     with (log_dir / "mock.log").open("w") as mock_log, start_mock(
         mission=str(mission_path),
-        tracks_to=f"127.0.0.1:{tracks_port}",
-        connect_to=[f"127.0.0.1:{sdk_port}"],
+        **links,
         log=str(log_dir / "vehicle"),
         stderr=mock_log,
         extra_args=list(mock_args),
@@ -114,6 +123,9 @@ def fly_mission(
     virtual_obstacles: bool = False,
     progress: Callable[[str], None] | None = None,
     on_status: Callable[[FlightStatus], None] | None = None,
+    vehicle: str | None = None,
+    share: Sequence[str] = (),
+    origin: Sequence[float] | None = None,
     **overrides,
 ) -> FlightResult:
     """Fly one mission; returns the result (exit code, reason, summary). Raises
@@ -124,8 +136,18 @@ def fly_mission(
 
     `virtual_obstacles`: play the mission's obstacles as tracks on the mission clock
     (service/virtual.py), merged with the real ones; meant for a real vehicle or PX4 SITL
-    (the built-in mock already plays them as a perception stack would)."""
-    mission: Mission = load_mission(mission_path)
+    (the built-in mock already plays them as a perception stack would).
+
+    `vehicle`: the id of the vehicle to fly from a fleet mission (required for one, refused
+    for a single-vehicle mission); `share`: udp://HOST:PORT URLs its state is published
+    to; `origin`: its local origin in the fleet's shared frame (ENU m, default 0, 0, 0)."""
+    from vosc_mission.fleet.mission import load_any
+
+    loaded = load_any(mission_path)
+    role = _fleet_role(Path(mission_path), loaded, vehicle, share, origin)
+    mission: Mission = loaded if role is None else role.mission
+    targets = [_share_target(url) for url in share]
+    fleet = None if role is None else FleetLink(role, targets, origin)
     if not 1.0 <= rate_hz <= 500.0:
         raise ServiceInputError(f"--rate: {rate_hz:g} Hz outside [1, 500]")
     if not 0.0 <= float(overrides.get("tracks_timeout", 1.0)) <= 3600.0:
@@ -168,8 +190,15 @@ def fly_mission(
     # PX4 takes off to at least ground_takeoff_m; the route starts there
     flown = lift_ground_start(mission, float(overrides.get("ground_takeoff_m",
                                                            ServiceConfig.ground_takeoff_m)))
+    def new_planner(m: Mission):
+        if role is None:
+            return make_planner(planner, m)
+        from vosc_mission.fleet.service import role_planner
+
+        return role_planner(planner, m, role)
+
     try:
-        planner_obj = make_planner(planner, flown)
+        planner_obj = new_planner(flown)
     except (ValueError, RuntimeError) as exc:
         raise ServiceInputError(f"--planner: {exc}") from None
     receiver = TrackReceiver(host, port, queue_max=int(overrides.get("track_queue", ServiceConfig.track_queue)))
@@ -188,9 +217,15 @@ def fly_mission(
     if virtual_obstacles:
         from vosc_mission.service.virtual import VirtualObstacles
 
-        virtual = VirtualObstacles(mission.world(), log_dir / "virtual_obstacles.csv")
+        world = mission.world() if role is None else loaded.world()
+        virtual = VirtualObstacles(world, log_dir / "virtual_obstacles.csv")
+    if fleet is not None:
+        flight_log.event("fleet", None, vehicle=role.id, peers=list(role.peer_ids),
+                         share=role.share, publish_to=[f"udp://{h}:{p}" for h, p in targets],
+                         origin_enu=list(fleet.origin))
     try:
-        with _vehicle(Path(mission_path), connect, port, log_dir, mock_args) as (url, _mock):
+        with _vehicle(Path(mission_path), connect, port, log_dir, mock_args,
+                      None if role is None else role.id) as (url, _mock):
             cfg = ServiceConfig(
                 connect_url=url, log_dir=log_dir, tracks_host=host, tracks_port=port,
                 rate_hz=rate_hz, on_exit=on_exit, connect_timeout=connect_timeout,
@@ -200,7 +235,7 @@ def fly_mission(
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
                 return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual,
-                                        on_status))
+                                        on_status, new_planner, fleet))
             finally:
                 sys.setswitchinterval(switch)
     finally:
@@ -212,16 +247,19 @@ def fly_mission(
 
 async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, planner,
                flight_log: FlightLog, virtual=None,
-               on_status: Callable[[FlightStatus], None] | None = None) -> FlightResult:
+               on_status: Callable[[FlightStatus], None] | None = None,
+               new_planner: Callable[[Mission], object] | None = None,
+               fleet: FleetLink | None = None) -> FlightResult:
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 
-    link = MavsdkLink()
-    reporter = None
+    link = MavsdkLink() if fleet is None else fleet.wrap(MavsdkLink())
+    reporter = publisher = None
     try:
-        from vosc_mission.planners import make_planner
-
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
-                                make_planner=lambda m: make_planner(cfg.planner, m))
+                                make_planner=new_planner)
+        if fleet is not None and fleet.sharer is not None:
+            service.after_send = fleet.sharer.after_send
+            publisher = asyncio.create_task(fleet.sharer.run())
         if on_status is not None:
             def tell() -> None:  # at each phase change too: no short phase goes unseen
                 with contextlib.suppress(Exception):
@@ -231,6 +269,12 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
             reporter = asyncio.create_task(report_status(service.status, on_status))
         return await service.run()
     finally:
+        if publisher is not None:
+            publisher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await publisher
+        if fleet is not None:
+            fleet.close()
         if reporter is not None:
             reporter.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -238,6 +282,69 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
             with contextlib.suppress(Exception):
                 on_status(service.status())  # the last phase, even if it was short
         await link.close()
+
+
+def _fleet_role(path: Path, loaded, vehicle: str | None, share: Sequence[str],
+                origin: Sequence[float] | None):
+    """The FleetRole to fly, or None for a single-vehicle mission; ServiceInputError (one
+    line naming the file and the ids) when --vehicle and the file disagree."""
+    from vosc_mission.fleet.mission import FleetMission
+    from vosc_mission.fleet.service import pick_vehicle
+
+    if isinstance(loaded, FleetMission):
+        if vehicle is None:
+            raise ServiceInputError(f"{path}: a fleet mission of {len(loaded.ids)} vehicles "
+                                    f"({', '.join(loaded.ids)}): give --vehicle ID")
+        return pick_vehicle(loaded, vehicle)
+    for given, name in ((vehicle, "--vehicle"), (share or None, "--share"),
+                        (origin, "--origin")):
+        if given is not None:
+            raise ServiceInputError(f"{path}: {name}: a single-vehicle mission (no vehicles:"
+                                    " list, so no ids); fly it without --vehicle, --share "
+                                    "and --origin")
+    return None
+
+
+def _share_target(url: str) -> tuple[str, int]:
+    from vosc_mission.service.share import parse_share_url
+
+    try:
+        return parse_share_url(url)
+    except ValueError as exc:
+        raise ServiceInputError(str(exc)) from None
+
+
+class FleetLink:
+    """A fleet vehicle's part of the service: its link in the shared frame
+    (fleet.service.SharedFrameLink) and the publication of its state (service.share)."""
+
+    def __init__(self, role, targets: Sequence[tuple[str, int]],
+                 origin: Sequence[float] | None) -> None:
+        import numpy as np
+
+        self.role = role
+        self.targets = list(targets)
+        self.origin = tuple(float(x) for x in (origin if origin is not None else (0, 0, 0)))
+        if len(self.origin) != 3 or not all(np.isfinite(self.origin)):
+            raise ServiceInputError(f"--origin: expected E,N,U in metres, got {origin!r}")
+        self.sharer = None
+
+    def wrap(self, link):
+        """The link in the shared frame, and the publisher reading it."""
+        import numpy as np
+
+        from vosc_mission.fleet.service import SharedFrameLink
+        from vosc_mission.service.share import StateSharer
+
+        shared = SharedFrameLink(link, np.array(self.origin))
+        if self.targets:
+            self.sharer = StateSharer(self.role.id, self.role.body_radius, self.targets,
+                                      shared.state)
+        return shared
+
+    def close(self) -> None:
+        if self.sharer is not None:
+            self.sharer.close()
 
 
 async def report_status(snapshot: Callable[[], FlightStatus],

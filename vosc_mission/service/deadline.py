@@ -318,4 +318,6 @@ class DeadlineLoop:
         self.log.flush()
         if self.virtual is not None:
             self.virtual.flush()
+        if self.after_send is not None:  # e.g. the fleet's state publication (service/share.py)
+            self.after_send(sent)
 
