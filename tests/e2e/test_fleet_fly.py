@@ -1,0 +1,122 @@
+"""A fleet flown by its own services: the mock runs every vehicle of a fleet mission in one
+process (one MAVLink port each, the truth of all in one log), and one `vosc fly-mission
+--vehicle ID` per vehicle flies it, publishing its state to its peers (--share) and
+taking theirs as cooperative tracks. Each test its own free ports; ideal plant."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.e2e.test_fly_mission import VOSC, free_udp_port
+from vosc_mission.fleet.mission import load_fleet
+from vosc_mission.sim import metrics
+from vosc_mission.vehicle.mock.fleet import read_vehicles
+
+pytestmark = pytest.mark.e2e
+
+ROOT = Path(__file__).resolve().parents[2]
+SWAP_4 = ROOT / "missions" / "fleet_swap_4.yaml"
+
+
+def _columns(path: Path, *names: str, where=None) -> np.ndarray:
+    with path.open() as fh:
+        rows = [r for r in csv.DictReader(fh) if where is None or where(r)]
+    return np.array([[float(r[n]) for n in names] for r in rows], float).reshape(-1, len(names))
+
+
+def _fly_fleet(mission: Path, log: Path, timeout: float = 240.0) -> tuple[dict, list]:
+    """Start the fleet mock and one service per vehicle; wait for them all. Returns
+    ({id: CompletedProcess-like (returncode, stdout, stderr)}, ids)."""
+    fleet = load_fleet(mission)
+    ids = fleet.ids
+    sdk = {i: free_udp_port() for i in ids}
+    tracks = {i: free_udp_port() for i in ids}
+    mock_cmd = [sys.executable, "-m", "vosc_mission.vehicle.mock", "--mission", str(mission),
+                "--plant", "ideal", "--log", str(log / "mock"), "--exit-with-parent"]
+    for i in ids:
+        mock_cmd += ["--vehicle-connect", f"{i}=127.0.0.1:{sdk[i]}",
+                     "--vehicle-tracks", f"{i}=127.0.0.1:{tracks[i]}"]
+    mock = subprocess.Popen(mock_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True, start_new_session=True)
+    services: dict[str, subprocess.Popen] = {}
+    try:
+        assert mock.stdout is not None
+        ready = json.loads(mock.stdout.readline())
+        assert ready["event"] == "ready" and sorted(ready["vehicles"]) == sorted(ids)
+        for i in ids:
+            args = [*VOSC, "fly-mission", str(mission), "--vehicle", i,
+                    "--connect", f"udpin://127.0.0.1:{sdk[i]}",
+                    "--tracks", f"udp://127.0.0.1:{tracks[i]}", "--log", str(log / i),
+                    "--on-exit", "hold", "--quiet"]
+            for j in ids:
+                if j != i:
+                    args += ["--share", f"udp://127.0.0.1:{tracks[j]}"]
+            services[i] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                           text=True)
+        results = {}
+        for i, proc in services.items():
+            out, err = proc.communicate(timeout=timeout)
+            results[i] = (proc.returncode, out, err)
+        return results, list(ids)
+    finally:
+        for proc in services.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        mock.terminate()
+        try:
+            mock.wait(10)
+        except subprocess.TimeoutExpired:
+            mock.kill()
+            mock.wait()
+
+
+@pytest.mark.slow
+def test_four_services_swap_on_the_mock_without_contact(tmp_path: Path) -> None:
+    fleet = load_fleet(SWAP_4)
+    results, ids = _fly_fleet(SWAP_4, tmp_path)
+    for i, (code, out, err) in results.items():
+        assert code == 0, f"{i}: exit {code}\n{out}\n{err}"
+        assert "goal reached" in out, out
+
+    # The truth of all, from the mock's one log: every vehicle at its goal, no contact.
+    t, order, pos = read_vehicles(tmp_path / "mock" / "vehicles.csv")
+    assert order == fleet.ids and t.size > 100
+    radius = fleet.body_radius
+    gaps = []
+    for k, v in enumerate(fleet.vehicles):
+        goal_dist = np.linalg.norm(pos[:, k] - v.mission.goal, axis=1).min()
+        assert goal_dist <= v.mission.planner.goal_tolerance + 0.5, (v.id, goal_dist)
+        others = np.arange(len(ids)) != k
+        c = metrics.clearance(t, pos[:, k], pos[:, others], radius[others], radius[k])
+        assert not c.contact, (v.id, c)
+        gaps.append(c.min_clearance_m)
+    print(f"closest pair clearance by the mock's truth: {min(gaps):.2f} m")
+
+    # Every service saw its three peers, in the shared frame: where vehicle i's service
+    # put peer j matches where j's own service was at that moment (UNIX time).
+    for i in ids:
+        own = _columns(tmp_path / i / "trajectory.csv", "t", "sent_unix")
+        for j in ids:
+            if j == i:
+                continue
+            seen = _columns(tmp_path / i / "obstacles.csv", "t", "x", "y", "z",
+                            where=lambda r, j=j: r["id"] == j)
+            assert len(seen) > 10, f"{i} never planned against its peer {j}"
+            unix = np.interp(seen[:, 0], own[:, 0], own[:, 1])
+            truth = _columns(tmp_path / j / "trajectory.csv", "sent_unix", "x", "y", "z")
+            inside = (unix > truth[0, 0]) & (unix < truth[-1, 0])
+            assert inside.sum() > 10, (i, j)
+            at = np.column_stack([np.interp(unix[inside], truth[:, 0], truth[:, c])
+                                  for c in (1, 2, 3)])
+            err = np.linalg.norm(seen[inside, 1:] - at, axis=1)
+            assert np.median(err) < 0.3, (i, j, float(np.median(err)))
+        summary = json.loads((tmp_path / i / "summary.json").read_text())
+        assert summary["tracks"]["tracks_ok"] > 0
