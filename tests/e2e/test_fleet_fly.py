@@ -8,7 +8,6 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from tests.e2e.test_fly_mission import VOSC, free_udp_port
 from vosc_mission.fleet.mission import load_fleet
 from vosc_mission.sim import metrics
 from vosc_mission.vehicle.mock.fleet import read_vehicles
+from vosc_mission.vehicle.mock.process import start_mock
 
 pytestmark = pytest.mark.e2e
 
@@ -33,49 +33,38 @@ def _columns(path: Path, *names: str, where=None) -> np.ndarray:
 
 def _fly_fleet(mission: Path, log: Path, timeout: float = 240.0) -> tuple[dict, list]:
     """Start the fleet mock and one service per vehicle; wait for them all. Returns
-    ({id: CompletedProcess-like (returncode, stdout, stderr)}, ids)."""
+    ({id: (exit code, stdout, stderr)}, ids)."""
     fleet = load_fleet(mission)
     ids = fleet.ids
     sdk = {i: free_udp_port() for i in ids}
     tracks = {i: free_udp_port() for i in ids}
-    mock_cmd = [sys.executable, "-m", "vosc_mission.vehicle.mock", "--mission", str(mission),
-                "--plant", "ideal", "--log", str(log / "mock"), "--exit-with-parent"]
-    for i in ids:
-        mock_cmd += ["--vehicle-connect", f"{i}=127.0.0.1:{sdk[i]}",
-                     "--vehicle-tracks", f"{i}=127.0.0.1:{tracks[i]}"]
-    mock = subprocess.Popen(mock_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True, start_new_session=True)
     services: dict[str, subprocess.Popen] = {}
-    try:
-        assert mock.stdout is not None
-        ready = json.loads(mock.stdout.readline())
-        assert ready["event"] == "ready" and sorted(ready["vehicles"]) == sorted(ids)
-        for i in ids:
-            args = [*VOSC, "fly-mission", str(mission), "--vehicle", i,
-                    "--connect", f"udpin://127.0.0.1:{sdk[i]}",
-                    "--tracks", f"udp://127.0.0.1:{tracks[i]}", "--log", str(log / i),
-                    "--on-exit", "hold", "--quiet"]
-            for j in ids:
-                if j != i:
-                    args += ["--share", f"udp://127.0.0.1:{tracks[j]}"]
-            services[i] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                           text=True)
-        results = {}
-        for i, proc in services.items():
-            out, err = proc.communicate(timeout=timeout)
-            results[i] = (proc.returncode, out, err)
-        return results, list(ids)
-    finally:
-        for proc in services.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        mock.terminate()
+    with start_mock(mission=str(mission), plant="ideal", log=str(log / "mock"),
+                    vehicle_connect=[f"{i}=127.0.0.1:{sdk[i]}" for i in ids],
+                    vehicle_tracks=[f"{i}=127.0.0.1:{tracks[i]}" for i in ids],
+                    stderr=subprocess.DEVNULL) as mock:
+        assert sorted(mock.ready["vehicles"]) == sorted(ids)
         try:
-            mock.wait(10)
-        except subprocess.TimeoutExpired:
-            mock.kill()
-            mock.wait()
+            for i in ids:
+                args = [*VOSC, "fly-mission", str(mission), "--vehicle", i,
+                        "--connect", f"udpin://127.0.0.1:{sdk[i]}",
+                        "--tracks", f"udp://127.0.0.1:{tracks[i]}", "--log", str(log / i),
+                        "--on-exit", "hold", "--quiet"]
+                for j in ids:
+                    if j != i:
+                        args += ["--share", f"udp://127.0.0.1:{tracks[j]}"]
+                services[i] = subprocess.Popen(args, stdout=subprocess.PIPE,
+                                               stderr=subprocess.PIPE, text=True)
+            results = {}
+            for i, proc in services.items():
+                out, err = proc.communicate(timeout=timeout)
+                results[i] = (proc.returncode, out, err)
+            return results, list(ids)
+        finally:
+            for proc in services.values():
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
 
 
 @pytest.mark.slow

@@ -10,7 +10,8 @@ the time the position was measured.
 Bounded rate (`rate_hz`, 20 Hz by default), and never in a setpoint's way: during the
 mission the setpoint loop calls `after_send` right after each setpoint went out, which
 publishes when a period has passed; outside it (take-off, landing) a small task
-publishes instead (`run`), and while the loop publishes that task only reads the clock.
+publishes instead (`run`): while setpoints go out (one within LOOP_QUIET_S) that task
+only reads the clock, so no publication ever runs between a plan and its send.
 A position not newer than the last one published is not sent again (the receiver would
 drop it as out of order). Sending never blocks (a non-blocking socket; a full buffer or
 an unreachable peer is counted, not retried).
@@ -33,6 +34,7 @@ from vosc_mission.tracks import Track, encode_message
 from vosc_mission.vehicle.link import VehicleState
 
 PUBLISH_HZ = 20.0  # publications per second, at most
+LOOP_QUIET_S = 0.5  # s without a setpoint after which the task publishes instead of the loop
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 log = logging.getLogger(__name__)
@@ -83,6 +85,7 @@ class StateSharer:
         self.period = 1.0 / rate_hz
         self.counters: Counter[str] = Counter()
         self._last = -math.inf  # monotonic time of the last publication attempt
+        self._last_hook = -math.inf  # monotonic time of the setpoint loop's last call
         self._last_position_time = -math.inf
         v6 = any(":" in host for host, _ in self.targets)
         self.sock = socket.socket(socket.AF_INET6 if v6 else socket.AF_INET, socket.SOCK_DGRAM)
@@ -96,6 +99,7 @@ class StateSharer:
         """The setpoint loop's hook, called right after a setpoint went out (monotonic
         `now`): publish if a period has passed since the last publication."""
         now = time.monotonic() if now is None else now
+        self._last_hook = now
         if now - self._last >= self.period:
             self.publish(now)
 
@@ -122,12 +126,12 @@ class StateSharer:
         return True
 
     async def run(self) -> None:
-        """Publish every period unless the setpoint loop did it (until cancelled)."""
+        """Publish every period while the setpoint loop does not (until cancelled)."""
         loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(self.period)
             now = loop.time()
-            if now - self._last >= 1.5 * self.period:
+            if now - self._last_hook > LOOP_QUIET_S and now - self._last >= self.period:
                 self.publish(now)
 
     def close(self) -> None:
