@@ -23,6 +23,7 @@ pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[2]
 SWAP_4 = ROOT / "missions" / "fleet_swap_4.yaml"
+PAIR_OFFSET = ROOT / "tests" / "data" / "fleet_pair_offset.yaml"
 
 
 def _columns(path: Path, *names: str, where=None) -> np.ndarray:
@@ -31,9 +32,11 @@ def _columns(path: Path, *names: str, where=None) -> np.ndarray:
     return np.array([[float(r[n]) for n in names] for r in rows], float).reshape(-1, len(names))
 
 
-def _fly_fleet(mission: Path, log: Path, timeout: float = 240.0) -> tuple[dict, list]:
+def _fly_fleet(mission: Path, log: Path, home_origins: bool = False,
+               timeout: float = 240.0) -> tuple[dict, list]:
     """Start the fleet mock and one service per vehicle; wait for them all. Returns
-    ({id: (exit code, stdout, stderr)}, ids)."""
+    ({id: (exit code, stdout, stderr)}, ids). home_origins: each mock vehicle's local
+    origin at its home (as PX4's), each service told it with --origin."""
     fleet = load_fleet(mission)
     ids = fleet.ids
     sdk = {i: free_udp_port() for i in ids}
@@ -42,14 +45,19 @@ def _fly_fleet(mission: Path, log: Path, timeout: float = 240.0) -> tuple[dict, 
     with start_mock(mission=str(mission), plant="ideal", log=str(log / "mock"),
                     vehicle_connect=[f"{i}=127.0.0.1:{sdk[i]}" for i in ids],
                     vehicle_tracks=[f"{i}=127.0.0.1:{tracks[i]}" for i in ids],
+                    vehicle_origins="home" if home_origins else None,
                     stderr=subprocess.DEVNULL) as mock:
         assert sorted(mock.ready["vehicles"]) == sorted(ids)
+        homes = {v.id: f"{v.mission.start[0]:g},{v.mission.start[1]:g},0"
+                 for v in fleet.vehicles}
         try:
             for i in ids:
                 args = [*VOSC, "fly-mission", str(mission), "--vehicle", i,
                         "--connect", f"udpin://127.0.0.1:{sdk[i]}",
                         "--tracks", f"udp://127.0.0.1:{tracks[i]}", "--log", str(log / i),
                         "--on-exit", "hold", "--quiet"]
+                if home_origins:
+                    args += ["--origin", homes[i]]
                 for j in ids:
                     if j != i:
                         args += ["--share", f"udp://127.0.0.1:{tracks[j]}"]
@@ -69,8 +77,24 @@ def _fly_fleet(mission: Path, log: Path, timeout: float = 240.0) -> tuple[dict, 
 
 @pytest.mark.slow
 def test_four_services_swap_on_the_mock_without_contact(tmp_path: Path) -> None:
-    fleet = load_fleet(SWAP_4)
-    results, ids = _fly_fleet(SWAP_4, tmp_path)
+    _check_fleet_flight(SWAP_4, tmp_path, home_origins=False)
+
+
+@pytest.mark.slow
+def test_a_pair_with_their_origins_at_home_flies_in_the_shared_frame(tmp_path: Path) -> None:
+    """PX4's frames: each vehicle's local origin at its own home, 10 m or more from the
+    fleet's origin; --origin brings every position into the shared frame."""
+    _check_fleet_flight(PAIR_OFFSET, tmp_path, home_origins=True)
+    for i in ("a", "b"):  # the service flew in the shared frame from its first position
+        ready = [json.loads(line) for line in (tmp_path / i / "events.jsonl").read_text()
+                 .splitlines() if '"ready"' in line][0]
+        start = load_fleet(PAIR_OFFSET).vehicles[("a", "b").index(i)].mission.start
+        np.testing.assert_allclose(ready["position_enu"][:2], start[:2], atol=0.01)
+
+
+def _check_fleet_flight(mission: Path, tmp_path: Path, home_origins: bool) -> None:
+    fleet = load_fleet(mission)
+    results, ids = _fly_fleet(mission, tmp_path, home_origins)
     for i, (code, out, err) in results.items():
         assert code == 0, f"{i}: exit {code}\n{out}\n{err}"
         assert "goal reached" in out, out

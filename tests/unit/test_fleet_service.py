@@ -216,6 +216,22 @@ def test_fleet_mock_places_every_vehicle_below_its_start_on_one_world_clock() ->
     assert mock.vehicles["d"].world_time(10.0) == 7.0  # every vehicle's perception too
 
 
+def test_fleet_mock_with_home_origins_reports_local_positions_from_each_home() -> None:
+    from vosc_mission.vehicle.mock.config import MockConfig
+    from vosc_mission.vehicle.mock.fleet import make_mock
+
+    mock = make_mock(MockConfig(mission=SWAP_4, plant="ideal", fleet_origins="home"))
+    for v in load_fleet(SWAP_4).vehicles:
+        vehicle = mock.vehicles[v.id]
+        np.testing.assert_allclose(vehicle.model.position, 0.0)  # what MAVLink reports
+        p, _ = vehicle.vehicle_enu()  # truth and perception: the mission's frame
+        np.testing.assert_allclose(p, [v.mission.start[0], v.mission.start[1], 0.0])
+        # the geodetic position is the vehicle's, not the shared origin's
+        lat, lon, _ = vehicle._geodetic(vehicle.model.position)
+        assert (lat, lon) != mock.vehicles["a" if v.id != "a" else "b"]._geodetic(
+            np.zeros(3))[:2]
+
+
 def test_fleet_mock_options_naming_no_vehicle_are_refused() -> None:
     from vosc_mission.vehicle.mock.config import MockConfig
     from vosc_mission.vehicle.mock.fleet import FleetMockError, make_mock

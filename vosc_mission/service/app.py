@@ -254,6 +254,11 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 
     link = MavsdkLink() if fleet is None else fleet.wrap(MavsdkLink())
     reporter = publisher = None
+    if new_planner is None:
+        from vosc_mission.planners import make_planner
+
+        def new_planner(m: Mission):
+            return make_planner(cfg.planner, m)
     try:
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
                                 make_planner=new_planner)

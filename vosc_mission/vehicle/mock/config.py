@@ -61,6 +61,7 @@ class MockConfig:
     # A fleet mission: where each vehicle's MAVLink and tracks go (vehicle id -> addresses)
     fleet_connect: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
     fleet_tracks: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
+    fleet_origins: str = "shared"  # "shared": one local origin; "home": each at its home
 
 
 def _hostport(text: str, what: str) -> tuple[str, int]:
@@ -146,6 +147,10 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
                    help="send vehicle ID's MAVLink to HOST:PORT (repeatable; as --connect-to)")
     g.add_argument("--vehicle-tracks", action="append", default=[], metavar="ID=HOST:PORT",
                    help="send vehicle ID's obstacle tracks to HOST:PORT (repeatable)")
+    g.add_argument("--vehicle-origins", choices=("shared", "home"), default="shared",
+                   help="shared (default): every vehicle's local origin is the mission's; "
+                        "home: each vehicle's is its home below its first waypoint, as "
+                        "PX4's EKF origin (the service then needs --origin)")
     g = p.add_argument_group("plant")
     g.add_argument("--plant", choices=("px4", "ideal", "point", "quad"), default="px4",
                    help="px4 (default): PX4 SITL's measured velocity response and PX4's "
@@ -259,6 +264,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     cfg.exit_with_parent = ns.exit_with_parent
     cfg.fleet_connect = _per_vehicle(ns.vehicle_connect, "--vehicle-connect")
     cfg.fleet_tracks = _per_vehicle(ns.vehicle_tracks, "--vehicle-tracks")
+    cfg.fleet_origins = ns.vehicle_origins
     if any(port == 0 for dests in cfg.fleet_tracks.values() for _, port in dests):
         raise ConfigError("--vehicle-tracks: port 0 is not a destination")
     return cfg

@@ -3,9 +3,11 @@
 Each vehicle is a `MockVehicle` with its own MAVLink and control sockets (its own ports,
 its own MAVSDK), placed below its first waypoint; all share one `select` loop, the fleet
 mission's obstacles and one world clock (mission time 0 at the first OFFBOARD entry of
-any vehicle). Frame: every vehicle's local origin is the fleet mission's origin (one
-shared local ENU/NED frame; docs/fleet.md), so a service flies and publishes in that frame
-without conversion.
+any vehicle). Frame (docs/fleet.md): by default every vehicle's local origin is the fleet
+mission's origin, so a service flies and publishes in that frame without conversion;
+with `fleet_origins` "home" each vehicle's local origin is its home (its first waypoint's
+east and north, on the ground), as PX4's EKF origin is, and the service converts
+(`--origin`). Ground truth and perception are in the mission's frame either way.
 
 Ground truth (`--log DIR`): DIR/vehicles.csv holds every vehicle (t, id, position,
 velocity, ENU) and DIR/obstacles.csv the world, sampled together at --log-rate, t in s
@@ -66,7 +68,10 @@ class FleetMock:
                 log_dir=None if config.log_dir is None else Path(config.log_dir) / v.id,
                 seed=None if config.seed is None else config.seed + k,
                 exit_with_parent=False)
-            mock = MockVehicle(vcfg, v.mission, self.world)
+            start = v.mission.start
+            origin = (np.array([start[0], start[1], 0.0]) if config.fleet_origins == "home"
+                      else None)
+            mock = MockVehicle(vcfg, v.mission, self.world, origin)
             mock.world_clock = self.world_time
             self.vehicles[v.id] = mock
         self.radius = {v.id: v.mission.vehicle.body_radius for v in fleet.vehicles}
@@ -75,11 +80,13 @@ class FleetMock:
 
     # ------------------------------------------------------------------ set-up
     def open(self) -> dict:
-        """Bind every vehicle's sockets; returns {id: {mavlink_port, control_port}}."""
+        """Bind every vehicle's sockets; returns {id: {mavlink_port, control_port,
+        origin_enu}}."""
         ports = {}
         for vid, mock in self.vehicles.items():
             mav, ctl = mock.open()
-            ports[vid] = {"mavlink_port": mav, "control_port": ctl}
+            ports[vid] = {"mavlink_port": mav, "control_port": ctl,
+                          "origin_enu": mock.origin_enu.tolist()}
         if self.cfg.log_dir is not None:
             out = Path(self.cfg.log_dir)
             out.mkdir(parents=True, exist_ok=True)

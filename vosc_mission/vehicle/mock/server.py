@@ -59,9 +59,13 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
     """
 
     def __init__(self, config: MockConfig, mission: Mission | None = None,
-                 world: World | None = None) -> None:
+                 world: World | None = None, origin_enu: np.ndarray | None = None) -> None:
         """`mission` (else config.mission's file) places the vehicle below its first
-        waypoint; `world` (else the mission's) is what its perception reports."""
+        waypoint; `world` (else the mission's) is what its perception reports;
+        `origin_enu` (m, default 0) is where the vehicle's local origin lies in the
+        mission's frame (a fleet vehicle whose origin is its home, as PX4's EKF origin):
+        MAVLink reports positions from it, the ground truth and perception stay in the
+        mission's frame."""
         self.cfg = config
         self.boot = time.monotonic()
         self._stop = False
@@ -106,8 +110,10 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
         self.rng = np.random.default_rng(config.seed)
         self.perception = Perception(world, sensing, noise, config.track_frame,
                                      config.track_velocity, np.random.default_rng(config.seed))
+        self.origin_enu = np.zeros(3) if origin_enu is None else np.asarray(origin_enu, float)
+        self._origin_ned = enu_to_ned(self.origin_enu)
         self.model = flight.FlightModel(
-            position=enu_to_ned(start_enu), params=self.params, lag=config.lag,
+            position=enu_to_ned(start_enu - self.origin_enu), params=self.params, lag=config.lag,
             healthy_at=self.boot + config.health_delay,
         )
         if px4_plant:

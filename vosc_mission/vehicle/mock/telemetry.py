@@ -64,6 +64,7 @@ class TelemetrySender:
         return self._frozen if self._frozen is not None else self._snapshot()
 
     def _geodetic(self, ned: np.ndarray) -> tuple[int, int, int]:
+        ned = ned + self._origin_ned  # from the vehicle's local origin to the mission's
         lat = self.lat0 + math.degrees(ned[0] / EARTH_RADIUS)
         lon = self.lon0 + math.degrees(ned[1] / (EARTH_RADIUS * math.cos(math.radians(self.lat0))))
         return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt0 - ned[2]) * 1000))
@@ -142,7 +143,9 @@ class TelemetrySender:
 
     # ------------------------------------------------------------- tracks/log
     def vehicle_enu(self) -> tuple[np.ndarray, np.ndarray]:
-        return ned_to_enu(self.model.position), ned_to_enu(self.model.velocity)
+        """Position and velocity in the mission's frame (ENU; origin_enu added)."""
+        return (ned_to_enu(self.model.position) + self.origin_enu,
+                ned_to_enu(self.model.velocity))
 
     def _send_tracks(self, now: float) -> None:
         t = self.world_time(now)
