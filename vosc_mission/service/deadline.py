@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +62,10 @@ def default_mission_timeout(mission: Mission) -> float:
 
 class DeadlineLoop:
     """The mission's setpoint loop (see the module doc)."""
+
+    # called with the loop time (s) right after each setpoint went out, e.g. the fleet's
+    # state publication (service/share.py); must be quick
+    after_send: Callable[[float], None] | None = None
 
     async def _sleep_until(self, when: float, wake_on_tracks: bool) -> bool:
         """Sleep until loop time `when`; True if woken early by a track datagram."""
@@ -318,6 +323,6 @@ class DeadlineLoop:
         self.log.flush()
         if self.virtual is not None:
             self.virtual.flush()
-        if self.after_send is not None:  # e.g. the fleet's state publication (service/share.py)
+        if self.after_send is not None:
             self.after_send(sent)
 

@@ -133,7 +133,6 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._late = 0
         self._pulled = 0
         self.on_phase: Callable[[], None] | None = None  # told at each phase change
-        self.after_send: Callable[[float], None] | None = None  # told each setpoint's send time
         self._phase = "init"
         self._goal = False
         self._last_counters: dict[str, int] = {}
