@@ -8,7 +8,7 @@ autopilot is moved by it (`SharedFrameLink`), so the route, the tracks, the publ
 state and the logs are all in the shared frame. Velocities, accelerations and covariances
 do not change under that translation, and PX4's takeoff is a relative climb, so nothing
 sent to the autopilot needs converting. On the mock every vehicle's local origin is the
-shared origin (`origin` = 0, the default).
+shared origin (`origin` = 0, the default) unless it runs with `--vehicle-origins home`.
 """
 
 from __future__ import annotations
