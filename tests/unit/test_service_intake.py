@@ -99,6 +99,21 @@ def test_intake_counts_every_refusal_by_reason_and_keeps_good_tracks() -> None:
     assert intake.last_ok is not None
 
 
+def test_a_message_of_peers_only_is_taken_but_is_not_the_perception_feed() -> None:
+    """A fleet's peers reach the planner as tracks, but only perception keeps the feed
+    alive: a peer that landed and went quiet must not end the mission as 'perception lost'."""
+    intake = _intake()
+    intake.peer_ids = frozenset({"b"})
+    now = time.time()
+    intake.receiver.push(_good("b"), now)
+    assert intake.process(1.0) == 1
+    assert intake.table.obstacles(time.time()).ids == ("b",)
+    assert intake.last_ok is None and intake.last_heard is None
+    intake.receiver.push(_good("obstacle"), now + 0.01)
+    intake.process(1.0)
+    assert intake.last_ok == now + 0.01
+
+
 def test_intake_respects_its_time_budget() -> None:
     intake = _intake()
     now = time.time()

@@ -83,6 +83,25 @@ def test_stale_tracks_age_out() -> None:
     assert table.state("old") is None
 
 
+def test_a_parked_id_stays_where_last_seen_at_rest_when_stale() -> None:
+    """A fleet's peer whose states stop: kept at its last observed position, velocity zero
+    (it hovers there under PX4's Hold), while other stale tracks still age out."""
+    table = TrackTable(TrackingParams(max_age=1.0))
+    table.parked_ids = frozenset({"peer"})
+    table.ingest(_det("peer", 0.0, [2, 0, 1], vel=[1, 0, 0]))
+    table.ingest(_det("other", 0.0, [5, 0, 1], vel=[1, 0, 0]))
+    ob = table.obstacles(5.0)
+    assert ob.ids == ("peer",)
+    np.testing.assert_allclose(ob.position[0], [2, 0, 1])
+    np.testing.assert_allclose(ob.velocity[0], 0.0)
+    np.testing.assert_allclose(table.obstacles(60.0).position[0], [2, 0, 1])  # for good
+    # its states resume: the parked track follows them again
+    table.ingest(_det("peer", 61.0, [3, 0, 1], vel=[0, 1, 0],
+                      cov=np.diag([0.01, 0.01, 0.01, 0.01, 0.01, 0.01])))
+    ob = table.obstacles(61.0)
+    np.testing.assert_allclose(ob.position[0], [3, 0, 1], atol=0.05)
+
+
 def test_out_of_order_and_duplicate_stamps_are_refused() -> None:
     table = TrackTable()
     assert table.ingest(_det("a", 5.0, [0, 0, 0])) == tracking.NEW

@@ -95,6 +95,9 @@ class TrackTable:
         if n < 1:
             raise ValueError("capacity must be at least 1")
         self._kf = make_cv_filter(self.params.meas_std, self.params.vel_std, self.params.accel_psd)
+        # ids never dropped when stale: parked where last seen, at rest (a fleet's peers: a
+        # peer whose service ended, or went silent, hovers there under PX4's Hold)
+        self.parked_ids: frozenset[str] = frozenset()
         self._x = np.zeros((n, 6))
         self._P = np.zeros((n, 6, 6))
         self._stamp = np.full(n, -np.inf)
@@ -206,11 +209,20 @@ class TrackTable:
         self._ids_cache = None
 
     def prune(self, t: float) -> int:
-        """Drop tracks whose last observation is older than max_age at time t. Returns count."""
+        """Drop tracks whose last observation is older than max_age at time t (s); a parked id
+        instead stays at its last observed position with zero velocity, as of t. Returns the
+        number dropped."""
         stale = np.flatnonzero(self._active & (t - self._stamp > self.params.max_age))
+        dropped = 0
         for slot in stale:
+            if self._ids[slot] in self.parked_ids:
+                self._x[slot, 3:] = 0.0
+                self._P[slot, :3, 3:] = self._P[slot, 3:, :3] = 0.0
+                self._stamp[slot] = t
+                continue
             self._free(int(slot))
-        return len(stale)
+            dropped += 1
+        return dropped
 
     def clear(self) -> None:
         for slot in np.flatnonzero(self._active):

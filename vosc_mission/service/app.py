@@ -262,6 +262,9 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
     try:
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
                                 make_planner=new_planner)
+        if fleet is not None:  # peers stay where last seen; their silence is not perception's
+            peers = frozenset(fleet.role.peer_ids)
+            service.table.parked_ids = service.intake.peer_ids = peers
         if fleet is not None and fleet.sharer is not None:
             service.after_send = fleet.sharer.after_send
             publisher = asyncio.create_task(fleet.sharer.run())

@@ -246,6 +246,9 @@ class TrackIntake:
         self._pending: deque[float] = deque(maxlen=max_pending)
         self.last_ok: float | None = None  # UNIX arrival of the last current message (heartbeats too)
         self.last_heard: float | None = None  # UNIX arrival of the last decodable message
+        # a fleet's peers: their states arrive as tracks, but a message of peers only is not
+        # the perception feed (a peer that landed must not end the mission)
+        self.peer_ids: frozenset[str] = frozenset()
 
     def waiting(self) -> int:
         return len(self.receiver.queue)
@@ -301,7 +304,10 @@ class TrackIntake:
                     self.on_track(tr, arrival)
             c["messages_ok"] += 1
             c["tracks_ok"] += n_ok
-            self.last_heard = arrival if self.last_heard is None else max(self.last_heard, arrival)
+            peers_only = bool(tracks) and all(tr.id in self.peer_ids for tr in tracks)
+            if not peers_only:
+                self.last_heard = (arrival if self.last_heard is None
+                                   else max(self.last_heard, arrival))
             if not tracks:  # a heartbeat: its own stamp must be current
                 stamp = getattr(tracks, "stamp", now)
                 if stamp > now + self.max_future:
@@ -310,7 +316,7 @@ class TrackIntake:
                 elif now - stamp > self.max_age:
                     c["heartbeat_stale"] += 1
                     n_clock = 1
-            if n_clock < max(len(tracks), 1):
+            if n_clock < max(len(tracks), 1) and not peers_only:
                 # a message whose every track (or whose heartbeat stamp) is stale or from the
                 # future (a replay, a sender's clock off) does not count as a live feed: the
                 # service would fly blind
