@@ -156,7 +156,8 @@ def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[st
 
     Cruise: the smallest over the legs of the largest speed along the leg inside the box.
     Acceleration: vehicle.max_accel, at most the horizontal acceleration bound (the
-    planner's acceleration is a norm bound).
+    planner's acceleration is a norm bound). Box: the vehicle's max_climb, max_descent and
+    max_horizontal are PX4's speed bounds, in which the planner tests every velocity.
     """
     notes: list[tuple[str, str]] = []
     lim = mission.vehicle
@@ -178,8 +179,13 @@ def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[st
         notes.append((env.source("horizontal_accel"),
                       f"acceleration capped at {accel:.3g} m/s^2 by "
                       f"{env.source('horizontal_accel')} (mission: {lim.max_accel:g})"))
-    if fitted == cruise and accel == lim.max_accel:
+    box = {"max_climb": env.up_speed, "max_descent": env.down_speed,
+           "max_horizontal": env.horizontal_speed}
+    same_box = all(getattr(lim, k) == x for k, x in box.items())
+    if fitted == cruise and accel == lim.max_accel and same_box:
         return mission, notes
-    planner = dataclasses.replace(mission.planner, cruise_speed=round(fitted, 6))
-    vehicle = dataclasses.replace(lim, max_accel=accel)
+    planner = (mission.planner if fitted == cruise
+               else dataclasses.replace(mission.planner, cruise_speed=round(fitted, 6)))
+    # the planner tests every velocity in PX4's box, as PX4 will fly it
+    vehicle = dataclasses.replace(lim, max_accel=accel, **box)
     return dataclasses.replace(mission, planner=planner, vehicle=vehicle), notes

@@ -53,10 +53,43 @@ def test_a_descending_leg_is_capped_by_mpc_z_vel_max_dn() -> None:
     assert notes[0][0] == "MPC_Z_VEL_MAX_DN" and "leg 1" in notes[0][1]
 
 
-def test_a_level_mission_within_the_limits_is_unchanged() -> None:
+def test_a_level_mission_within_the_limits_keeps_its_cruise_and_gets_the_box() -> None:
     m = mission([[0, 0, 10], [100, 0, 10]], max_speed=5.0, max_accel=3.0)
     fitted, notes = fit_mission(m, PX4)
-    assert fitted is m and notes == []
+    assert notes == [] and fitted.planner == m.planner
+    assert fitted.vehicle.max_accel == 3.0 and fitted.vehicle.max_speed == 5.0
+    assert (fitted.vehicle.max_climb, fitted.vehicle.max_descent,
+            fitted.vehicle.max_horizontal) == (PX4.up_speed, PX4.down_speed,
+                                               PX4.horizontal_speed)
+    assert fit_mission(fitted, PX4)[0] is fitted  # fitted once: unchanged after
+
+
+def _head_on_decision(max_down: float, drift_down: float):
+    """A 2 m sphere 10 m ahead closing at 3 m/s, the vehicle at 5 m/s drifting down."""
+    from vosc_mission.core.types import Obstacles
+    from vosc_mission.core.vosc import decide, decide_params
+
+    obs = Obstacles(("o",), np.array([[10.0, 0.0, 0.0]]), np.array([[-3.0, 0.0, 0.0]]),
+                    np.array([2.0]))
+    v = np.array([5.0, 0.0, -drift_down])
+    kp = decide_params(surprise=0.25, extra=0.4, z=0.0, horizon=10.0, sensing_range=15.0,
+                       max_accel=5.0, latency=0.1, min_safe_speed=0.5, cruise=5.0,
+                       sensing_limit=False, max_speed=5.0, buffer=0.3, spare=0.2,
+                       commit=0.3, max_up=3.0, max_down=max_down)
+    av, _, _ = decide(np.zeros(3), np.array([5.0, 0.0, 0.0]), v, obs, 1, 15.0, kp)
+    return av
+
+
+def test_the_decision_is_made_in_px4s_box_not_on_the_speed_sphere() -> None:
+    """Without a box the dodge follows the downward drift; with PX4's descent at 1.5 m/s
+    (half its climb) that dodge is flown too slowly to leave the cone, so the decision
+    is tested as PX4 flies it and goes another way; every output lies in the box."""
+    free = _head_on_decision(max_down=math.inf, drift_down=0.3)
+    boxed = _head_on_decision(max_down=1.5, drift_down=0.3)
+    assert free.velocity[2] < -1.5  # down, faster than PX4 would descend
+    assert boxed.velocity[2] >= -1.5 - 1e-9 and boxed.velocity[2] <= 3.0 + 1e-9
+    assert boxed.feasible
+    assert not np.allclose(boxed.velocity, into_box(free.velocity, PX4))
 
 
 @given(leg=vec)

@@ -68,7 +68,10 @@ def check_outcome(build: Any) -> Mission | None:
         arrays += list(m.geofence)
     for arr in arrays:
         assert np.isfinite(arr).all() and not arr.flags.writeable
-    scalars = [*vars(m.vehicle).values(), *[o.radius for o in m.obstacles],
+    box = ("max_climb", "max_descent", "max_horizontal")  # PX4's, set at connect: inf here
+    assert all(getattr(m.vehicle, k) == math.inf for k in box)
+    scalars = [*[x for k, x in vars(m.vehicle).items() if k not in box],
+               *[o.radius for o in m.obstacles],
                *[get_path(m.planner, k) for k, _, _ in leaves(PlannerParams)
                  if get_path(m.planner, k) is not None], *vars(m.perception).values()]
     assert all(math.isfinite(x) for x in scalars)

@@ -125,17 +125,41 @@ def pair_test(cs, prm, mo, j, vx, vy, vz, vv, s4):
 
 
 @kernel
+def box_scale(prm, vx, vy, vz) -> float:
+    """The factor (<= 1) that scales the velocity (vx, vy, vz) m/s into the autopilot's
+    box, direction kept (envelope.into_box): horizontal, up and down speed bounds."""
+    scale = 1.0
+    h = math.sqrt(vx * vx + vy * vy)
+    if h > prm.max_xy:
+        scale = prm.max_xy / h
+    if vz > prm.max_up:
+        scale = min(scale, prm.max_up / vz)
+    elif -vz > prm.max_down:
+        scale = min(scale, prm.max_down / -vz)
+    return scale
+
+
+@kernel
+def into_box(prm, v):
+    """v (3,) m/s as the autopilot flies it: scaled into the box (a new array)."""
+    return v * box_scale(prm, v[0], v[1], v[2])
+
+
+@kernel
 def candidate_terms(prm, mo, v, i):
-    """(|v_i|^2, tau_i / 4) of candidate row i: tau = |v_i - v_now| / max_accel (s) is
-    the velocity change's duration (0 without the velocity-change model)."""
-    vv = v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2]
+    """(vx, vy, vz, |v|^2, tau / 4) of candidate row i as the autopilot flies it (scaled
+    into its box): tau = |v - v_now| / max_accel (s) is the velocity change's duration
+    (0 without the velocity-change model)."""
+    k = box_scale(prm, v[i, 0], v[i, 1], v[i, 2])
+    vx, vy, vz = v[i, 0] * k, v[i, 1] * k, v[i, 2] * k
+    vv = vx * vx + vy * vy + vz * vz
     s4 = 0.0
     if mo.ramp:
-        dx = v[i, 0] - mo.v_now[0]
-        dy = v[i, 1] - mo.v_now[1]
-        dz = v[i, 2] - mo.v_now[2]
+        dx = vx - mo.v_now[0]
+        dy = vy - mo.v_now[1]
+        dz = vz - mo.v_now[2]
         s4 = math.sqrt(dx * dx + dy * dy + dz * dz) * (0.25 / prm.max_accel)
-    return vv, s4
+    return vx, vy, vz, vv, s4
 
 
 @kernel
@@ -144,9 +168,9 @@ def scan(cs, prm, mo, v):
     nt = cs.shape[0]
     hits = np.zeros(nt, np.bool_)
     worst = np.inf
-    vv, s4 = candidate_terms(prm, mo, v.reshape(1, 3), 0)
+    vx, vy, vz, vv, s4 = candidate_terms(prm, mo, v.reshape(1, 3), 0)
     for j in range(nt):
-        h, t = pair_test(cs, prm, mo, j, v[0], v[1], v[2], vv, s4)
+        h, t = pair_test(cs, prm, mo, j, vx, vy, vz, vv, s4)
         hits[j] = h
         worst = min(worst, t)
     return hits, worst
@@ -158,9 +182,9 @@ def hit_matrix(cs, prm, mo, v):
     nc, nt = v.shape[0], cs.shape[0]
     out = np.zeros((nc, nt), np.bool_)
     for i in range(nc):
-        vv, s4 = candidate_terms(prm, mo, v, i)
+        vx, vy, vz, vv, s4 = candidate_terms(prm, mo, v, i)
         for j in range(nt):
-            out[i, j] = pair_test(cs, prm, mo, j, v[i, 0], v[i, 1], v[i, 2], vv, s4)[0]
+            out[i, j] = pair_test(cs, prm, mo, j, vx, vy, vz, vv, s4)[0]
     return out
 
 
@@ -175,15 +199,15 @@ def free_of(cs, prm, mo, v, order):
     ub = np.full(nc, np.inf)
     last = -1  # the cone that blocked the previous candidate: neighbours share blockers
     for i in range(nc):
-        vv, s4 = candidate_terms(prm, mo, v, i)
+        vx, vy, vz, vv, s4 = candidate_terms(prm, mo, v, i)
         if last >= 0:
-            h, t = pair_test(cs, prm, mo, last, v[i, 0], v[i, 1], v[i, 2], vv, s4)
+            h, t = pair_test(cs, prm, mo, last, vx, vy, vz, vv, s4)
             if h:
                 free[i] = False
                 ub[i] = t
                 continue
         for j in order:
-            h, t = pair_test(cs, prm, mo, j, v[i, 0], v[i, 1], v[i, 2], vv, s4)
+            h, t = pair_test(cs, prm, mo, j, vx, vy, vz, vv, s4)
             if h:
                 free[i] = False
                 ub[i] = t
@@ -211,8 +235,7 @@ def exact_ttc(cs, prm, mo, v, i, order) -> float:
     answer is the full minimum."""
     first, rest, rest_gap, rest_vo, rest_wsp = (order.first, order.rest, order.rest_gap,
                                                 order.rest_vo, order.rest_wsp)
-    vv, s4 = candidate_terms(prm, mo, v, i)
-    vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
+    vx, vy, vz, vv, s4 = candidate_terms(prm, mo, v, i)
     m = np.inf
     for j in first:
         m = min(m, pair_test(cs, prm, mo, j, vx, vy, vz, vv, s4)[1])

@@ -92,7 +92,8 @@ class VoscPlanner(RouteTracking):
             sensing_limit=av.sensing_limit, max_speed=lim.max_speed, buffer=av.buffer,
             spare=av.spare, commit=av.commit, budget=SearchBudget(
                 samples=av.search.samples, max_generators=av.search.max_generators,
-                batch_budget=av.search.batch_budget, cascade=av.search.cascade))
+                batch_budget=av.search.batch_budget, cascade=av.search.cascade),
+            max_up=lim.max_climb, max_down=lim.max_descent, max_xy=lim.max_horizontal)
         self._local: Tracker | None = None
         self._rejoin_t = 0.0
         self._local_deadline = -math.inf

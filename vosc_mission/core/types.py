@@ -6,6 +6,7 @@ name says otherwise. Obstacles travel as batches of numpy arrays, shape (N, 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -29,6 +30,11 @@ class VehicleLimits:
     max_accel: float  # m/s^2, bound on the norm of the acceleration
     body_radius: float  # m, sphere enclosing the airframe
     sensing_range: float  # m, obstacles beyond this centre distance are unseen
+    # m/s, the autopilot's per-axis box (PX4's MPC_Z_VEL_MAX_UP / _DN, MPC_XY_VEL_MAX, read
+    # at connect; inf = none): the planner tests every velocity as PX4 will fly it
+    max_climb: float = math.inf
+    max_descent: float = math.inf
+    max_horizontal: float = math.inf
 
 
 @dataclass(frozen=True)

@@ -184,19 +184,22 @@ def decide_params(*, surprise: float, extra: float, z: float, horizon: float,
                   min_safe_speed: float, cruise: float, sensing_limit: bool,
                   max_speed: float, buffer: float, spare: float, commit: float,
                   pad: float = 1e-4, push_gain: float = 2.0,
-                  budget: SearchBudget = DEFAULT_BUDGET) -> kernel.SearchParams:
+                  budget: SearchBudget = DEFAULT_BUDGET, max_up: float = math.inf,
+                  max_down: float = math.inf,
+                  max_xy: float = math.inf) -> kernel.SearchParams:
     """The parameter record of `decide`: surprise (s), extra = body radius + margin (m),
     z (risk quantile), horizon (s), sensing_range (m), max_accel (m/s^2), latency (s),
     min_safe_speed and cruise (m/s; the sensing-limited speed lies in
     [min(min_safe_speed, cruise), cruise]), sensing_limit (cap the reference at it),
-    then `avoid`'s arguments of the same names."""
+    then `avoid`'s arguments of the same names, and the autopilot's box (m/s: up, down,
+    horizontal speed bounds; inf = none) every velocity is tested in."""
     return kernel.search_params(
         max_speed=max_speed, horizon=horizon, pad=pad, buffer=buffer, push_gain=push_gain,
         spare=spare, commit=commit, latency=latency, max_accel=max_accel,
         samples=budget.samples, max_generators=budget.max_generators, cascade=budget.cascade,
         batch_budget=budget.batch_budget, surprise=surprise, extra=extra, z=z,
         sensing_range=sensing_range, floor=min(min_safe_speed, cruise), cruise=cruise,
-        cap=sensing_limit)
+        cap=sensing_limit, max_up=max_up, max_down=max_down, max_xy=max_xy)
 
 
 _new = object.__new__

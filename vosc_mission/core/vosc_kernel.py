@@ -35,6 +35,7 @@ from vosc_mission.core.collision_kernel import (
     exact_ttc,
     free_of,
     hit_matrix,
+    into_box,
     least_bad,
     scan,
 )
@@ -477,17 +478,18 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range, pr
     (SearchParams) from the motion mo (Motion); v_des (3,) m/s is finite and within
     max_speed. Inside an inflated radius: escape; near one: push out; v_des clearly free
     or blocked by no relevant cone: v_des; else the search. Returns (velocity (3,), mode,
-    threats, deflection rad, feasible, min_ttc s, candidates evaluated)."""
-    v_des = v_des.copy()
+    threats, deflection rad, feasible, min_ttc s, candidates evaluated). Every velocity
+    is taken as the autopilot flies it: scaled into its box (prm.max_up, max_down, max_xy)."""
+    v_des = into_box(prm, v_des)
     s_des = norm3(v_des)
     inside = inside_all & in_range
     if inside.any():
-        v = escape_velocity(u, radius, dist, inside, prm.max_speed)
+        v = into_box(prm, escape_velocity(u, radius, dist, inside, prm.max_speed))
         return v, ESCAPE, int(inside.sum()), angle3(v_des, v), False, 0.0, 0
     near = in_range & (dist < radius + prm.buffer)
     if near.any():
-        v_des = push_out(v_des, u, v_obs, radius, dist, near, prm.buffer, prm.push_gain,
-                         prm.max_speed)
+        v_des = into_box(prm, push_out(v_des, u, v_obs, radius, dist, near, prm.buffer,
+                                       prm.push_gain, prm.max_speed))
         s_des = norm3(v_des)
     # free test (cheap, sufficient) over every cone, as the reference does
     if d.shape[0] == 0 or clearly_free(v_des, d, dist, radius, v_obs, mo.v_now, mo.ramp,
@@ -501,7 +503,9 @@ def avoid_kernel(v_des, d, dist, u, radius, v_obs, ttc, inside_all, in_range, pr
     threats = np.flatnonzero(hits)
     if threats.shape[0] == 0:
         return v_des, FREE, 0, 0.0, True, ttc_des, 0
-    return search(cs, prm, mo, v_des, s_des, threats)
+    v, mode, n_thr, deflection, feasible, min_ttc, n_cand = search(cs, prm, mo, v_des, s_des,
+                                                                   threats)
+    return into_box(prm, v), mode, n_thr, deflection, feasible, min_ttc, n_cand
 
 
 # -- one planner step ------------------------------------------------------------------------

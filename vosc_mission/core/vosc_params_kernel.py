@@ -75,6 +75,9 @@ class SearchParams(NamedTuple):
     max_generators, cascade, batch_budget. `decide` only: surprise (s), extra = body
     radius + margin (m), z (risk quantile), sensing_range (m), floor and cruise (m/s, the
     sensing-limited speed lies in [floor, cruise]), cap (cap the reference at it).
+    Autopilot box (m/s; inf = none): max_up, max_down (vertical), max_xy (horizontal): every
+    velocity is tested and chosen as the autopilot will fly it, scaled into the box with
+    its direction kept (PX4's MPC_Z_VEL_MAX_UP / _DN, MPC_XY_VEL_MAX).
     """
 
     max_speed: float
@@ -97,6 +100,9 @@ class SearchParams(NamedTuple):
     floor: float
     cruise: float
     cap: bool
+    max_up: float
+    max_down: float
+    max_xy: float
 
 
 def search_params(*, max_speed: float, horizon: float, pad: float, buffer: float,
@@ -105,13 +111,16 @@ def search_params(*, max_speed: float, horizon: float, pad: float, buffer: float
                   max_generators: int = MAX_GENERATORS, cascade: int = CASCADE,
                   batch_budget: int = BATCH_BUDGET, surprise: float = 0.0,
                   extra: float = 0.0, z: float = 0.0, sensing_range: float = math.inf,
-                  floor: float = 0.0, cruise: float = 0.0, cap: bool = False) -> SearchParams:
+                  floor: float = 0.0, cruise: float = 0.0, cap: bool = False,
+                  max_up: float = math.inf, max_down: float = math.inf,
+                  max_xy: float = math.inf) -> SearchParams:
     """A SearchParams with every field of its type (float, int, bool)."""
     return SearchParams(float(max_speed), float(horizon), float(pad), float(buffer),
                         float(push_gain), float(spare), float(commit), float(latency),
                         float(max_accel), int(samples), int(max_generators), int(cascade),
                         int(batch_budget), float(surprise), float(extra), float(z),
-                        float(sensing_range), float(floor), float(cruise), bool(cap))
+                        float(sensing_range), float(floor), float(cruise), bool(cap),
+                        float(max_up), float(max_down), float(max_xy))
 
 
 class Motion(NamedTuple):
