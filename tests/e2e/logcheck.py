@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 # columns that hold text; every other column must be a number or empty
-TEXT_COLUMNS = {"mode", "flight_mode", "id", "event", "detail", "frame"}
+TEXT_COLUMNS = {"mode", "flight_mode", "sent_by", "id", "event", "detail", "frame"}
 SERVICE_CSV = ("trajectory.csv", "obstacles.csv", "tracks.csv")
 VEHICLE_CSV = ("trajectory.csv", "obstacles.csv", "setpoints.csv", "events.csv")
 

@@ -2,6 +2,14 @@
 datagrams in as they come, compute the setpoint (service.step), send it in its slot, keep
 the slot grid just after a periodic feed's arrivals (service.timing).
 
+A datagram that brings new tracks between two slots is answered at once by one extra
+setpoint (a "track" setpoint, through the same compute_setpoint as every slot): at most
+one per period and never closer than TRIGGER_GAP_S to another send, so the vehicle gets at
+most 2 x rate setpoints a second and the slot grid keeps its timing; tracks too close to
+the next slot are answered by that slot, sent up to `pull` early. No busy-wait: a send
+goes out when the event loop wakes for it (epoll's 1 ms timeout grain makes that 0-1 ms
+after its time, the same for every slot, so it costs no interval jitter).
+
 `DeadlineLoop` is mixed into service.runner.FlightService (its state lives there)."""
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ from vosc_mission.service.timing import (
 from vosc_mission.service.virtual import merge
 from vosc_mission.vehicle.link import LinkCommandError
 
-SPIN_S = 0.0012  # s, busy-wait this close to a send time (the selector wakes ~1 ms late)
+TRIGGER_GAP_S = 0.002  # s, a track setpoint keeps at least this far from any other send
 
 
 @dataclass
@@ -50,6 +58,7 @@ class _Cmd:
     answered: list[float]
     goal: bool
     flight_mode: str
+    by_track: bool = False  # an extra setpoint between slots, answering new tracks
 
 
 def default_mission_timeout(mission: Mission) -> float:
@@ -83,7 +92,8 @@ class DeadlineLoop:
 
     # ---- the setpoint loop ------------------------------------------------------
     async def _fly(self) -> None:
-        """The setpoint loop: one send per slot, in [slot - pull, slot]; see the module doc."""
+        """The setpoint loop: one send per slot, in [slot - pull, slot], and at most one
+        track setpoint between two slots; see the module doc."""
         self._phase = "mission"
         loop = asyncio.get_running_loop()
         assert self._t0 is not None
@@ -96,11 +106,24 @@ class DeadlineLoop:
             if self._stop.is_set():
                 raise Abort(ExitCode.INTERRUPTED, "stopped by signal")
             earliest = deadline - W
-            # Until the planning moment: take tracks in as they come. New tracks move the
-            # send to the earliest allowed time of this slot.
+            # Until the planning moment: take tracks in as they come. New tracks get a
+            # track setpoint at once where one is allowed, else they move the slot's send
+            # to the earliest allowed time of this slot.
             while True:
-                target = earliest if intake.has_unanswered() else deadline
-                if not await self._sleep_until(target - self._lead(), wake_on_tracks=True):
+                trigger = self._trigger_at(loop.time(), earliest) if intake.has_unanswered() else None
+                if trigger is not None and trigger <= loop.time():
+                    cmd = self._compute(loop.time(), by_track=True)
+                    self._send(cmd, math.nan)
+                    if self._done(cmd, timeout):
+                        return
+                    continue
+                if trigger is not None:
+                    wake = trigger
+                else:
+                    wake = (earliest if intake.has_unanswered() else deadline) - self._lead()
+                if not await self._sleep_until(wake, wake_on_tracks=True):
+                    if trigger is not None:
+                        continue  # its time has come: send it
                     break
                 intake.process(budget)
                 if self._stop.is_set():
@@ -109,30 +132,21 @@ class DeadlineLoop:
             target = earliest if intake.has_unanswered() else deadline
             cmd = self._compute(target)
             # Until the send time: tracks arriving now get a fresh plan if there is time.
-            while loop.time() < target - SPIN_S:
-                if not await self._sleep_until(target - SPIN_S, wake_on_tracks=True):
+            while loop.time() < target:
+                if not await self._sleep_until(target, wake_on_tracks=True):
                     break
                 intake.process(budget)
                 if intake.has_unanswered() and loop.time() + self._lead() <= deadline:
                     target = max(earliest, loop.time())
                     cmd = self._compute(target)
-            while loop.time() < target:
-                pass
             late = loop.time() - deadline
             if target < deadline:
                 self._pulled += 1
             self._send(cmd, late)
-            if cmd.goal:
-                self._goal = True
-                self.log.event("goal_reached", cmd.t, position=np.round(cmd.pos, 3),
-                               rule=self.arrival.how,
-                               distance_m=round(float(np.linalg.norm(self.mission.goal - cmd.pos)), 3))
+            if self._done(cmd, timeout):
                 return
-            if cmd.t > timeout:
-                raise Abort(ExitCode.FAILED, f"goal not reached within {timeout:.0f} s of mission time")
-            self._log_counters(cmd.t)
             deadline += T
-            if self._cycles % PHASE_EVERY == 0:
+            if self._slots % PHASE_EVERY == 0:
                 self._shift_left = self._phase_shift(deadline)
             if self._shift_left:
                 step = max(-PHASE_STEP_S, min(PHASE_STEP_S, self._shift_left))
@@ -145,6 +159,30 @@ class DeadlineLoop:
                 self._late += missed
                 deadline += missed * T
                 self._count("late_step", cmd.t, missed_slots=missed)
+
+    def _trigger_at(self, now: float, earliest: float) -> float | None:
+        """Loop time (s) for a track setpoint answering the waiting tracks, or None when
+        the next slot answers them: one track setpoint per period at most, TRIGGER_GAP_S
+        from the last send and (with the planning lead) from the slot's earliest send."""
+        if self._last_send > self._last_slot_send:  # this period had its track setpoint
+            return None
+        at = max(now, self._last_send + TRIGGER_GAP_S)
+        if earliest - at < TRIGGER_GAP_S + self._lead():
+            return None
+        return at
+
+    def _done(self, cmd: _Cmd, timeout: float) -> bool:
+        """After a send: True when the goal is reached (logged); Abort past the timeout."""
+        if cmd.goal:
+            self._goal = True
+            self.log.event("goal_reached", cmd.t, position=np.round(cmd.pos, 3),
+                           rule=self.arrival.how,
+                           distance_m=round(float(np.linalg.norm(self.mission.goal - cmd.pos)), 3))
+            return True
+        if cmd.t > timeout:
+            raise Abort(ExitCode.FAILED, f"goal not reached within {timeout:.0f} s of mission time")
+        self._log_counters(cmd.t)
+        return False
 
     def _phase_shift(self, deadline: float) -> float:
         """Grid shift (s) that puts the slots just after the track feed's arrival phases."""
@@ -170,9 +208,9 @@ class DeadlineLoop:
             return yaw_ned_deg_from_enu_velocity(v_enu, fallback)
         return safety.yaw_from_heading(float(yaw))
 
-    def _compute(self, send_at: float | None = None) -> _Cmd:
+    def _compute(self, send_at: float | None = None, by_track: bool = False) -> _Cmd:
         """State, obstacles and planner -> the next setpoint (ENU), with every safety rule,
-        for a send at loop time `send_at` (s)."""
+        for a send at loop time `send_at` (s); by_track: a track setpoint, sent at once."""
         loop = asyncio.get_running_loop()
         c0 = time.perf_counter()
         now = loop.time()
@@ -216,7 +254,7 @@ class DeadlineLoop:
             self._count("tracks_degraded", t, kernel_dropped=self.receiver.counters["kernel_dropped"])
         outcome = (None if brake is not None
                    else plan_once(self.planner, t, pos, vel, sensed, time.perf_counter))
-        sp = self._step(t, pos, vel, st.in_air, outcome, now, send_at, brake)
+        sp = self._step(t, pos, vel, st.in_air, outcome, now, send_at, brake, by_track)
         self._update_lead(time.perf_counter() - c0)
         self._plan_all.append(sp.plan_s)
         decision = sp.decision
@@ -226,12 +264,12 @@ class DeadlineLoop:
             replanned=bool(decision.replanned) if decision is not None else False,
             obstacles=sensed, known=len(obstacles), pos_age=age, answered=answered,
             goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
-            flight_mode=st.flight_mode,
+            flight_mode=st.flight_mode, by_track=by_track,
         )
 
     def _step(self, t: float, pos: np.ndarray, vel: np.ndarray, in_air: bool,
               outcome: PlanOutcome | None, now: float, send_at: float | None = None,
-              brake: str | None = None) -> Setpoint:
+              brake: str | None = None, by_track: bool = False) -> Setpoint:
         """The setpoint step (service.step.compute_setpoint) with this flight's state and
         limits, at loop time `now` (s) for a send at `send_at` (s; None: now); counts its
         events, raises Abort when it says the mission cannot go on.
@@ -239,11 +277,19 @@ class DeadlineLoop:
         The command goes out at the next slot, one period after the last one (or later if
         this step is late): `now` is the planning time, up to the planning lead (and an
         early re-plan for fresh tracks) before that, and measuring the acceleration limit
-        from it held the braking to ~65 % of max_accel (docs/planner.md, experiment 1)."""
+        from it held the braking to ~65 % of max_accel (docs/planner.md, experiment 1).
+        Where a track setpoint is this one or the last one, the interval between the two
+        sends is shorter than a period and the limit is measured on it (at least
+        TRIGGER_GAP_S), so the command changes no faster than max_accel over any interval."""
         T, last = self.period, self._last_send
         if math.isfinite(last):
-            dt = min(max(now - last, T), 2.0 * T)
-            send_dt = min((now if send_at is None else send_at) - last, 2.0 * T)
+            at = now if send_at is None else send_at
+            prev = self._last_sent
+            if by_track or (prev is not None and prev.by_track):
+                dt = min(max(at - last, TRIGGER_GAP_S), 2.0 * T)
+            else:
+                dt = min(max(now - last, T), 2.0 * T)
+            send_dt = min(at - last, 2.0 * T)
         else:
             dt = send_dt = T
         sp = compute_setpoint(self._step_state, self.limits, position=pos, velocity=vel,
@@ -282,7 +328,12 @@ class DeadlineLoop:
         self.watchdog.kick()
         self._step_state, self._last_send, self._last_yaw = sp.state, sent, yaw
         self._last_sent = c
-        self._send_times.append(sent)
+        if c.by_track:
+            self._track_sends += 1
+        else:
+            self._send_times.append(sent)
+            self._last_slot_send = sent
+            self._slots += 1
         self._sent_total += 1
         self._cycles += 1
         lat = [sent_unix - a for a in c.answered]
@@ -292,7 +343,7 @@ class DeadlineLoop:
         self.log.cycle(
             c.t, c.pos, c.vel, sp.command, sp.mode, c.threats, c.replanned, len(c.obstacles),
             sp.plan_s * 1e3, yaw, sp.planner_velocity, c.known, c.pos_age * 1e3, late * 1e3,
-            max(lat) * 1e3 if lat else math.nan, sent_unix, c.flight_mode,
+            max(lat) * 1e3 if lat else math.nan, sent_unix, c.flight_mode, c.by_track,
         )
         ob = c.obstacles
         if len(ob):

@@ -1,7 +1,8 @@
 """The flight log: what the service saw and did, written and flushed as it flies.
 
 DIR/trajectory.csv  one row per setpoint: state (ENU, mission time), command, decision
-                    (header starts like the simulator's, so `vosc plot DIR` reads it)
+                    (header starts like the simulator's, so `vosc plot DIR` reads it);
+                    sent_by: `slot` (the periodic grid) or `track` (answering new tracks)
 DIR/obstacles.csv   the obstacles handed to the planner each cycle (t,id,x,y,z,radius,...)
 DIR/tracks.csv      every accepted track as received (rate-capped under floods)
 DIR/events.jsonl    mode changes, failsafes, drop counters, one JSON object a line
@@ -32,7 +33,7 @@ from vosc_mission.mcaplog import McapLog
 TRAJECTORY_HEADER = (
     "t,x,y,z,vx,vy,vz,cmd_vx,cmd_vy,cmd_vz,mode,threats,replanned,sensed,plan_ms,"
     "yaw_deg,planner_vx,planner_vy,planner_vz,tracks,pos_age_ms,late_ms,"
-    "track_latency_ms,sent_unix,flight_mode"
+    "track_latency_ms,sent_unix,flight_mode,sent_by"
 )
 OBSTACLES_HEADER = "t,id,x,y,z,radius,vx,vy,vz,sigma"
 TRACKS_HEADER = "t,arrival_unix,stamp,id,x,y,z,radius,vx,vy,vz,has_cov"
@@ -117,13 +118,14 @@ class FlightLog:
     def cycle(self, t: float, pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, mode: str,
               threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
               planner_v: np.ndarray, tracks: int, pos_age_ms: float, late_ms: float,
-              latency_ms: float, sent_unix: float, flight_mode: str) -> None:
+              latency_ms: float, sent_unix: float, flight_mode: str,
+              by_track: bool = False) -> None:
         row = ",".join((
             _f(t), _f(pos[0]), _f(pos[1]), _f(pos[2]), _f(vel[0]), _f(vel[1]), _f(vel[2]),
             _f(cmd[0]), _f(cmd[1]), _f(cmd[2]), mode, str(threats), str(int(replanned)),
             str(sensed), _f(plan_ms, 3), _f(yaw_deg, 2), _f(planner_v[0]), _f(planner_v[1]),
             _f(planner_v[2]), str(tracks), _f(pos_age_ms, 2), _f(late_ms, 3), _f(latency_ms, 3),
-            _f(sent_unix, 6), flight_mode,
+            _f(sent_unix, 6), flight_mode, "track" if by_track else "slot",
         ))
         self._traj.write(row + "\n")
         self._last_unix = sent_unix

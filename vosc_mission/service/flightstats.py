@@ -35,6 +35,7 @@ class FlightStats:
             "interval": stats_ms(intervals),
             "interval_jitter": stats_ms(np.abs(intervals - self.period)),
             "pulled_setpoints": self._pulled,
+            "track_setpoints": self._track_sends,
             "grid_shift_ms": round(self._shifted * 1e3, 3),
             "late_slots": self._late,
             "decision": stats_ms(np.fromiter(self._plan_all, float)),

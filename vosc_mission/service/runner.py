@@ -114,6 +114,7 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._arm_attempted = False
         self._last_sent: _Cmd | None = None  # for status()
         self._last_send = -math.inf
+        self._last_slot_send = -math.inf  # loop time of the last slot send (not a track one)
         self._last_yaw = 0.0
         self._feed_warned = False
         # Statistics over the last STATS_WINDOW samples: memory stays bounded on long flights
@@ -121,6 +122,8 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._send_times: deque[float] = deque(maxlen=STATS_WINDOW)
         self._latencies: deque[float] = deque(maxlen=STATS_WINDOW)
         self._sent_total = 0
+        self._track_sends = 0  # track setpoints (between slots, answering new tracks)
+        self._slots = 0  # slot sends
         self._plan_times: deque[float] = deque(maxlen=200)
         self._lead_s = 0.004
         self._plan_all: deque[float] = deque(maxlen=STATS_WINDOW)
