@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""CPU and memory of `vosc fly-mission` flying a mission against the mock vehicle.
+"""CPU, memory and setpoint timing of `vosc fly-mission` flying a mission against the mock.
 
     python deploy/measure_cpu.py MISSION [--rate HZ] [--interval S] [--out DIR] [--vosc CMD]
 
@@ -9,7 +9,14 @@ separate processes, samples /proc/PID/stat (utime + stime) and /proc/PID/status 
 VmHWM, Threads) of each every --interval seconds until the service exits, and prints one
 JSON object: per process wall time, CPU seconds, mean CPU % of one core over the whole
 run and over the flight (from the first sample after start-up, --skip seconds, to the
-end), the highest window CPU %, RSS at the end and peak RSS (MiB). Linux only.
+end), the highest window CPU %, RSS at the end and peak RSS (MiB); over the offboard
+phase also each service thread's CPU (`main`: the event loop; the others by name and
+thread id: MAVSDK's C++ threads, asyncio's executor, the watchdog), and the setpoint
+timing of
+the flight log (tests/e2e/timing_figures.py: slot jitter at the mock's kernel, track
+setpoints, track-to-setpoint latency). `--vosc` runs another build of the service (e.g.
+`env PYTHONPATH=/path/to/other/tree python -m vosc_mission.cli`) against the same mock.
+Linux only.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 TICKS = os.sysconf("SC_CLK_TCK")  # clock ticks per second in /proc/PID/stat
 
@@ -37,6 +45,7 @@ class Sample:
     rss: float  # MiB
     hwm: float  # MiB, peak RSS so far
     threads: int
+    per_thread: dict[str, float] = field(default_factory=dict)  # s of CPU by thread name
 
 
 @dataclass
@@ -44,12 +53,20 @@ class Series:
     name: str
     samples: list[Sample] = field(default_factory=list)
 
-    def phase(self, t0: float, t1: float) -> dict[str, float | None]:
-        """Mean CPU % and the RSS range between wall-clock times t0 and t1 (s)."""
+    def phase(self, t0: float, t1: float) -> dict[str, Any]:
+        """Mean CPU % (whole process and per thread name) and the RSS range between
+        wall-clock times t0 and t1 (s)."""
         s = [x for x in self.samples if t0 <= x.t <= t1]
         if len(s) < 2 or s[-1].t <= s[0].t:
             return {"samples": len(s)}
+        wall = s[-1].t - s[0].t
+        threads = {
+            name: round(100.0 * (s[-1].per_thread.get(name, 0.0) - s[0].per_thread.get(name, 0.0))
+                        / wall, 2)
+            for name in s[-1].per_thread
+        }  # fmt: skip
         return {
+            "threads_cpu_pct": dict(sorted(threads.items(), key=lambda kv: -kv[1])),
             "samples": len(s),
             "wall_s": round(s[-1].t - s[0].t, 2),
             "cpu_s": round(s[-1].cpu - s[0].cpu, 3),
@@ -106,7 +123,36 @@ def read_proc(pid: int) -> Sample | None:
         return float(kv.get(key, "0 kB").split()[0]) / 1024.0
 
     return Sample(time.time(), (utime + stime) / TICKS, kib("VmRSS"), kib("VmHWM"),
-                  int(kv.get("Threads", "0")))  # fmt: skip
+                  int(kv.get("Threads", "0")), _per_thread(pid))  # fmt: skip
+
+
+def _per_thread(pid: int) -> dict[str, float]:
+    """s of CPU (user + system) of each thread of pid: `main` (the event loop), the others
+    as NAME/TID (MAVSDK's C++ threads, asyncio's executor, the watchdog)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            stat = (task / "stat").read_text()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()
+        key = "main" if task.name == str(pid) else f"{name}/{task.name}"
+        out[key] = (int(fields[11]) + int(fields[12])) / TICKS
+    return out
+
+
+def _timing(log_dir: Path) -> dict[str, Any]:
+    """The setpoint timing of one flight log with its mock's log in DIR/vehicle."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests/
+    try:
+        from tests.e2e.timing_figures import run_figures
+    except ImportError as exc:
+        return {"error": f"tests/e2e/timing_figures.py not found: {exc}"}
+    try:
+        return run_figures(log_dir)
+    except (OSError, KeyError, ValueError, IndexError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def free_udp_port() -> int:
@@ -130,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     tracks = free_udp_port()
     mock = subprocess.Popen(
         [sys.executable, "-m", "vosc_mission.vehicle.mock", "--mission", str(ns.mission),
-         "--tracks-to", f"127.0.0.1:{tracks}", "--log", str(out / "vehicle")],
+         "--tracks-to", f"127.0.0.1:{tracks}", "--log", str(out / "service" / "vehicle")],
         stdout=subprocess.PIPE, stderr=open(out / "mock.stderr", "w"), text=True,
     )  # fmt: skip
     service = None
@@ -181,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                 "mission_time_s": round(t1 - t0, 2),
                 **{name: s.phase(t0, t1) for name, s in series.items()},
             }
+        result["timing"] = _timing(out / "service")
         print(json.dumps(result, indent=2))
         return 0 if service.returncode == 0 else 3
     finally:

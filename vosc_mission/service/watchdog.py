@@ -5,6 +5,10 @@ vehicle flying its last velocity and PX4's offboard-loss failsafe would never fi
 loop calls `kick()` after every setpoint; if no kick comes for `brake_after` seconds the
 watchdog sends a zero-velocity setpoint itself, and after `hold_after` seconds it switches
 the vehicle to Hold. Both act from this thread, so they work while the event loop is stuck.
+The thread sleeps until the brake deadline counted from the last kick (a kick does not
+wake it; it looks again then and sleeps on): about 1/brake_after wake-ups a second instead
+of a poll every `period`, each of which took the GIL from the event loop. Once it braked it
+polls every `period` until Hold or the loop's recovery.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ class LoopWatchdog:
                  brake_after: float, hold_after: float,
                  on_event: Callable[[str, dict], None] | None = None,
                  period: float = 0.005) -> None:
+        # period (s): the shortest sleep, and the sleep while not watching
         self._brake, self._hold = brake, hold
         self.brake_after, self.hold_after = brake_after, hold_after
         self._on_event = on_event
@@ -68,25 +73,36 @@ class LoopWatchdog:
                 log.exception("watchdog event handler failed")
 
     def _run(self) -> None:
-        while not self._stop.wait(self._period):
-            if not self._armed or self.held:
-                continue
-            stalled = time.monotonic() - self._last_kick
-            if stalled > self.brake_after and not self._braked:
-                self._braked = True
-                self.brakes += 1
-                try:
-                    self._brake()
-                except Exception as exc:
-                    log.error("watchdog brake failed: %s", exc)
-                log.warning("planning loop stalled %.0f ms: braking", stalled * 1e3)
-                self._event("watchdog_brake", {"stalled_ms": round(stalled * 1e3, 1)})
-            if stalled > self.hold_after and not self.held:
-                self.held = True
-                log.error("planning loop stalled %.2f s: switching to Hold", stalled)
-                self._event("watchdog_hold", {"stalled_s": round(stalled, 3)})
-                try:
-                    self._hold()
-                except Exception as exc:
-                    log.error("watchdog hold failed: %s", exc)
-                    self._event("watchdog_hold_failed", {"error": str(exc)})
+        wait = self._period
+        while not self._stop.wait(wait):
+            wait = self._check()
+
+    def _check(self) -> float:
+        """Brake or hold when the loop stalled; the s to sleep until the next deadline."""
+        if not self._armed or self.held:
+            return self._period
+        stalled = time.monotonic() - self._last_kick
+        self._act(stalled)
+        if self.held or self._braked:  # braked: watch closely for Hold and for the recovery
+            return self._period
+        return max(self.brake_after - stalled, 0.2 * self._period)
+
+    def _act(self, stalled: float) -> None:
+        if stalled > self.brake_after and not self._braked:
+            self._braked = True
+            self.brakes += 1
+            try:
+                self._brake()
+            except Exception as exc:
+                log.error("watchdog brake failed: %s", exc)
+            log.warning("planning loop stalled %.0f ms: braking", stalled * 1e3)
+            self._event("watchdog_brake", {"stalled_ms": round(stalled * 1e3, 1)})
+        if stalled > self.hold_after and not self.held:
+            self.held = True
+            log.error("planning loop stalled %.2f s: switching to Hold", stalled)
+            self._event("watchdog_hold", {"stalled_s": round(stalled, 3)})
+            try:
+                self._hold()
+            except Exception as exc:
+                log.error("watchdog hold failed: %s", exc)
+                self._event("watchdog_hold_failed", {"error": str(exc)})
