@@ -58,6 +58,7 @@ from vosc_mission.vehicle.link import (
 log = logging.getLogger(__name__)
 
 TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
+UNUSED_RATE_HZ = 1.0  # ATTITUDE and GLOBAL_POSITION_INT: streamed at 50 Hz, read by nobody here
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
@@ -163,6 +164,9 @@ class MavsdkLink:
         self._offboard = Offboard(raw)
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_position_velocity_ned(TELEMETRY_RATE_HZ)
+        for lower in (self._telemetry.set_rate_attitude_euler, self._telemetry.set_rate_position):
+            with contextlib.suppress(MavsdkError):  # MAVSDK parses each one in its threads
+                await lower(UNUSED_RATE_HZ)
         self._spawn(self._follow(self._telemetry.subscribe_position_velocity_ned(), self._on_pv))
         self._spawn(self._follow(self._telemetry.subscribe_armed(), self._on_armed))
         self._spawn(self._follow(self._telemetry.subscribe_in_air(), self._on_in_air))
