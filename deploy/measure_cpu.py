@@ -12,11 +12,11 @@ run and over the flight (from the first sample after start-up, --skip seconds, t
 end), the highest window CPU %, RSS at the end and peak RSS (MiB); over the offboard
 phase also each service thread's CPU (`main`: the event loop; the others by name and
 thread id: MAVSDK's C++ threads, asyncio's executor, the watchdog), and the setpoint
-timing of
-the flight log (tests/e2e/timing_figures.py: slot jitter at the mock's kernel, track
-setpoints, track-to-setpoint latency). `--vosc` runs another build of the service (e.g.
-`env PYTHONPATH=/path/to/other/tree python -m vosc_mission.cli`) against the same mock.
-Linux only.
+timing of the flight log (DIR/service, the mock's log in DIR/service/vehicle;
+tests/e2e/timing_figures.py: slot jitter at the mock's kernel, track setpoints,
+track-to-setpoint latency). `--vosc` runs another build of the service against the same
+mock, e.g. `env PYTHONPATH=/path/to/other/tree python -P -m vosc_mission.cli` (-P: not
+the current directory first). Linux only.
 """
 
 from __future__ import annotations
