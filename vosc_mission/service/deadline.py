@@ -110,6 +110,8 @@ class DeadlineLoop:
             # track setpoint at once where one is allowed, else they move the slot's send
             # to the earliest allowed time of this slot.
             while True:
+                if self._stop.is_set():
+                    raise Abort(ExitCode.INTERRUPTED, "stopped by signal")
                 trigger = self._trigger_at(loop.time(), earliest) if intake.has_unanswered() else None
                 if trigger is not None and trigger <= loop.time():
                     cmd = self._compute(loop.time(), by_track=True)
@@ -126,10 +128,9 @@ class DeadlineLoop:
                         continue  # its time has come: send it
                     break
                 intake.process(budget)
-                if self._stop.is_set():
-                    raise Abort(ExitCode.INTERRUPTED, "stopped by signal")
             intake.process(budget)
-            target = earliest if intake.has_unanswered() else deadline
+            gap = self._last_send + TRIGGER_GAP_S  # a late track setpoint keeps its distance
+            target = max(earliest if intake.has_unanswered() else deadline, gap)
             cmd = self._compute(target)
             # Until the send time: tracks arriving now get a fresh plan if there is time.
             while loop.time() < target:
@@ -137,8 +138,10 @@ class DeadlineLoop:
                     break
                 intake.process(budget)
                 if intake.has_unanswered() and loop.time() + self._lead() <= deadline:
-                    target = max(earliest, loop.time())
+                    target = max(earliest, loop.time(), gap)
                     cmd = self._compute(target)
+            if self._stop.is_set():  # woken by the signal before the send time
+                raise Abort(ExitCode.INTERRUPTED, "stopped by signal")
             late = loop.time() - deadline
             if target < deadline:
                 self._pulled += 1
