@@ -59,6 +59,7 @@ log = logging.getLogger(__name__)
 
 TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
 ODOMETRY_RATE_HZ = 5.0  # requested ODOMETRY rate: only its position covariance is read
+UNUSED_RATE_HZ = 1.0  # ATTITUDE and GLOBAL_POSITION_INT: streamed at 50 Hz, read by nobody here
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
 _LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
@@ -165,6 +166,9 @@ class MavsdkLink:
         self._offboard = Offboard(raw)
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_position_velocity_ned(TELEMETRY_RATE_HZ)
+        for lower in (self._telemetry.set_rate_attitude_euler, self._telemetry.set_rate_position):
+            with contextlib.suppress(MavsdkError):  # MAVSDK parses each one in its threads
+                await lower(UNUSED_RATE_HZ)
         self._spawn(self._follow(self._telemetry.subscribe_position_velocity_ned(), self._on_pv))
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_odometry(ODOMETRY_RATE_HZ)
