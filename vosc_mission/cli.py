@@ -270,12 +270,14 @@ def bench_fleet(
     streams: Optional[str] = typer.Option(None, "--streams", help="Vehicles per crossing stream (default 3,5)"),
     planners: Optional[str] = typer.Option(None, "--planners", help="Default vosc,orca; vosc:S = share S"),
     rotations: int = typer.Option(0, "--rotations", help="Also each swap on this many rotated lattices"),
+    rooms: int = typer.Option(0, "--rooms", help="Also four vehicles across the paper's room "
+                              "among its moving spheres, on this many seeds"),
     keep_runs: bool = typer.Option(False, "--keep-runs", help="Write DIR/<scenario>/<planner>/ runs"),
 ) -> None:
-    """Fleets: antipodal swap and crossing streams, VOSC against ORCA (exit 0 ran, 2 bad input)."""
+    """Fleets: antipodal swap, crossing streams and the room, VOSC against ORCA (exit 0 ran, 2 bad input)."""
     from vosc_mission.commands.fleet import bench_fleet_cmd
 
-    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs, rotations))
+    raise typer.Exit(bench_fleet_cmd(out, swap, streams, planners, keep_runs, rotations, rooms))
 
 
 @app.command("fly-mission")

@@ -119,6 +119,29 @@ def test_bench_writes_one_row_per_run_and_a_line_per_family(tmp_path: Path) -> N
     assert "| swap-2 rotated | vosc:0.75 | 1/1 | 2/2 | 0 | 0 |" in table
 
 
+def test_the_room_family_crosses_the_paper_room_among_its_moving_spheres() -> None:
+    """Four vehicles corner to corner inside the geofenced room, 8 random moving spheres a
+    seed each; flown, every vehicle reaches its goal with no contact of any kind."""
+    from vosc_mission.fleet.bench import ROOM, run_one, scenarios
+
+    rooms = [f for fam, f in scenarios((), (), rooms=2) if fam == "room-4"]
+    assert [f.name for f in rooms] == ["room-4-s0", "room-4-s1"]
+    lo, hi = (np.array(c) for c in ROOM)
+    for f in rooms:
+        world = f.world()
+        assert len(f.vehicles) == 4 and 5 <= len(world) <= 8  # none drawn on a start or goal
+        for v in f.vehicles:
+            r = np.asarray(v.mission.route)
+            assert np.all(r >= lo) and np.all(r <= hi) and v.mission.geofence is not None
+    starts = [tuple(v.mission.route[0]) for v in rooms[0].vehicles]
+    assert starts == [tuple(v.mission.route[0]) for v in rooms[1].vehicles]
+    a, b = (r.world().at(0.0).position for r in rooms)  # a seed each: other spheres
+    assert a.shape != b.shape or not np.allclose(a, b)
+    row = run_one(rooms[0], "vosc")
+    assert row["success"] and row["reached"] == 4, row
+    assert row["vehicle_contacts"] == 0 and row["obstacle_contacts"] == 0
+
+
 def test_no_local_replanning_around_a_threatening_peer() -> None:
     """The fleet planner's replanning hook is really reached (a rename in the core would
     silently bring the local splines around peers back) and really skips."""

@@ -115,7 +115,7 @@ def _sizes(text: str | None, default: tuple[int, ...], option: str) -> tuple[int
 
 
 def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners: str | None,
-                    keep_runs: bool, rotations: int = 0) -> int:
+                    keep_runs: bool, rotations: int = 0, rooms: int = 0) -> int:
     """`vosc bench fleet`: every scenario with every planner; 0 ran, 2 bad input."""
     from vosc_mission.fleet import bench
 
@@ -128,6 +128,9 @@ def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners:
         return EXIT_BAD_INPUT
     if not 0 <= rotations <= 1000:
         _err(f"--rotations: must be in [0, 1000] (got {rotations})")
+        return EXIT_BAD_INPUT
+    if not 0 <= rooms <= 1000:
+        _err(f"--rooms: must be in [0, 1000] (got {rooms})")
         return EXIT_BAD_INPUT
     labels = _split(planners, bench.PLANNERS)
     try:
@@ -146,7 +149,7 @@ def bench_fleet_cmd(out: Path, swaps: str | None, streams: str | None, planners:
     if problem:
         _err(problem)
         return EXIT_BAD_INPUT
-    fleets = bench.scenarios(swap_sizes, stream_sizes, rotations)
+    fleets = bench.scenarios(swap_sizes, stream_sizes, rotations, rooms)
     show = _Progress()
     start = time.monotonic()
 

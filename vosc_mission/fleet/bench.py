@@ -7,9 +7,13 @@ Scenarios (built as fleet documents and validated by the fleet parser):
 - swap-N rotated: the same with the lattice turned by a random rotation (seeded 0, 1,
   ...; `rotations` per size): the nominal lattice is one configuration out of many;
 - streams-K: two streams of K vehicles in trail STREAM_GAP m apart cross at right angles
-  over the origin, the leaders at the crossing together.
-Every vehicle: max_speed 4 m/s, max_accel 4 m/s^2, body radius 0.3 m, sensing range 15 m,
-the default planner parameters. Planners: vosc (peers as cooperative obstacles,
+  over the origin, the leaders at the crossing together;
+- room-4: four vehicles cross the paper's indoor room (10 x 10 x 3 m, geofenced) from its
+  corners to the opposite ones, through its centre together, among its 8 random moving
+  spheres (r 0.4 m, 0.2-1.0 m/s; one seed per run, 0, 1, ...) with the paper's indoor
+  vehicle (ROOM_VEHICLE: 2 m/s, 6 m/s^2, body 0.2 m, sensing 2 m).
+Every swap and stream vehicle: max_speed 4 m/s, max_accel 4 m/s^2, body radius 0.3 m,
+sensing range 15 m, the default planner parameters. Planners: vosc (peers as cooperative obstacles,
 fleet.reciprocity; "vosc:S" takes share S instead of the mission's 1/2) and orca
 (RVO2-3D, the peers as its own reciprocal agents). results.csv has one row per run; the
 table one per (scenario family, planner): runs that succeeded, vehicles at their goal,
@@ -39,6 +43,10 @@ STREAM_SIZES = (3, 5)  # vehicles per stream
 STREAM_GAP = 4.0  # m between vehicles in trail
 STREAM_LEG = 40.0  # m each vehicle flies
 VEHICLE = {"max_speed": 4.0, "max_accel": 4.0, "body_radius": 0.3, "sensing_range": 15.0}
+ROOM = ((0.0, 0.0, 0.0), (10.0, 10.0, 3.0))  # m, the paper's indoor room (ENU corners)
+ROOM_VEHICLE = {"max_speed": 2.0, "max_accel": 6.0, "body_radius": 0.2, "sensing_range": 2.0}
+ROOM_CORNERS = ((0.8, 0.8, 1.0), (9.2, 0.8, 1.6), (9.2, 9.2, 1.0), (0.8, 9.2, 1.6))  # m
+ROOM_OBSTACLES = {"count": 8, "radius": 0.4, "speed": [0.2, 1.0]}  # as the paper's room
 PLANNERS = ("vosc", "orca")
 COLUMNS = ("scenario", "family", "planner", "vehicles", "success", "reached", "deadlocks",
            "vehicle_contacts", "obstacle_contacts", "min_vehicle_clearance_m",
@@ -90,15 +98,30 @@ def streams_fleet(k: int, gap: float = STREAM_GAP, leg: float = STREAM_LEG,
                             "vehicles": vehicles}, f"<streams-{k}>")
 
 
+def room_fleet(seed: int) -> FleetMission:
+    """Four vehicles from the room's corners to the opposite ones (heights swapped, so the
+    routes cross the centre at different heights), among the room's random spheres."""
+    vehicles = [{"id": f"c{i + 1}", "vehicle": dict(ROOM_VEHICLE),
+                 "route": [list(c), [10.0 - c[0], 10.0 - c[1], 2.6 - c[2]]]}
+                for i, c in enumerate(ROOM_CORNERS)]
+    lo, hi = ROOM
+    doc = {"name": f"room-4-s{seed}", "frame": "local_enu", "vehicles": vehicles,
+           "random_obstacles": {**ROOM_OBSTACLES, "seed": seed,
+                                "bounds": {"min": list(lo), "max": list(hi)}},
+           "planner": {"spacing": 1.0}, "geofence": {"min": list(lo), "max": list(hi)}}
+    return fleet_from_dict(doc, f"<room-4-s{seed}>")
+
+
 def scenarios(sizes: Sequence[int] = SWAP_SIZES, streams: Sequence[int] = STREAM_SIZES,
-              rotations: int = 0) -> list[tuple[str, FleetMission]]:
+              rotations: int = 0, rooms: int = 0) -> list[tuple[str, FleetMission]]:
     """(family, fleet) of every run: each swap size nominal and `rotations` times rotated,
-    then the streams."""
+    the streams, then `rooms` seeds of the room."""
     out = []
     for n in sizes:
         out.append((f"swap-{n}", swap_fleet(n)))
         out += [(f"swap-{n} rotated", swap_fleet(n, rotation=r)) for r in range(rotations)]
-    return out + [(f"streams-{k}", streams_fleet(k)) for k in streams]
+    out += [(f"streams-{k}", streams_fleet(k)) for k in streams]
+    return out + [("room-4", room_fleet(seed)) for seed in range(rooms)]
 
 
 def planner_spec(label: str) -> tuple[str, float | None]:
