@@ -5,6 +5,7 @@ leave unflyable refused before arming."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import io
 from pathlib import Path
 
@@ -41,6 +42,14 @@ def test_a_known_snapshot_gives_a_known_line() -> None:
         " | setpoints 50.0 Hz | tracks 20.0/s")
 
 
+def test_while_landing_the_line_gives_the_altitude_not_the_goal() -> None:
+    landing = FlightStatus(at=90.0, phase="landing", mission_t=80.04, goal_m=61.2,
+                           altitude=42.46, speed=1.02, tracks=30)
+    assert format_status(landing) == "landing | t  80.0 s | alt  42.5 m |  1.0 m/s"
+    assert format_status(dataclasses.replace(landing, phase="finish")) == (
+        "finish | t  80.0 s | goal  61.2 m |  1.0 m/s")
+
+
 def test_unknown_fields_are_left_out() -> None:
     assert format_status(FlightStatus(at=0.0, phase="connect")) == "connect"
     line = format_status(FlightStatus(at=1.0, phase="mission", mission_t=0.5, goal_m=3.0,
@@ -64,6 +73,7 @@ def test_snapshot_from_vehicle_state_and_obstacles() -> None:
     unknown = FlightStatus.of(0.0, "connect", None, np.full(3, np.nan), np.full(3, np.nan),
                               np.zeros(3))
     assert unknown.goal_m is None and unknown.speed is None and unknown.nearest_id is None
+    assert unknown.altitude is None
 
 
 class Tty(io.StringIO):
@@ -110,12 +120,13 @@ def load_mission_text(text: str, path: Path):
     return load_mission(path)
 
 
-def _service(tmp_path: Path, link, mission_text: str = MISSION_YAML) -> FlightService:
+def _service(tmp_path: Path, link, mission_text: str = MISSION_YAML,
+             on_exit: str = "hold") -> FlightService:
     mission = load_mission_text(mission_text, tmp_path / "m.yaml")
     receiver = TrackReceiver("127.0.0.1", 0)
     receiver.bind()
     config = ServiceConfig(connect_url="udpout://127.0.0.1:1", log_dir=tmp_path / "log",
-                           on_exit="hold")
+                           on_exit=on_exit)
     return FlightService(mission, config, link, receiver, GoalPlanner([4, 0, 1]),
                          FlightLog(tmp_path / "log"))
 
@@ -125,7 +136,7 @@ def test_the_service_snapshot_follows_the_flight(tmp_path: Path) -> None:
     link = FakeLink()
 
     async def main():
-        service = _service(tmp_path, link)
+        service = _service(tmp_path, link, on_exit="land")
         service.on_phase = lambda: seen.append(service.status())
         reporter = asyncio.create_task(report_status(service.status, seen.append, every=0.05))
         try:
@@ -141,6 +152,13 @@ def test_the_service_snapshot_follows_the_flight(tmp_path: Path) -> None:
     flying = [s for s in seen if s.phase == "mission" and s.mode is not None]
     assert flying and flying[-1].setpoints > flying[0].setpoints
     assert flying[-1].goal_m < flying[0].goal_m and flying[-1].mission_t > 0
+    landing = [s for s in seen if s.phase == "landing"]
+    assert link.commands[-1] == "land" and not (link.in_air or link.armed)
+    assert landing[0].altitude > 0.5 and landing[-1].altitude < 0.1  # from the goal down
+    assert landing[-1].goal_m > landing[0].goal_m  # what the line no longer shows
+    lines = [format_status(s) for s in landing]
+    assert all(ln.startswith("landing | t ") and " | alt " in ln and "goal" not in ln
+               for ln in lines), lines
 
 
 class LimitedLink(FakeLink):

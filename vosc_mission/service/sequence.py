@@ -209,6 +209,7 @@ class FlightSequence:
             self.log.event("land_failed", self._mission_t(), error=str(exc))
             return
         self.log.event("landing", self._mission_t())
+        self._phase = "landing"  # the status line shows the altitude, no more the goal
         pos, _ = self._enu_state(st)
         timeout = self.cfg.land_timeout or (max(pos[2], 0.0) / 0.5 + 20.0)
         loop = asyncio.get_running_loop()

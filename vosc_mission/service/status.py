@@ -17,8 +17,10 @@ from typing import TextIO
 
 import numpy as np
 
-# The phases of a flight, in order (FlightService._phase).
-PHASES = ("init", "connect", "ready", "arm", "takeoff", "offboard_start", "mission", "finish")
+# The phases of a flight, in order (FlightService._phase); "landing": the on-exit landing,
+# from PX4's acknowledgement of the land command until the vehicle is on the ground.
+PHASES = ("init", "connect", "ready", "arm", "takeoff", "offboard_start", "mission", "finish",
+          "landing")
 RATE_WINDOW_S = 1.0  # s, the rates are averaged over about this long
 
 
@@ -30,6 +32,7 @@ class FlightStatus:
     phase: str
     mission_t: float | None = None  # s since offboard start
     goal_m: float | None = None  # distance to the goal, m
+    altitude: float | None = None  # ENU z above the local origin, m
     speed: float | None = None  # vehicle speed, m/s
     mode: str | None = None  # planner mode of the last setpoint sent
     nearest_id: str | None = None  # the nearest obstacle the planner saw last
@@ -56,6 +59,7 @@ class FlightStatus:
         return FlightStatus(
             at=at, phase=phase, mission_t=mission_t,
             goal_m=float(np.linalg.norm(np.asarray(goal, float) - pos)) if known else None,
+            altitude=float(pos[2]) if known else None,
             speed=speed if math.isfinite(speed) else None, mode=mode,
             nearest_id=nearest_id, nearest_clearance=clearance,
             setpoints=int(setpoints), tracks=int(tracks))
@@ -73,13 +77,17 @@ def _rate(now: FlightStatus, before: FlightStatus | None, field: str) -> float |
 
 
 def format_status(s: FlightStatus, before: FlightStatus | None = None) -> str:
-    """One line: phase, mission time, distance to goal, speed, planner mode, nearest
-    obstacle and its clearance, setpoint rate and tracks per second (the rates from
-    `before`, an earlier snapshot of the same flight). Unknown fields are left out."""
+    """One line: phase, mission time, distance to goal (while landing: the altitude
+    instead), speed, planner mode, nearest obstacle and its clearance, setpoint rate and
+    tracks per second (the rates from `before`, an earlier snapshot of the same flight).
+    Unknown fields are left out."""
     parts = [s.phase]
     if s.mission_t is not None:
         parts.append(f"t {s.mission_t:5.1f} s")
-    if s.goal_m is not None:
+    if s.phase == "landing":
+        if s.altitude is not None:
+            parts.append(f"alt {s.altitude:5.1f} m")
+    elif s.goal_m is not None:
         parts.append(f"goal {s.goal_m:5.1f} m")
     if s.speed is not None:
         parts.append(f"{s.speed:4.1f} m/s")
