@@ -25,11 +25,7 @@ def kernel(fn: Callable[..., Any]) -> Any:
     """``njit(error_model="numpy")`` of fn; cached on disk once `cache_to` named a directory."""
     from numba import njit
 
-    disp = njit(error_model="numpy")(fn)
-    _KERNELS.append(disp)
-    if _DIR:
-        _enable(disp, _DIR[0])
-    return disp
+    return _register(njit(error_model="numpy")(fn))
 
 
 def stage(fn: Callable[..., Any]) -> Any:
@@ -37,7 +33,23 @@ def stage(fn: Callable[..., Any]) -> Any:
     named and documented on its own, that costs no compile of its own."""
     from numba import njit
 
-    disp = njit(error_model="numpy", inline="always")(fn)
+    return _register(njit(error_model="numpy", inline="always")(fn))
+
+
+def _register(disp: Any) -> Any:
+    """Keep disp in the list (cached once a directory is named) and type its calls from
+    other kernels with plain types: numba types a constant argument (``0``, ``-1``,
+    ``False``) as a literal and compiled one more specialisation of the callee for each
+    (six kernels twice, ~10 % of the cold compile), the same code as the plain one."""
+    from numba.core import types
+
+    template = disp.get_call_template
+
+    def plain_call_template(args: tuple, kws: dict) -> Any:
+        return template(tuple(types.unliteral(a) for a in args),
+                        {k: types.unliteral(a) for k, a in kws.items()})
+
+    disp.get_call_template = plain_call_template
     _KERNELS.append(disp)
     if _DIR:
         _enable(disp, _DIR[0])
