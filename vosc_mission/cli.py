@@ -79,9 +79,11 @@ def compile_kernel(
     clean: bool = typer.Option(
         False, "--clean", help="Delete the kernel cache (every version) instead; the next run compiles"
     ),
+    steps: Optional[str] = typer.Option(None, "--steps", hidden=True,
+                                        help="Compile one group of step kernels only (search, cones)"),
 ) -> None:
     """Compile the planner's numba kernels into their per-user cache (first run on a machine:
-    ~50 s on an x86 core, minutes on a Pi); later starts load them in about a second."""
+    ~40 s on two x86 cores, minutes on a Pi); later starts load them in about a second."""
     import time
 
     from vosc_mission import kernel_cache
@@ -92,12 +94,17 @@ def compile_kernel(
         typer.echo(f"removed {len(gone)} kernel cache director{'y' if len(gone) == 1 else 'ies'}"
                    f" under {root}" if gone else f"no kernel cache under {root}")
         return
+    if steps is not None:  # a part of compile_all, in its child process
+        if steps not in kernel_cache.STEP_GROUPS:
+            typer.echo(f"vosc compile: --steps: expected one of {', '.join(kernel_cache.STEP_GROUPS)}, "
+                       f"got {steps!r}", err=True)
+            raise typer.Exit(ExitCode.BAD_INPUT)
+        kernel_cache.compile_steps(steps)
+        return
     setting = kernel_cache.configure()
     typer.echo(f"vosc: {kernel_cache.compile_notice(setting)}", err=True)
-    from vosc_mission.core.vosc import warm_up
-
     t0 = time.monotonic()
-    warm_up()
+    kernel_cache.compile_all(setting)
     where = f"cache {setting.path}" if setting.active else "not cached"
     typer.echo(f"planner kernel ready in {time.monotonic() - t0:.1f} s ({where})")
 

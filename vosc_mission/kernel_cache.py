@@ -9,19 +9,25 @@ leaves the kernels compiling in memory at every start; nothing else changes.
 
 `configure` hands the directory to `core.kernel_jit` (call it before the first
 compile: the command line does, at start-up); the other functions are for the command
-layer (`vosc compile`, `vosc fly-mission`), which prints.
+layer (`vosc compile`, `vosc fly-mission`), which prints. `KernelBuild` compiles into the
+cache in a child process (`vosc compile`): the first flight on a machine connects, arms
+and takes off meanwhile, and starts offboard once the kernels are loaded.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import os
 import re
+import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import vosc_mission
 from vosc_mission.core import kernel_jit
@@ -152,3 +158,148 @@ def compile_notice(setting: CacheSetting) -> str:
         return f"loading cached kernels from {setting.path}..."
     return ("compiling the planner's kernels (first run on this machine, ~50 s; "
             f"cached in {setting.path})...")
+
+
+# The kernels called only from other kernels, in two groups compiled at the same time on
+# two cores (`compile_all`): the steps of the search (collision tests, candidates) in a
+# child process, the cone steps here; the decision kernels that call them come after,
+# from the cache. Argument types as the calling kernels pass them (C-contiguous float64 and
+# int64 arrays, int64, float64, bool); a kernel whose types change only loses the head start.
+STEP_GROUPS = ("search", "cones")
+
+
+def _step_signatures(group: str) -> list[tuple[Any, tuple]]:
+    """(kernel, argument types) of one group of STEP_GROUPS."""
+    import numpy as np
+    from numba import typeof, types
+
+    from vosc_mission.core import candidates_kernel as ck
+    from vosc_mission.core import collision_kernel as xk
+    from vosc_mission.core import cones_kernel as nk
+    from vosc_mission.core import vosc_kernel as vk
+    from vosc_mission.core.vosc_params_kernel import Motion, search_params
+
+    f, i, b = types.float64, types.int64, types.boolean
+    vec, mat, ind, flag = f[::1], f[:, ::1], i[::1], b[::1]
+    prm = typeof(search_params(max_speed=1.0, horizon=1.0, pad=0.0, buffer=0.0, push_gain=0.0,
+                               spare=0.0, commit=0.0, latency=0.0, max_accel=1.0))
+    mo = typeof(Motion(True, np.zeros(3), 0.0))
+    rows, vals = np.zeros(1, np.int64), np.zeros(1)
+    order = typeof(xk.ConeOrder(rows, rows, rows, vals, vals, vals))
+    if group == "search":
+        return [(xk.cone_order, (mat, prm, mo)), (xk.scan, (mat, prm, mo, vec)),
+                (xk.hit_matrix, (mat, prm, mo, mat)), (xk.free_of, (mat, prm, mo, mat, ind)),
+                (xk.exact_ttc, (mat, prm, mo, mat, i, order)),
+                (xk.least_bad, (mat, prm, mo, mat, vec, order, vec, vec)),
+                (ck.sample_grid, (mat, ind, i, f)), (ck.dodges, (mat, i, f)),
+                (ck.cheapest_free, (mat, flag, vec, f, prm, mo)), (ck.nearest_rows, (mat, vec, i)),
+                (ck.refine, (mat, prm, mo, order, mat, i, i, f, i, vec, f, f, vec))]
+    return [(nk.tangent_basis_k, (mat, mat)),
+            (nk.relative_cones_k, (vec, vec, mat, mat, vec, f[:, :, ::1], b, f, f, f, f, b)),
+            (nk.pack_cones, (ind, mat, vec, mat, vec, mat, vec, prm, mo)),
+            (nk.set_desired, (mat, vec)), (vk.escape_velocity, (mat, vec, vec, flag, f)),
+            (vk.push_out, (vec, mat, mat, vec, vec, flag, f, f, f)),
+            (vk.clearly_free, (vec, mat, vec, vec, mat, vec, b, f, f)), (vk.clip_norm, (vec, f)),
+            (ck.cap_candidates, (mat, ind, f))]
+
+
+def compile_steps(group: str) -> None:
+    """Compile (or load) one group of STEP_GROUPS."""
+    for disp, args in _step_signatures(group):
+        disp.compile(args)
+
+
+def compile_all(setting: CacheSetting, cores: int | None = None) -> None:
+    """Ready every kernel (core.vosc.warm_up). A cold cache on two cores or more: the search
+    steps compile in a child process (`vosc compile --steps search`) while this process
+    compiles the tracking kernels and the cone steps; then the decision kernels."""
+    from vosc_mission.core.vosc import warm_up
+
+    if cores is None:
+        cores = os.cpu_count() or 1
+    if cores < 2 or not setting.active or setting.path is None or is_warm(setting.path):
+        warm_up()
+        return
+    env = {**os.environ, ENV_VAR: str(setting.path.parent)}
+    child = subprocess.Popen([sys.executable, "-m", "vosc_mission.cli", "compile", "--steps",
+                              "search"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, env=env)
+    try:
+        warm_up("tracking")
+        compile_steps("cones")
+    finally:
+        child.wait()  # what it did not cache compiles below
+    warm_up()
+
+
+def build_notice(setting: CacheSetting) -> str:
+    """One line for the command layer: the kernels compile while the flight gets ready."""
+    return ("compiling the planner's kernels in the background (first run on this machine, "
+            f"~50 s of one x86 core; cached in {setting.path}) while it connects and takes "
+            "off; offboard starts once they are loaded")
+
+
+class KernelBuild:
+    """The planner's kernels compiling into the on-disk cache in a child process (`vosc
+    compile`, the cache directory handed down in ``$VOSC_CACHE_DIR``), while this process
+    goes on; once it exited, `load` loads them here."""
+
+    def __init__(self, proc: subprocess.Popen, output: Any) -> None:
+        self.proc = proc
+        self.output = output  # the child's stdout and stderr (a temporary file)
+        self.started = time.monotonic()
+        self.finished: float | None = None  # monotonic s when the child was seen to exit
+
+    @classmethod
+    def start(cls, setting: CacheSetting) -> KernelBuild:
+        """Start compiling into setting's directory (an active setting: `configure()`)."""
+        assert setting.active and setting.path is not None
+        output = tempfile.TemporaryFile("w+")
+        env = {**os.environ, ENV_VAR: str(setting.path.parent)}
+        proc = subprocess.Popen([sys.executable, "-m", "vosc_mission.cli", "compile"],
+                                stdin=subprocess.DEVNULL, stdout=output,
+                                stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)  # its own group: `stop` ends both
+
+        return cls(proc, output)
+
+    def done(self) -> bool:
+        """Whether the child has exited."""
+        if self.finished is None and self.proc.poll() is not None:
+            self.finished = time.monotonic()
+        return self.finished is not None
+
+    def seconds(self) -> float:
+        """s the child has run (until it exited)."""
+        return (self.finished if self.done() else time.monotonic()) - self.started
+
+    def failure(self) -> str:
+        """'' if the child compiled every kernel, else its exit status and last output line."""
+        if not self.done() or self.proc.returncode == 0:
+            return ""
+        self.output.seek(0)
+        lines = [ln.strip() for ln in self.output.read().splitlines() if ln.strip()]
+        return f"exit {self.proc.returncode}" + (f": {lines[-1]}" if lines else "")
+
+    async def load(self) -> None:
+        """Load the kernels in this process once the child exited, in a worker thread
+        (the event loop goes on). A kernel the child did not cache compiles here."""
+        from vosc_mission.core.vosc import warm_up
+
+        await asyncio.to_thread(warm_up)
+
+    def stop(self) -> None:
+        """End the child if it still runs (the flight ended first) and free its output."""
+        if not self.done():
+            import signal
+
+            try:  # the child and the one it started for the search steps (compile_all)
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            except (AttributeError, ProcessLookupError):
+                self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.output.close()

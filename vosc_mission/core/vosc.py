@@ -239,27 +239,30 @@ class _Line:
         return np.outer(np.ones_like(np.asarray(t, float)), [1.0, 0.0, 0.0])
 
 
-def warm_up() -> None:
+def warm_up(part: str = "all") -> None:
     """Ready the planner's compiled kernels (this search, the cones, the route-blockage
     scan and the tracking steps of core.guidance): compiled on the first run on a machine
     (about 50 s of one x86 core), then loaded (~0.3-0.9 s) from the per-user cache
     that `vosc_mission.kernel_cache.configure()` names (without it: compiled in memory at
     every start). Call before flying: a first decision that compiles would otherwise
-    take that long."""
+    take that long. part: "tracking" (the route scan and the guidance steps), "decision"
+    (the cones, the search and the planner step) or "all"."""
     from vosc_mission.core.cones import relative_cones
     from vosc_mission.core.route_kernel import past_blockage_k
 
-    route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
-    past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 0.6, 2)
-    tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0)
-    tracker.nearest(np.array([1.0, 0.1, 0.0]))
-    tracker.reference(np.array([1.0, 0.1, 0.0]))
-    tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0, reach=0.5)  # follows a route
-    tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.0)
-    tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.02)
-    tracker.reference(np.array([1.0, 0.1, 0.0]), 0.02)
-    RateLimiter(5.0, 5.0)(0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3))
-
+    if part in ("all", "tracking"):
+        route = np.linspace([0.0, 0.0, 0.0], [10.0, 0.0, 0.0], 11)
+        past_blockage_k(route, 0, 11, 2, np.array([[4.0, 0.0, 0.0]]), np.array([1.0]), 0.6, 2)
+        tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0)
+        tracker.nearest(np.array([1.0, 0.1, 0.0]))
+        tracker.reference(np.array([1.0, 0.1, 0.0]))
+        tracker = Tracker(_Line(), cruise=2.0, max_accel=3.0, reach=0.5)  # follows a route
+        tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.0)
+        tracker.nearest(np.array([1.0, 0.1, 0.0]), 0.02)
+        tracker.reference(np.array([1.0, 0.1, 0.0]), 0.02)
+        RateLimiter(5.0, 5.0)(0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3))
+    if part not in ("all", "decision"):
+        return
     obs = Obstacles(("a", "b"), np.array([[6.0, 0.3, 0.0], [7.0, -0.4, 0.2]]),
                     np.array([[-1.0, 0.0, 0.0], [-0.5, 0.5, 0.0]]), np.array([0.5, 0.6]),
                     np.broadcast_to(np.eye(3) * 1e-3, (2, 3, 3)).copy())

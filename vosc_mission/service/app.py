@@ -151,18 +151,21 @@ def fly_mission(
         raise ServiceInputError(f"--log: {log_dir} already holds a flight log ({found}); "
                                 "give a new directory (nothing was overwritten)")
     _check_port_free(host, port)  # now, not after the first run's compile (~50 s)
+    from vosc_mission import kernel_cache
     from vosc_mission.planners import make_planner
 
-    if planner == "vosc":  # before connecting: the first run on a machine compiles
-        from vosc_mission import kernel_cache
+    setting = kernel_cache.configure()
+    # the first run on this machine compiles the kernels in a child process while MAVSDK
+    # connects and the vehicle takes off (started below); offboard waits for them
+    background = planner == "vosc" and setting.active and not kernel_cache.is_warm(setting.path)
+    if planner == "vosc" and not background:  # load them (~1.5 s), or compile in memory
         from vosc_mission.core.vosc import warm_up
 
         if progress is not None:
-            progress(kernel_cache.compile_notice(kernel_cache.configure()))
+            progress(kernel_cache.compile_notice(setting))
         t0 = time.monotonic()
         warm_up()
-        log.info("planner kernel ready in %.1f s (compiled on the first run, then cached)",
-                 time.monotonic() - t0)
+        log.info("planner kernel ready in %.1f s", time.monotonic() - t0)
     from vosc_mission.envelope import lift_ground_start
 
     # PX4 takes off to at least ground_takeoff_m; the route starts there
@@ -189,6 +192,11 @@ def fly_mission(
         from vosc_mission.service.virtual import VirtualObstacles
 
         virtual = VirtualObstacles(mission.world(), log_dir / "virtual_obstacles.csv")
+    build = None
+    if background:
+        build = kernel_cache.KernelBuild.start(setting)
+        if progress is not None:
+            progress(kernel_cache.build_notice(setting))
     try:
         with _vehicle(Path(mission_path), connect, port, log_dir, mock_args) as (url, _mock):
             cfg = ServiceConfig(
@@ -200,10 +208,12 @@ def fly_mission(
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
                 return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual,
-                                        on_status))
+                                        on_status, build))
             finally:
                 sys.setswitchinterval(switch)
     finally:
+        if build is not None:
+            build.stop()
         receiver.close()
         flight_log.close()
         if virtual is not None:
@@ -212,7 +222,8 @@ def fly_mission(
 
 async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, planner,
                flight_log: FlightLog, virtual=None,
-               on_status: Callable[[FlightStatus], None] | None = None) -> FlightResult:
+               on_status: Callable[[FlightStatus], None] | None = None,
+               build=None) -> FlightResult:
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 
     link = MavsdkLink()
@@ -222,6 +233,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
 
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
                                 make_planner=lambda m: make_planner(cfg.planner, m))
+        service.kernel_build = build  # a kernel_cache.KernelBuild offboard waits for, or None
         if on_status is not None:
             def tell() -> None:  # at each phase change too: no short phase goes unseen
                 with contextlib.suppress(Exception):

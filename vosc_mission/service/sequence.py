@@ -102,6 +102,7 @@ class FlightSequence:
         # SITL, measured), so the vehicle climbs at least ground_takeoff_m.
         target = max(climb, self.cfg.ground_takeoff_m)
         await self._takeoff(target, pos + np.array([0.0, 0.0, target]))
+        await self._planner_ready()
         self._phase = "offboard_start"
         gc.collect()
         gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in flight
@@ -138,6 +139,32 @@ class FlightSequence:
             self.link.set_velocity_ned(0.0, 0.0, 0.0, self._last_yaw)
             await self._guard(asyncio.sleep(self.period))
         return loop.time() - t_ack
+
+    async def _planner_ready(self) -> None:
+        """The first flight on a machine compiles the planner's kernels in a child process
+        (`kernel_build`, a kernel_cache.KernelBuild, set by the caller) while it connects
+        and takes off: wait for it here, PX4 holding the vehicle where the takeoff left it,
+        then load the kernels, so that no decision in offboard compiles."""
+        build = getattr(self, "kernel_build", None)
+        if build is None:
+            return
+        loop = asyncio.get_running_loop()
+        t_wait = loop.time()
+        if not build.done():
+            log.warning("waiting for the planner's kernels (compiling for %.0f s so far); "
+                        "offboard starts once they are loaded", build.seconds())
+        while not build.done():
+            self.table.set_reference(self._enu_state(self.link.state())[0])
+            self.intake.process(0.005)
+            self.intake.answered()
+            await self._guard(asyncio.sleep(0.05))
+        failure = build.failure()
+        if failure:  # what is missing compiles here, still before offboard
+            log.warning("the background compile of the planner's kernels failed (%s): "
+                        "compiling them here before offboard", failure)
+        await self._guard(build.load())
+        self.log.event("planner_ready", None, compile_s=round(build.seconds(), 3),
+                       waited_s=round(loop.time() - t_wait, 3), failure=failure or None)
 
     async def _takeoff(self, climb: float, start: np.ndarray) -> None:
         self._phase = "takeoff"
