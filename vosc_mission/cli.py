@@ -83,7 +83,7 @@ def compile_kernel(
                                         help="Compile one group of step kernels only (search, cones)"),
 ) -> None:
     """Compile the planner's numba kernels into their per-user cache (first run on a machine:
-    ~40 s on two x86 cores, minutes on a Pi); later starts load them in about a second."""
+    under a minute on two x86 cores, minutes on a Pi); later starts load them in about a second."""
     import time
 
     from vosc_mission import kernel_cache

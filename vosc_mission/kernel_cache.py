@@ -34,6 +34,7 @@ from vosc_mission.core import kernel_jit
 
 ENV_VAR = "VOSC_CACHE_DIR"
 CORE_DIR = Path(os.path.abspath(kernel_jit.__file__)).parent  # as numba names it
+TOP_KERNEL = "vosc_kernel.decide_kernel"  # numba's index file name of the planner step
 _KEY = re.compile(r"^[0-9][0-9A-Za-z.+!-]*-[0-9a-f]{12}$")
 
 
@@ -123,13 +124,15 @@ def configure(env: Mapping[str, str] | None = None) -> CacheSetting:
 
 def is_warm(path: Path | None, core_dir: Path = CORE_DIR) -> bool:
     """Whether path holds numba index files for every kernel module of this install
-    (numba keeps one sub-directory per source directory)."""
+    (numba keeps one sub-directory per source directory) and for the planner step, which
+    compiles last (a compile stopped after the step kernels leaves it out)."""
     if path is None:
         return False
     digest = hashlib.sha1(str(core_dir).encode()).hexdigest()  # numba's own sub-path rule
     sub = path / f"{core_dir.name}_{digest}"
     modules = [p.stem for p in core_dir.glob("*_kernel.py")]
-    return bool(modules) and all(any(sub.glob(f"{m}.*.nbi")) for m in modules)
+    return (bool(modules) and all(any(sub.glob(f"{m}.*.nbi")) for m in modules)
+            and any(sub.glob(f"{TOP_KERNEL}-*.nbi")))
 
 
 def clean(env: Mapping[str, str] | None = None) -> list[Path]:

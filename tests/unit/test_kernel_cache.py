@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -113,6 +114,19 @@ def test_clean_removes_only_cache_directories(tmp_path: Path) -> None:
 
 def test_is_warm_needs_an_index_for_every_kernel_module(tmp_path: Path) -> None:
     assert not kernel_cache.is_warm(None) and not kernel_cache.is_warm(tmp_path)
+    core = tmp_path / "core"
+    core.mkdir()
+    for name in ("a_kernel.py", "vosc_kernel.py"):
+        (core / name).write_text("")
+    sub = tmp_path / f"core_{hashlib.sha1(str(core).encode()).hexdigest()}"
+    sub.mkdir()
+    (sub / "a_kernel.f-1.py311.nbi").write_text("")
+    (sub / "vosc_kernel.escape_velocity-96.py311.nbi").write_text("")
+    assert not kernel_cache.is_warm(tmp_path, core)  # the steps only: stopped before the top
+    (sub / "vosc_kernel.decide_kernel-519.py311.nbi").write_text("")
+    assert kernel_cache.is_warm(tmp_path, core)
+    (sub / "a_kernel.f-1.py311.nbi").unlink()
+    assert not kernel_cache.is_warm(tmp_path, core)
     notice = kernel_cache.compile_notice(kernel_cache.CacheSetting(tmp_path, True))
     assert "first run on this machine" in notice
 

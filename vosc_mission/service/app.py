@@ -194,8 +194,14 @@ def fly_mission(
         virtual = VirtualObstacles(mission.world(), log_dir / "virtual_obstacles.csv")
     build = None
     if background:
-        build = kernel_cache.KernelBuild.start(setting)
-        if progress is not None:
+        try:
+            build = kernel_cache.KernelBuild.start(setting)
+        except OSError as exc:  # no child process: compile here, before connecting
+            log.warning("cannot compile the planner's kernels in the background (%s)", exc)
+            from vosc_mission.core.vosc import warm_up
+
+            warm_up()
+        if build is not None and progress is not None:
             progress(kernel_cache.build_notice(setting))
     try:
         with _vehicle(Path(mission_path), connect, port, log_dir, mock_args) as (url, _mock):
