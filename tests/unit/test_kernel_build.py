@@ -1,18 +1,22 @@
 """The first run on a machine: the kernels compile in a child process while the flight
 connects and takes off, and offboard waits for them (service.sequence, against the
 in-process fake vehicle and a stand-in for the child); `vosc compile --steps` refuses an
-unknown group in one line."""
+unknown group in one line; the step groups compile what the decision kernels call (slow:
+a cold compile)."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.fakes import MISSION_YAML, FakeLink, GoalPlanner
-from vosc_mission.kernel_cache import STEP_GROUPS
+from vosc_mission.kernel_cache import ENV_VAR, STEP_GROUPS, _step_signatures
 from vosc_mission.mission import load_mission
 from vosc_mission.service.config import ExitCode, ServiceConfig
 from vosc_mission.service.flightlog import FlightLog
@@ -95,3 +99,42 @@ def test_compile_refuses_an_unknown_step_group_in_one_line() -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("vosc compile: --steps: expected one of "
                                    f"{', '.join(STEP_GROUPS)}, got 'all'")
+
+
+HEAD_START = """
+import json
+from numba.core import event
+from vosc_mission import kernel_cache
+from vosc_mission.core import kernel_jit
+from vosc_mission.core.vosc import warm_up
+
+kernel_cache.configure()
+for group in kernel_cache.STEP_GROUPS:
+    kernel_cache.compile_steps(group)
+warm_up("tracking")
+ours = {id(d) for d in kernel_jit.kernels()}
+compiled = []
+class Seen(event.Listener):
+    def on_start(self, ev):
+        d = ev.data["dispatcher"]
+        if id(d) in ours:
+            compiled.append(d.py_func.__name__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Seen())
+warm_up()
+print(json.dumps(compiled))
+"""
+
+
+@pytest.mark.slow
+def test_the_step_groups_compile_what_the_decision_kernels_call(tmp_path: Path) -> None:
+    """After both step groups, the decision kernels compile without compiling any step
+    again: the groups' argument types are those the kernels pass (a cold compile)."""
+    proc = subprocess.run([sys.executable, "-c", HEAD_START], capture_output=True, text=True,
+                          timeout=900, check=True, cwd=Path(__file__).resolve().parents[2],
+                          env={**os.environ, ENV_VAR: str(tmp_path)})
+    compiled = json.loads(proc.stdout.strip().splitlines()[-1])
+    steps = {d.py_func.__name__ for g in STEP_GROUPS for d, _ in _step_signatures(g)}
+    assert {"avoid_kernel", "decide_kernel"} <= set(compiled)
+    assert not steps & set(compiled), sorted(steps & set(compiled))
