@@ -173,18 +173,21 @@ def fly_mission(
         raise ServiceInputError(f"--log: {log_dir} already holds a flight log ({found}); "
                                 "give a new directory (nothing was overwritten)")
     _check_port_free(host, port)  # now, not after the first run's compile (~50 s)
+    from vosc_mission import kernel_cache
     from vosc_mission.planners import make_planner
 
-    if planner == "vosc":  # before connecting: the first run on a machine compiles
-        from vosc_mission import kernel_cache
+    setting = kernel_cache.configure()
+    # the first run on this machine compiles the kernels in a child process while MAVSDK
+    # connects and the vehicle takes off (started below); offboard waits for them
+    background = planner == "vosc" and setting.active and not kernel_cache.is_warm(setting.path)
+    if planner == "vosc" and not background:  # load them (~1.5 s), or compile in memory
         from vosc_mission.core.vosc import warm_up
 
         if progress is not None:
-            progress(kernel_cache.compile_notice(kernel_cache.configure()))
+            progress(kernel_cache.compile_notice(setting))
         t0 = time.monotonic()
         warm_up()
-        log.info("planner kernel ready in %.1f s (compiled on the first run, then cached)",
-                 time.monotonic() - t0)
+        log.info("planner kernel ready in %.1f s", time.monotonic() - t0)
     from vosc_mission.envelope import lift_ground_start
 
     # PX4 takes off to at least ground_takeoff_m; the route starts there
@@ -223,6 +226,17 @@ def fly_mission(
         flight_log.event("fleet", None, vehicle=role.id, peers=list(role.peer_ids),
                          share=role.share, publish_to=[f"udp://{h}:{p}" for h, p in targets],
                          origin_enu=list(fleet.origin))
+    build = None
+    if background:
+        try:
+            build = kernel_cache.KernelBuild.start(setting)
+        except OSError as exc:  # no child process: compile here, before connecting
+            log.warning("cannot compile the planner's kernels in the background (%s)", exc)
+            from vosc_mission.core.vosc import warm_up
+
+            warm_up()
+        if build is not None and progress is not None:
+            progress(kernel_cache.build_notice(setting))
     try:
         with _vehicle(Path(mission_path), connect, port, log_dir, mock_args,
                       None if role is None else role.id) as (url, _mock):
@@ -235,10 +249,12 @@ def fly_mission(
             sys.setswitchinterval(0.001)  # MAVSDK's callback threads hand the GIL back sooner
             try:
                 return asyncio.run(_run(flown, cfg, receiver, planner_obj, flight_log, virtual,
-                                        on_status, new_planner, fleet))
+                                        on_status, new_planner, fleet, build))
             finally:
                 sys.setswitchinterval(switch)
     finally:
+        if build is not None:
+            build.stop()
         receiver.close()
         flight_log.close()
         if virtual is not None:
@@ -249,7 +265,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
                flight_log: FlightLog, virtual=None,
                on_status: Callable[[FlightStatus], None] | None = None,
                new_planner: Callable[[Mission], object] | None = None,
-               fleet: FleetLink | None = None) -> FlightResult:
+               fleet: FleetLink | None = None, build=None) -> FlightResult:
     from vosc_mission.vehicle.mavsdk_link import MavsdkLink
 
     link = MavsdkLink() if fleet is None else fleet.wrap(MavsdkLink())
@@ -262,6 +278,7 @@ async def _run(mission: Mission, cfg: ServiceConfig, receiver: TrackReceiver, pl
     try:
         service = FlightService(mission, cfg, link, receiver, planner, flight_log, virtual,
                                 make_planner=new_planner)
+        service.kernel_build = build  # a kernel_cache.KernelBuild offboard waits for, or None
         if fleet is not None:  # peers stay where last seen; their silence is not perception's
             peers = frozenset(fleet.role.peer_ids)
             service.table.parked_ids = service.intake.peer_ids = peers
