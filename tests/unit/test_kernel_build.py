@@ -30,10 +30,11 @@ class SlowBuild:
     def __init__(self, link: FakeLink, polls: int, failure: str = "") -> None:
         self.link, self.polls, self._failure = link, polls, failure
         self.loaded_in_mode: str | None = None
+        self.loaded_armed: bool | None = None
         self.polled = 0
 
     def done(self) -> bool:
-        if self.link.mode == "HOLD" and self.link.in_air:  # PX4 holds after the takeoff
+        if not self.link.armed and not self.link.in_air:  # waited for on the ground
             self.polled += 1
         return self.polled > self.polls
 
@@ -46,6 +47,7 @@ class SlowBuild:
     async def load(self) -> None:
         assert self.done()
         self.loaded_in_mode = self.link.mode
+        self.loaded_armed = self.link.armed
 
 
 def _fly(tmp_path: Path, build: SlowBuild, link: FakeLink):
@@ -70,27 +72,28 @@ def _fly(tmp_path: Path, build: SlowBuild, link: FakeLink):
     return result, [e["event"] for e in events], events
 
 
-def test_offboard_waits_for_the_kernels_compiling_in_the_background(tmp_path: Path) -> None:
+def test_arming_waits_for_the_kernels_compiling_in_the_background(tmp_path: Path) -> None:
     link = FakeLink()
     build = SlowBuild(link, polls=10)
     result, names, events = _fly(tmp_path, build, link)
     assert result.code == ExitCode.OK, result.reason
-    assert build.polled > 10 and build.loaded_in_mode == "HOLD"  # loaded before offboard
-    assert names.index("takeoff_done") < names.index("planner_ready") < names.index(
+    # loaded on the ground, before arming: nothing hovers unprotected while they compile
+    assert build.polled > 10 and build.loaded_in_mode == "HOLD" and build.loaded_armed is False
+    assert names.index("planner_ready") < names.index("armed") < names.index(
         "offboard_started")
     ready = events[names.index("planner_ready")]
     assert ready["failure"] is None and ready["waited_s"] > 0.0
-    assert link.commands.index("takeoff") < link.commands.index("offboard_start")
+    assert link.commands.index("arm") < link.commands.index("takeoff")
 
 
-def test_a_failed_background_compile_still_loads_before_offboard(tmp_path: Path) -> None:
+def test_a_failed_background_compile_still_loads_before_arming(tmp_path: Path) -> None:
     link = FakeLink()
     build = SlowBuild(link, polls=0, failure="exit 1: MemoryError")
     result, names, events = _fly(tmp_path, build, link)
     assert result.code == ExitCode.OK, result.reason
-    assert build.loaded_in_mode == "HOLD"
+    assert build.loaded_in_mode == "HOLD" and build.loaded_armed is False
     assert events[names.index("planner_ready")]["failure"] == "exit 1: MemoryError"
-    assert names.index("planner_ready") < names.index("offboard_started")
+    assert names.index("planner_ready") < names.index("armed")
 
 
 def test_compile_refuses_an_unknown_step_group_in_one_line() -> None:

@@ -88,6 +88,9 @@ class FlightSequence:
             log.warning("vehicle is %.1f m from the first waypoint horizontally", horiz)
             self.log.event("start_offset", None, metres=round(horiz, 2))
         climb = float(start[2] - pos[2])
+        # the kernels are ready before the vehicle leaves the ground: a vehicle hovering in
+        # PX4's Hold while they compile (~40 s here, minutes on a Pi) avoids nothing
+        await self._planner_ready()
         self.receiver.counters["before_flight"] += self.intake.discard_waiting()
         self._phase = "arm"
         self._arm_attempted = True
@@ -102,7 +105,6 @@ class FlightSequence:
         # SITL, measured), so the vehicle climbs at least ground_takeoff_m.
         target = max(climb, self.cfg.ground_takeoff_m)
         await self._takeoff(target, pos + np.array([0.0, 0.0, target]))
-        await self._planner_ready()
         self._phase = "offboard_start"
         gc.collect()
         gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in flight
@@ -142,9 +144,9 @@ class FlightSequence:
 
     async def _planner_ready(self) -> None:
         """The first flight on a machine compiles the planner's kernels in a child process
-        (`kernel_build`, a kernel_cache.KernelBuild, set by the caller) while it connects
-        and takes off: wait for it here, PX4 holding the vehicle where the takeoff left it,
-        then load the kernels, so that no decision in offboard compiles."""
+        (`kernel_build`, a kernel_cache.KernelBuild, set by the caller) while it connects:
+        wait for it here, on the ground before arming, then load the kernels, so that no
+        decision in the air compiles and nothing hovers unprotected meanwhile."""
         build = getattr(self, "kernel_build", None)
         if build is None:
             return
@@ -152,7 +154,7 @@ class FlightSequence:
         t_wait = loop.time()
         if not build.done():
             log.warning("waiting for the planner's kernels (compiling for %.0f s so far); "
-                        "offboard starts once they are loaded", build.seconds())
+                        "the vehicle arms once they are loaded", build.seconds())
         while not build.done():
             self.table.set_reference(self._enu_state(self.link.state())[0])
             self.intake.process(0.005)
