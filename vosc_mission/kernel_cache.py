@@ -10,8 +10,8 @@ leaves the kernels compiling in memory at every start; nothing else changes.
 `configure` hands the directory to `core.kernel_jit` (call it before the first
 compile: the command line does, at start-up); the other functions are for the command
 layer (`vosc compile`, `vosc fly-mission`), which prints. `KernelBuild` compiles into the
-cache in a child process (`vosc compile`): the first flight on a machine connects, arms
-and takes off meanwhile, and starts offboard once the kernels are loaded.
+cache in a child process (`vosc compile`): the first flight on a machine connects
+meanwhile, and arms once the kernels are loaded.
 """
 
 from __future__ import annotations
@@ -238,8 +238,8 @@ def compile_all(setting: CacheSetting, cores: int | None = None) -> None:
 def build_notice(setting: CacheSetting) -> str:
     """One line for the command layer: the kernels compile while the flight gets ready."""
     return ("compiling the planner's kernels in the background (first run on this machine, "
-            f"~50 s of one x86 core; cached in {setting.path}) while it connects and takes "
-            "off; offboard starts once they are loaded")
+            f"~50 s of one x86 core; cached in {setting.path}) while it connects; the "
+            "vehicle arms once they are loaded")
 
 
 class KernelBuild:

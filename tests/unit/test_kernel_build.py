@@ -1,5 +1,5 @@
 """The first run on a machine: the kernels compile in a child process while the flight
-connects and takes off, and offboard waits for them (service.sequence, against the
+connects, and arming waits for them (service.sequence, against the
 in-process fake vehicle and a stand-in for the child); `vosc compile --steps` refuses an
 unknown group in one line; the step groups compile what the decision kernels call (slow:
 a cold compile)."""
