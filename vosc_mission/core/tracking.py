@@ -236,11 +236,11 @@ class TrackTable:
             return None
         return self._x[slot].copy(), self._P[slot].copy(), float(self._stamp[slot])
 
-    def obstacles(self, t: float, own_position_var: float = 0.0) -> Obstacles:
+    def obstacles(self, t: float) -> Obstacles:
         """Every live track propagated to time t (s), as one Obstacles batch.
 
         Stale tracks are pruned first. covariance = propagated track position covariance
-        plus own_position_var (m^2, the vehicle's own position uncertainty) on the diagonal.
+        (the vehicle's own position uncertainty is added by its user: Obstacles.with_own_covariance).
         """
         self.prune(t)
         if self._ids_cache is None:
@@ -258,6 +258,6 @@ class TrackTable:
             P[:, :3, :3]
             + d1 * (P[:, :3, 3:] + P[:, 3:, :3])
             + d1**2 * P[:, 3:, 3:]
-            + (self.params.accel_psd * d1**3 / 3.0 + own_position_var) * _I3
+            + self.params.accel_psd * d1**3 / 3.0 * _I3
         )
         return Obstacles(ids, pos, x[:, 3:].copy(), self._radius[idx].copy(), cov)
