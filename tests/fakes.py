@@ -230,7 +230,8 @@ def fly(tmp_path: Path, link: FakeLink, planner, mission_text: str = MISSION_YAM
     return result, events
 
 
-FAST = {"health_delay": 0.0, "plant": "ideal"}  # protocol tests: no spool-up, ideal tracking
+# protocol tests: no spool-up, ideal tracking, the reported position is the truth
+FAST = {"health_delay": 0.0, "plant": "ideal", "estimate_drift": "none"}
 
 
 def process_gone(pid: int) -> bool:

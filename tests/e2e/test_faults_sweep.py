@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from tests.e2e.logcheck import assert_log_readable
+from tests.e2e.mockjudge import MOCK_GOAL_SLACK
 from tests.e2e.test_fly_mission import (
     MISSION,
     _wait_rows,
@@ -69,7 +70,7 @@ def test_planner_hang_mid_avoidance_watchdog_brakes_then_holds(tmp_path: Path) -
     states = mock_states(log / "vehicle")
     assert "mode=HOLD" in states[-1] and "landed=IN_AIR" in states[-1], states[-3:]
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv",
-                        load_mission(MISSION))
+                        load_mission(MISSION), goal_slack=MOCK_GOAL_SLACK)
     assert not verdict.contact, verdict
 
 
@@ -90,7 +91,7 @@ def test_planner_overrunning_its_period_flies_those_decisions_and_goes_on(tmp_pa
     assert s["exit_code"] == 0 and s["goal_reached"] is True
     assert "watchdog_hold" not in _names(got["events"])  # a setpoint every 30-50 ms: no stall
     verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv",
-                        load_mission(MISSION))
+                        load_mission(MISSION), goal_slack=MOCK_GOAL_SLACK)
     assert verdict.reached_goal and not verdict.contact, verdict
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.e2e.mockjudge import MOCK_GOAL_SLACK
 from vosc_mission.mission import load_mission
 from vosc_mission.service import safety
 from vosc_mission.sim.metrics import judge_run, read_trajectory
@@ -38,5 +39,6 @@ def test_ground_start_route_lifts_off_and_reaches_the_goal(tmp_path: Path) -> No
     mission = load_mission(mission_path)
     truth = read_trajectory(log / "vehicle" / "trajectory.csv")
     assert truth.position[:, 2].max() > 0.5  # it left the ground
-    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
+    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission,
+                        goal_slack=MOCK_GOAL_SLACK)
     assert verdict.reached_goal and not verdict.contact, verdict

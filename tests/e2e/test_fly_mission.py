@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from tests.e2e.logcheck import assert_log_readable
+from tests.e2e.mockjudge import MOCK_GOAL_SLACK
 from vosc_mission.mission import load_mission
 from vosc_mission.sim.metrics import judge_run, read_obstacles, read_trajectory
 
@@ -105,7 +106,8 @@ def test_flies_the_mission_avoids_the_obstacle_and_lands(tmp_path: Path) -> None
     assert "goal reached" in proc.stdout
     assert "ground truth" in proc.stdout and "no contact" in proc.stdout, proc.stdout
     mission = load_mission(MISSION)
-    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
+    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission,
+                        goal_slack=MOCK_GOAL_SLACK)
     assert verdict.reached_goal and not verdict.contact, verdict
     states = mock_states(log / "vehicle")
     assert "mode=OFFBOARD" in " ".join(states)
@@ -300,7 +302,8 @@ def test_malformed_track_flood_during_flight_still_flies(tmp_path: Path) -> None
         assert tracks.get(reason, 0) > 0, (reason, tracks)
     assert tracks.get("oversize", 0) > 0, tracks
     mission = load_mission(MISSION)
-    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
+    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission,
+                        goal_slack=MOCK_GOAL_SLACK)
     assert verdict.reached_goal and not verdict.contact, verdict
     assert tracks["drop_table_full"] > 0  # id churn far away: refused, the real track kept
     assert max(rss) - rss[0] < 64 * 1024, rss  # memory bounded: < 64 MiB growth under the flood
@@ -328,7 +331,8 @@ def test_paper_single_dynamic_full_flight(tmp_path: Path) -> None:
         proc = run(fly_args(ready, tp, log, "--on-exit", "hold", mission=mission_path), timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     mission = load_mission(mission_path)
-    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission)
+    verdict = judge_run(log / "vehicle" / "trajectory.csv", log / "vehicle" / "obstacles.csv", mission,
+                        goal_slack=MOCK_GOAL_SLACK)
     assert verdict.reached_goal and not verdict.contact, verdict
     summary = json.loads((log / "summary.json").read_text())
     print("\npaper_single_dynamic figures:", json.dumps({**setpoint_figures(log / "vehicle", 50.0),

@@ -243,10 +243,12 @@ def test_options() -> None:
     assert cfg.position_sigma == 0.21  # what PX4 SIH reports in flight
     assert parse("--position-sigma", "none").position_sigma is None
     assert parse("--position-sigma", "0.5").position_sigma == 0.5
+    assert cfg.estimate_drift == 2.0 and parse("--estimate-drift", "none").estimate_drift is None
     for bad in (["--bind", "1.2.3.4"], ["--link-drop", "5"], ["--wind", "1,nan,0"],
                 ["--tracks-to", "127.0.0.1:0"], ["--fault-at", '1:{"x": 1}'],
                 ["--home", "95,0,0"], ["--ack-drop", "-0.1"], ["--position-sigma", "-1"],
-                ["--position-sigma", "far"]):
+                ["--position-sigma", "far"], ["--estimate-drift", "0"],
+                ["--estimate-drift", "soon"]):
         with pytest.raises(ConfigError):
             parse(*bad)
 

@@ -564,3 +564,29 @@ def test_odometry_covariance_reaches_the_service_link(sigma: str, expected) -> N
         assert cov is None
     else:
         assert np.allclose(cov, np.eye(3) * expected, atol=1e-6)
+
+
+def test_the_reported_position_wanders_from_the_truth_as_an_estimate(tmp_path) -> None:
+    """--estimate-drift: MAVSDK sees a position that wanders by about --position-sigma
+    around the vehicle standing still on the ground, the truth log does not move."""
+    sigma = 0.3
+
+    async def sample(port: int) -> np.ndarray:
+        sdk, system, _ = await connect(port)
+        tel = TelemetryAsync(system)
+        await tel.set_rate_position_velocity_ned(20.0)
+        rows = []
+        while len(rows) < 60:
+            p = (await tel.position_velocity_ned()).position
+            if math.isfinite(p.north_m):  # NaN until the first message
+                rows.append((p.north_m, p.east_m, p.down_m))
+            await asyncio.sleep(0.05)
+        sdk.destroy()
+        return np.array(rows)
+
+    with mock(estimate_drift="0.3", position_sigma=str(sigma), log=str(tmp_path)) as m:
+        pos = asyncio.run(sample(m.mavlink_port))
+    truth = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
+    assert np.ptp(truth[:, 1:4], axis=0).max() == 0.0  # standing still
+    spread = pos.std(axis=0)
+    assert np.all(spread > 0.02) and np.all(np.abs(pos) < 5.0 * sigma), (spread, pos)

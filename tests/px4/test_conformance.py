@@ -75,10 +75,12 @@ def compare(mock: dict, px4: dict) -> list[str]:
 
 
 def fly_mock() -> dict:
-    """The conformance flight on the mock (px4 plant, the default); its summary."""
-    with start_mock(health_delay=0.5) as mock:
+    """The conformance flight on the mock (px4 plant, the default); its summary. The plant
+    is compared with PX4's truth: the mock reports its true state here (no estimate drift,
+    which tests/px4/estimate_error.py measures on its own)."""
+    with start_mock(health_delay=0.5, estimate_drift="none") as mock:
         flight = sr.fly_conformance(mock.mavsdk_url)
-    tel = np.array(flight.telem, float)  # the mock's telemetry is its true state
+    tel = np.array(flight.telem, float)  # the true state, as reported
     return sr.summary(flight, tel)
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import csv
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -398,6 +398,7 @@ def judge_arrays(
 def judge_run(
     trajectory_csv: str | Path, obstacles_csv: str | Path, mission: Mission,
     t_start: float = 0.0,
+    goal_slack: float = 0.0,
 ) -> RunJudgement:
     """Judge logged files against a mission: goal reached, contact, clearance, kinematics.
 
@@ -405,9 +406,15 @@ def judge_run(
     waypoint passed in order: core.route.RouteMonitor over the logged positions, so a
     route that ends where it starts is not done at its start), tolerance =
     mission.planner.goal_tolerance; body radius from mission.vehicle, mission start at
-    t_start (see judge_arrays). Raises RunLogError for unreadable files.
+    t_start (see judge_arrays). `goal_slack` (m) widens the goal's tolerance for a true
+    trajectory flown on an estimate that wanders from it (the vehicle can be at its goal only
+    to within its estimate's error). Raises RunLogError for unreadable files.
     """
     traj = read_trajectory(trajectory_csv)
+    if goal_slack:
+        planner = replace(mission.planner,
+                          goal_tolerance=mission.planner.goal_tolerance + goal_slack)
+        mission = replace(mission, planner=planner)
     return judge_arrays(
         traj,
         read_obstacles(obstacles_csv),

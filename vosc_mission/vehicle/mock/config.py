@@ -45,8 +45,11 @@ class MockConfig:
     track_rate: float | None = None  # Hz (default: mission perception.rate)
     track_noise: float | None = None  # m std dev (default: mission perception.position_noise)
     # m std dev per axis of the position estimate the mock reports in ODOMETRY (PX4 SIH
-    # reported 0.21 m in flight); None = unknown. The mock's estimate itself is exact.
+    # reported 0.21 m in flight); None = unknown.
     position_sigma: float | None = 0.21
+    # s, correlation time T of the estimate's error (estimate.py), of std dev
+    # position_sigma; None = the estimate is the truth.
+    estimate_drift: float | None = 2.0
     track_frame: str = "local_enu"
     track_velocity: bool = False
     log_dir: Path | None = None
@@ -77,6 +80,19 @@ def _sigma(text: str) -> float | None:
         raise ConfigError(f"--position-sigma: {text!r} is neither metres nor 'none'") from None
     if not 0.0 <= value <= 100.0:
         raise ConfigError(f"--position-sigma: {value:g} outside [0, 100] m")
+    return value
+
+
+def _drift(text: str) -> float | None:
+    """--estimate-drift: seconds in (0, 600], or none."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"--estimate-drift: {text!r} is neither seconds nor 'none'") from None
+    if not 0.0 < value <= 600.0:
+        raise ConfigError(f"--estimate-drift: {value:g} outside (0, 600] s")
     return value
 
 
@@ -157,6 +173,10 @@ def build_parser(prog: str = "python -m vosc_mission.vehicle.mock") -> argparse.
     g.add_argument("--position-sigma", default="0.21", metavar="M|none",
                    help="position std dev per axis reported in ODOMETRY's covariance "
                         "(default 0.21 m, what PX4 SIH reports in flight; none = unknown)")
+    g.add_argument("--estimate-drift", default="2", metavar="S|none",
+                   help="the reported position wanders from the truth as PX4's estimate "
+                        "does, by --position-sigma with correlation time S (default 2 s, "
+                        "measured on PX4 SITL); none = report the truth")
     g.add_argument("--track-noise", type=float,
                    help="position noise std dev, m (default: mission perception.position_noise)")
     g.add_argument("--track-frame", choices=("local_enu", "local_ned"), default="local_enu")
@@ -231,6 +251,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         raise ConfigError(f"--track-noise: {ns.track_noise:g} outside [0, 100] m")
     cfg.track_rate, cfg.track_noise = ns.track_rate, ns.track_noise
     cfg.position_sigma = _sigma(ns.position_sigma)
+    cfg.estimate_drift = _drift(ns.estimate_drift)
     cfg.track_frame, cfg.track_velocity = ns.track_frame, ns.track_velocity
     _positive(ns.rate, "--rate", 1.0, 2000.0)
     _positive(ns.lag, "--lag", 0.0, 10.0)

@@ -81,6 +81,9 @@ class FlightModel:
     offboard_started_at: float | None = None  # s monotonic, first OFFBOARD entry
     plant: Callable | None = None  # point_mass_step's signature; None = point_mass_step
     takeoff_delay: float = 0.0  # s, takeoff command to lift-off (px4 plant: spool-up)
+    # m NED, the estimate's error (estimate minus truth): PX4's position control, as its
+    # modes' targets, acts on its estimate, so the mock's does too (zero: on the truth)
+    estimate_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     home: np.ndarray = field(init=False)
     _target: np.ndarray = field(init=False)  # position target of the auto modes
     _armed_at: float = 0.0
@@ -96,6 +99,12 @@ class FlightModel:
         self._target = self.position.copy()
 
     # ----------------------------------------------------------------- queries
+    @property
+    def estimated(self) -> np.ndarray:
+        """The position the vehicle believes it is at (m NED): truth plus the estimate's
+        error."""
+        return self.position + self.estimate_offset
+
     @property
     def in_air(self) -> bool:
         return self.landed != px4.ON_GROUND
@@ -143,7 +152,8 @@ class FlightModel:
         if rel <= 0.0:
             return DENIED, Event(3, f"Takeoff denied: altitude {rel:.1f} m not above home")
         self.mode = px4.TAKEOFF
-        self._target = np.array([self.position[0], self.position[1], self.home[2] - rel])
+        est = self.estimated
+        self._target = np.array([est[0], est[1], self.home[2] - rel])
         if not self.in_air:
             self.landed = px4.LANDED_TAKEOFF
             self._took_off = True
@@ -153,7 +163,7 @@ class FlightModel:
 
     def land(self, now: float) -> tuple[int, Event | None]:
         self.mode = px4.LAND
-        self._target = self.position.copy()
+        self._target = self.estimated
         if self.in_air:
             self.landed = px4.LANDING
         return ACCEPTED, None
@@ -163,7 +173,7 @@ class FlightModel:
             return DENIED, Event(3, "RTL denied: not flying")
         self.mode = px4.RTL
         self._rtl_landing = False
-        alt = max(-self.position[2], self.params["RTL_RETURN_ALT"])
+        alt = max(-self.estimated[2], self.params["RTL_RETURN_ALT"])
         self._target = np.array([self.home[0], self.home[1], -alt])
         return ACCEPTED, Event(6, "Returning to launch")
 
@@ -204,9 +214,9 @@ class FlightModel:
         self.mode = px4.HOLD
         a = max(self.params["MPC_ACC_HOR"], 0.1)
         stop = self.velocity * np.abs(self.velocity) / (2.0 * a)
-        self._target = self.position + stop
+        self._target = self.estimated + stop
         if not self.in_air:
-            self._target = self.position.copy()
+            self._target = self.estimated
 
     # ------------------------------------------------------------------ physics
     def step(self, now: float, dt: float) -> list[Event]:
@@ -299,7 +309,7 @@ class FlightModel:
     def _land_speed(self) -> float:
         """PX4's descent profile: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, MPC_LAND_SPEED
         below MPC_LAND_ALT2, linear in between (m/s, down positive)."""
-        alt = -self.position[2]
+        alt = -self.estimated[2]
         hi, lo = self.params["MPC_LAND_ALT1"], self.params["MPC_LAND_ALT2"]
         fast, slow = self.params["MPC_Z_VEL_MAX_DN"], self.params["MPC_LAND_SPEED"]
         if alt <= lo or hi <= lo:
@@ -310,7 +320,7 @@ class FlightModel:
 
     def _track(self, target: np.ndarray) -> np.ndarray:
         """Position controller: P gain, speed bounded by what braking allows."""
-        err = np.asarray(target, float) - self.position
+        err = np.asarray(target, float) - self.estimated
         dist = float(np.linalg.norm(err))
         if dist < 1e-9:
             return np.zeros(3)
@@ -331,7 +341,7 @@ class FlightModel:
         pos_ok = np.isfinite(sp.position)
         vel_ok = np.isfinite(sp.velocity)
         acc_ok = np.isfinite(sp.acceleration)
-        track = self._track(np.where(pos_ok, sp.position, self.position))
+        track = self._track(np.where(pos_ok, sp.position, self.estimated))
         cmd = np.where(vel_ok, sp.velocity, 0.0) + np.where(pos_ok, track, 0.0)
         only_acc = acc_ok & ~pos_ok & ~vel_ok
         cmd = np.where(only_acc, self.velocity + sp.acceleration * self.lag, cmd)
@@ -357,15 +367,15 @@ class FlightModel:
 
     def _mode_transitions(self, now: float) -> list[Event]:
         if self.mode == px4.TAKEOFF and self.in_air:
-            if abs(self.position[2] - self._target[2]) < TAKEOFF_TOLERANCE:
+            if abs(self.estimated[2] - self._target[2]) < TAKEOFF_TOLERANCE:
                 self.landed = px4.IN_AIR
                 self.mode = px4.HOLD  # PX4 loiters once the takeoff altitude is reached
                 self._target = self._target.copy()
                 return [Event(6, "Takeoff complete, holding")]
         if self.mode == px4.RTL and not self._rtl_landing and self.in_air:
-            if float(np.hypot(*(self.position[:2] - self._target[:2]))) < 0.5:
+            if float(np.hypot(*(self.estimated[:2] - self._target[:2]))) < 0.5:
                 self._rtl_landing = True
-                self._target = self.position.copy()
+                self._target = self.estimated
                 self.landed = px4.LANDING
         if self.mode == px4.LAND and self.in_air:
             self.landed = px4.LANDING

@@ -28,6 +28,7 @@ from vosc_mission.core.world import World
 from vosc_mission.vehicle.mock import flight, px4
 from vosc_mission.vehicle.mock.config import MockConfig
 from vosc_mission.vehicle.mock.control import ControlPort
+from vosc_mission.vehicle.mock.estimate import EstimateError
 from vosc_mission.vehicle.mock.faults import Faults
 from vosc_mission.vehicle.mock.groundtruth import GroundTruthLog
 from vosc_mission.vehicle.mock.perception import Perception
@@ -153,6 +154,10 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
                          "acks_dropped": 0}
         self._last_state: tuple | None = None
         self._frozen: dict | None = None
+        self.estimate = None
+        if config.position_sigma is not None and config.estimate_drift is not None:
+            rng = np.random.default_rng(None if config.seed is None else [config.seed, 1])
+            self.estimate = EstimateError(config.position_sigma, config.estimate_drift, rng)
         self._link_was_down = False
         self._parent = os.getppid()
 
@@ -271,6 +276,9 @@ class MockVehicle(MavlinkReceiver, TelemetrySender, ControlPort):
 
     # ----------------------------------------------------------------- physics
     def _physics(self, now: float, dt: float) -> None:
+        if self.estimate is not None:
+            self.estimate.advance(now)
+            self.model.estimate_offset = self.estimate.position
         for ev in self.model.step(now, dt):
             self._statustext(ev, now)
 

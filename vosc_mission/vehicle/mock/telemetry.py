@@ -56,8 +56,14 @@ class TelemetrySender:
                 self._send(msg)
 
     def _snapshot(self) -> dict:
+        """What the vehicle reports of itself: its estimate (the truth plus the estimate's
+        error, when the mock models one)."""
         m = self.model
-        return {"position": m.position.copy(), "velocity": m.velocity.copy(),
+        position, velocity = m.position.copy(), m.velocity.copy()
+        if self.estimate is not None:
+            position += self.estimate.position
+            velocity += self.estimate.velocity
+        return {"position": position, "velocity": velocity,
                 "acceleration": m.acceleration.copy(), "yaw": m.yaw}
 
     def _kinematics(self) -> dict:
