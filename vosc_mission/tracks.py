@@ -124,20 +124,26 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _finite_vec(value, n: int, what: str, limit: float) -> np.ndarray:
+def _finite_floats(value, n: int, what: str, limit: float) -> list[float]:
+    """The n numbers of a JSON list as floats, checked (plain Python: a datagram's few
+    numbers cost less this way than as numpy arrays)."""
     if not isinstance(value, list) or len(value) != n:
         raise TrackError(f"{what}: expected a list of {n} numbers, got {_short(value)}", "type")
     if not all(_is_number(x) for x in value):
         raise TrackError(f"{what}: non-numeric value in {_short(value)}", "type")
     try:
-        arr = np.asarray(value, dtype=float)
+        out = [float(x) for x in value]
     except OverflowError:  # a huge JSON integer
         raise TrackError(f"{what}: magnitude above {limit:g}", "range") from None
-    if not np.all(np.isfinite(arr)):
+    if not all(map(math.isfinite, out)):
         raise TrackError(f"{what}: non-finite value in {_short(value)}", "non_finite")
-    if np.any(np.abs(arr) > limit):
+    if any(abs(x) > limit for x in out):
         raise TrackError(f"{what}: magnitude above {limit:g} in {_short(value)}", "range")
-    return arr
+    return out
+
+
+def _finite_vec(value, n: int, what: str, limit: float) -> np.ndarray:
+    return np.array(_finite_floats(value, n, what, limit))
 
 
 def _number(value, what: str) -> float:
@@ -247,11 +253,18 @@ def _covariance(value, what: str, frame: str) -> np.ndarray:
     if not isinstance(value, list) or len(value) not in (3, 6):
         raise TrackError(f"{what}: expected a 3x3 or 6x6 matrix", "type")
     n = len(value)
-    cov = np.vstack([_finite_vec(row, n, what, MAX_COV) for row in value])
-    scale = max(1.0, float(np.abs(cov).max()))
-    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * scale):
+    rows = [_finite_floats(row, n, what, MAX_COV) for row in value]
+    scale = max(1.0, max(abs(x) for row in rows for x in row))
+    tol = 1e-9 * scale
+    off = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    if any(abs(rows[i][j] - rows[j][i]) > tol for i, j in off):
         raise TrackError(f"{what}: not symmetric", "covariance")
-    cov = 0.5 * (cov + cov.T)
-    if np.linalg.eigvalsh(cov).min() < -1e-9 * scale:
+    cov = np.array(rows)
+    if any(rows[i][j] != 0.0 or rows[j][i] != 0.0 for i, j in off):
+        cov = 0.5 * (cov + cov.T)
+        low = float(np.linalg.eigvalsh(cov).min())
+    else:  # diagonal (the usual noise^2 I): its eigenvalues are its diagonal
+        low = min(rows[i][i] for i in range(n))
+    if low < -tol:
         raise TrackError(f"{what}: not positive semi-definite", "covariance")
     return _cov_frame(cov, frame)

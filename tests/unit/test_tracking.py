@@ -181,3 +181,14 @@ def test_table_output_is_finite_and_psd_for_any_sequence(seq, t_query) -> None:
 def test_capacity_must_be_positive() -> None:
     with pytest.raises(ValueError):
         TrackTable(TrackingParams(capacity=0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 5.0), st.floats(0.0, 10.0))
+def test_model_matrices_are_the_kronecker_products(dt: float, q: float) -> None:
+    """F and Q are filled in place; they equal the textbook Kronecker forms bit for bit."""
+    eye = np.eye(3)
+    F = np.kron(np.array([[1.0, dt], [0.0, 1.0]]), eye)
+    Q = q * np.kron(np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]), eye)
+    assert np.array_equal(tracking.transition_matrix(dt), F)
+    assert np.array_equal(tracking.process_noise(dt, q), Q)

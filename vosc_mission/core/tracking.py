@@ -19,6 +19,8 @@ from filterpy.kalman import KalmanFilter
 from vosc_mission.core.types import Obstacles
 
 _I3 = np.eye(3)
+_AXES = np.arange(3)
+_POS, _VEL = _AXES, _AXES + 3  # fancy indices of the diagonals of the 3x3 blocks
 
 # ingest() outcomes (the service counts them)
 NEW = "new"
@@ -29,8 +31,11 @@ TABLE_FULL = "table_full"  # table full and this track is the farthest: dropped
 
 
 def transition_matrix(dt: float) -> np.ndarray:
-    """F (6x6) of the constant-velocity model over dt seconds: p' = p + v dt, v' = v."""
-    return np.kron(np.array([[1.0, dt], [0.0, 1.0]]), _I3)
+    """F (6x6) of the constant-velocity model over dt seconds: p' = p + v dt, v' = v.
+    (kron([[1, dt], [0, 1]], I3), filled in place: the same numbers, a tenth of the time.)"""
+    F = np.eye(6)
+    F[_POS, _VEL] = dt
+    return F
 
 
 def measurement_matrix() -> np.ndarray:
@@ -42,10 +47,14 @@ def process_noise(dt: float, accel_psd: float) -> np.ndarray:
     """Q (6x6) for continuous white-noise acceleration of spectral density accel_psd (m^2/s^3).
 
     Additive over time (Q(a) propagated plus Q(b) equals Q(a+b)), so tracks can be
-    propagated to any planning time in one step.
+    propagated to any planning time in one step. (accel_psd * kron(block, I3), filled in
+    place: the same numbers.)
     """
-    block = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-    return accel_psd * np.kron(block, _I3)
+    Q = np.zeros((6, 6))
+    Q[_POS, _POS] = accel_psd * (dt**3 / 3.0)
+    Q[_POS, _VEL] = Q[_VEL, _POS] = accel_psd * (dt**2 / 2.0)
+    Q[_VEL, _VEL] = accel_psd * dt
+    return Q
 
 
 def make_cv_filter(meas_std: float, vel_std: float, accel_psd: float) -> KalmanFilter:
