@@ -26,8 +26,15 @@ One clock per file: log and publish times are UNIX time for `vosc fly-mission` (
 setpoint's send time, a track's arrival, an event's time), mission time from 0 for
 `vosc simulate` (so the same run writes the same file). The summary (summary.json) is a
 metadata record `summary` with key `json`. Chunks are LZ4-compressed, CHUNK_BYTES each: a
-crash loses at most the open chunk (`mcap recover` reads the rest). While a live view
-serves (vosc_mission.viz.live), every message written also goes to it.
+crash loses at most the open chunk (`mcap recover` reads the rest). With `batch` (the
+service's flight log) messages wait in memory until `flush()` (FlightLog calls it every
+FLUSH_S) and go into the chunk together; they would be lost with the open chunk anyway.
+While a live view serves (vosc_mission.viz.live), every message is written at once and
+also goes to it.
+
+The service's per-cycle rows (`cycle`, `obstacles`, `track`) are encoded by format
+strings, byte for byte what `encode` makes of the same dicts (tests/unit/test_mcaplog.py),
+at a third of json.dumps' cost.
 """
 
 from __future__ import annotations
@@ -106,21 +113,14 @@ def to_ns(seconds: float) -> int:
     return int(round(seconds * 1e9)) if math.isfinite(seconds) and seconds > 0 else 0
 
 
-def _n(x: Any) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _v(a: Any) -> list[float | None]:
-    return [_n(a[0]), _n(a[1]), _n(a[2])]
-
-
 class McapLog:
     """One flight.mcap. write() is thread-safe; close() writes the summary and the index.
-    With `live` (default), messages also go to the process's live view while one serves."""
+    With `live` (default), messages also go to the process's live view while one serves;
+    with `batch`, they wait for flush() (or close()) unless a live view serves."""
 
     def __init__(self, path: Path, mode: str = "xb", clock: str = "unix",
-                 metadata: dict[str, str] | None = None, live: bool = True) -> None:
+                 metadata: dict[str, str] | None = None, live: bool = True,
+                 batch: bool = False) -> None:
         self.path = Path(path)
         self._fh: BinaryIO = self.path.open(mode)
         self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
@@ -134,25 +134,51 @@ class McapLog:
         self._seq = 0
         self.closed = False
         self._tee = _live.publisher() if live else None
+        self._pending: list[tuple[int, int, bytes, int]] | None = (
+            [] if batch and self._tee is None else None)
 
     def write(self, topic: str, time_s: float, message: dict[str, Any]) -> None:
         """One message on `topic` at `time_s` (the file's clock, s)."""
-        data = encode(message)
-        ns = to_ns(time_s)
+        self._put(topic, to_ns(time_s), encode(message))
+
+    def _put(self, topic: str, ns: int, data: bytes) -> None:
+        """One encoded message at ns (the file's clock, ns): into the chunk, or the batch."""
         with self._lock:
             if self.closed:
                 return
             self._seq += 1
-            self._w.add_message(self._ids[topic], log_time=ns, data=data, publish_time=ns,
-                                sequence=self._seq)
+            if self._pending is not None:
+                self._pending.append((self._ids[topic], ns, data, self._seq))
+            else:
+                self._w.add_message(self._ids[topic], log_time=ns, data=data, publish_time=ns,
+                                    sequence=self._seq)
         if self._tee is not None:
             self._tee(topic, ns, data)
+
+    def flush(self) -> None:
+        """Put the batched messages into the file's chunks (a full chunk is written out)."""
+        with self._lock:
+            self._drain()
+
+    def _drain(self) -> None:
+        pending = self._pending
+        if not pending or self.closed:
+            return
+        add = self._w.add_message
+        try:
+            for cid, ns, data, seq in pending:
+                add(cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
+        finally:
+            pending.clear()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
         with self._lock:
             if self.closed:
                 return
-            self.closed = True
+            try:
+                self._drain()
+            finally:
+                self.closed = True
             if summary is not None:
                 text = json.dumps(summary, allow_nan=False, default=_default)
                 self._w.add_metadata("summary", {"json": text})
@@ -165,29 +191,74 @@ class McapLog:
               threats: int, replanned: bool, sensed: int, plan_ms: float, yaw_deg: float,
               planner_v: Any, tracks: int, pos_age_ms: float, late_ms: float,
               latency_ms: float, flight_mode: str) -> None:
-        tt = _n(t)
-        self.write("/vehicle/state", unix, {"t": tt, "position": _v(pos), "velocity": _v(vel),
-                                            "pos_age_ms": _n(pos_age_ms),
-                                            "flight_mode": flight_mode})
-        self.write("/command", unix, {"t": tt, "velocity": _v(cmd),
-                                      "planner_velocity": _v(planner_v), "yaw_deg": _n(yaw_deg),
-                                      "late_ms": _n(late_ms), "track_latency_ms": _n(latency_ms)})
-        self.write("/planner/decision", unix, {"t": tt, "mode": mode, "threats": int(threats),
-                                               "replanned": bool(replanned),
-                                               "sensed": int(sensed), "plan_ms": _n(plan_ms),
-                                               "tracks": int(tracks)})
+        """One setpoint: /vehicle/state, /command and /planner/decision at `unix` (s)."""
+        tt = _j(t)
+        ns = to_ns(unix)
+        self._put("/vehicle/state", ns, (
+            f'{{"t": {tt}, "position": {_jv(pos)}, "velocity": {_jv(vel)}, '
+            f'"pos_age_ms": {_j(pos_age_ms)}, "flight_mode": {_js(flight_mode)}}}').encode())
+        self._put("/command", ns, (
+            f'{{"t": {tt}, "velocity": {_jv(cmd)}, "planner_velocity": {_jv(planner_v)}, '
+            f'"yaw_deg": {_j(yaw_deg)}, "late_ms": {_j(late_ms)}, '
+            f'"track_latency_ms": {_j(latency_ms)}}}').encode())
+        self._put("/planner/decision", ns, (
+            f'{{"t": {tt}, "mode": {_js(mode)}, "threats": {int(threats)}, '
+            f'"replanned": {"true" if replanned else "false"}, "sensed": {int(sensed)}, '
+            f'"plan_ms": {_j(plan_ms)}, "tracks": {int(tracks)}}}').encode())
 
     def obstacles(self, time_s: float, t: float, ids: Any, pos: np.ndarray, radius: np.ndarray,
                   vel: np.ndarray, sigma: np.ndarray) -> None:
+        """The obstacles handed to the planner at `time_s` (s): one /obstacles message."""
         rows = zip(ids, np.asarray(pos, float).tolist(), np.asarray(vel, float).tolist(),
                    np.asarray(radius, float).tolist(), np.asarray(sigma, float).tolist(),
                    strict=True)
-        self.write("/obstacles", time_s, {"t": _n(t), "obstacles": [
-            {"id": str(i), "position": p, "velocity": v, "radius": r, "sigma": s}
-            for i, p, v, r, s in rows]})
+        items = ", ".join(
+            f'{{"id": {_js(str(i))}, "position": {_jv(p)}, "velocity": {_jv(v)}, '
+            f'"radius": {_j(r)}, "sigma": {_j(s)}}}' for i, p, v, r, s in rows)
+        self._put("/obstacles", to_ns(time_s),
+                  f'{{"t": {_j(t)}, "obstacles": [{items}]}}'.encode())
+
+    def track(self, arrival: float, t: float | None, stamp: float, track_id: str,
+              position: Any, velocity: Any, radius: float, covariance: Any) -> None:
+        """One track as received, at its arrival (UNIX s); t: mission time s or None."""
+        vel = "null" if velocity is None else _jv(velocity)
+        if covariance is None:
+            cov = "null"
+        else:
+            cov = "[" + ", ".join(
+                "[" + ", ".join(map(_j, row)) + "]"
+                for row in np.asarray(covariance, float).tolist()) + "]"
+        self._put("/tracks", to_ns(arrival), (
+            f'{{"t": {"null" if t is None else _j(t)}, "arrival_unix": {_j(arrival)}, '
+            f'"stamp": {_j(stamp)}, "id": {_js(track_id)}, "position": {_jv(position)}, '
+            f'"velocity": {vel}, "radius": {_j(radius)}, "covariance": {cov}}}').encode())
 
     def event(self, time_s: float, t: float | None, name: str, fields: dict[str, Any]) -> None:
         self.write("/events", time_s, {"t": t, "event": name, "fields": fields})
+
+
+def _j(x: Any) -> str:
+    """A number as json.dumps writes it (float repr), null when not finite."""
+    x = float(x)
+    return repr(x) if math.isfinite(x) else "null"
+
+
+def _jv(a: Any) -> str:
+    """A 3-vector as json.dumps writes [_n(a[0]), _n(a[1]), _n(a[2])]."""
+    return f"[{_j(a[0])}, {_j(a[1])}, {_j(a[2])}]"
+
+
+_STR_CACHE: dict[str, str] = {}
+
+
+def _js(text: str) -> str:
+    """A string as json.dumps writes it (the few modes and ids of a flight, cached)."""
+    out = _STR_CACHE.get(text)
+    if out is None:
+        if len(_STR_CACHE) >= 4096:
+            _STR_CACHE.clear()
+        out = _STR_CACHE[text] = json.dumps(text)
+    return out
 
 
 def encode(message: dict[str, Any]) -> bytes:

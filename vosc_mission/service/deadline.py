@@ -374,8 +374,7 @@ class DeadlineLoop:
             self.log.obstacles(c.t, ob.ids, ob.position, ob.radius, ob.velocity, ob.covariance)
         self.scene.on_cycle(sent_unix, c.t, c.pos, c.vel, sp.command, ob, self.planner,
                             sp.mode)  # viz
-        self.log.flush()
-        if self.virtual is not None:
+        if self.log.maybe_flush() and self.virtual is not None:  # every FLUSH_S
             self.virtual.flush()
         if self.after_send is not None:
             self.after_send(sent)

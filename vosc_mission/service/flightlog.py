@@ -9,7 +9,9 @@ DIR/events.jsonl    mode changes, failsafes, drop counters, one JSON object a li
 DIR/summary.json    written at the end: outcome, exit code, timing statistics, counters
 DIR/flight.mcap     the same (cycles, obstacles, tracks, events, summary) as typed MCAP
                     channels on UNIX time (vosc_mission.mcaplog), for Foxglove
-A crash loses at most the rows of the current cycle (of flight.mcap: the open chunk).
+Rows wait in memory and are written every FLUSH_S of the flight (and at the end, also
+after Ctrl-C, SIGTERM or an error); events are written at once. A crash (SIGKILL, power
+loss) loses at most the last FLUSH_S of rows (of flight.mcap: the open chunk, as before).
 A failure of the MCAP copy (a bug, a full disk) never stops the flight: it is closed,
 the event `mcap_failed` says why, and the CSV files go on.
 """
@@ -38,6 +40,7 @@ TRAJECTORY_HEADER = (
 OBSTACLES_HEADER = "t,id,x,y,z,radius,vx,vy,vz,sigma"
 TRACKS_HEADER = "t,arrival_unix,stamp,id,x,y,z,radius,vx,vy,vz,has_cov"
 TRACK_ROWS_PER_S = 2000  # cap of tracks.csv rows per second
+FLUSH_S = 0.5  # s between two writes of the rows (a crash loses at most this much)
 LOG_FILES = ("trajectory.csv", "obstacles.csv", "tracks.csv", "events.jsonl", "summary.json",
              "flight.mcap")
 
@@ -77,10 +80,14 @@ class FlightLog:
         self._traj.write(TRAJECTORY_HEADER + "\n")
         self._obs.write(OBSTACLES_HEADER + "\n")
         self._tracks.write(TRACKS_HEADER + "\n")
+        # rows waiting for the next flush, per file (one write a flush)
+        self._rows: dict[Any, list[str]] = {self._traj: [], self._obs: [], self._tracks: []}
+        self._next_flush = -math.inf  # time.monotonic() of the next bounded flush
         self._lock = threading.Lock()
         self._track_window = (0, 0)  # (second, rows in it)
         self.tracks_suppressed = 0
-        self._mcap: McapLog | None = McapLog(self.dir / "flight.mcap", "xb", clock="unix")
+        self._mcap: McapLog | None = McapLog(self.dir / "flight.mcap", "xb", clock="unix",
+                                             batch=True)
         self.mcap_error: str | None = None
         self._last_unix = time.time()  # send time of the last cycle: the obstacles' time
         self._summary: dict | None = None
@@ -127,7 +134,7 @@ class FlightLog:
             _f(planner_v[2]), str(tracks), _f(pos_age_ms, 2), _f(late_ms, 3), _f(latency_ms, 3),
             _f(sent_unix, 6), flight_mode, "track" if by_track else "slot",
         ))
-        self._traj.write(row + "\n")
+        self._rows[self._traj].append(row + "\n")
         self._last_unix = sent_unix
         self._to_mcap("cycle", sent_unix, t, pos, vel, cmd, mode, threats, replanned, sensed,
                       plan_ms, yaw_deg, planner_v, tracks, pos_age_ms, late_ms, latency_ms,
@@ -144,7 +151,7 @@ class FlightLog:
             f"{ts},{_csv_id(i)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{r:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},{s:.4f}\n"
             for i, p, r, v, s in zip(ids, pos, radius, vel, sigma, strict=True)
         ]
-        self._obs.write("".join(lines))
+        self._rows[self._obs].append("".join(lines))
         self._to_mcap("obstacles", self._last_unix, t, ids, pos, radius, vel, sigma)
 
     def track(self, t: float, arrival: float, tr: Any) -> None:
@@ -159,23 +166,32 @@ class FlightLog:
         self._track_window = (window, rows + 1)
         p = tr.position
         v = tr.velocity if tr.velocity is not None else (math.nan,) * 3
-        self._tracks.write(
+        self._rows[self._tracks].append(
             f"{_f(t)},{arrival:.6f},{tr.stamp:.6f},{_csv_id(tr.id)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},"
             f"{tr.radius:.4f},{_f(v[0])},{_f(v[1])},{_f(v[2])},{int(tr.covariance is not None)}\n"
         )
         if self._mcap is not None:
-            cov = tr.covariance
-            self._to_mcap("write", "/tracks", arrival, {
-                "t": _none(t) if t >= 0 else None, "arrival_unix": arrival, "stamp": tr.stamp,
-                "id": tr.id, "position": [float(c) for c in p],
-                "velocity": None if tr.velocity is None else [float(c) for c in v],
-                "radius": float(tr.radius),
-                "covariance": None if cov is None else np.asarray(cov, float).tolist()})
+            self._to_mcap("track", arrival, t if 0 <= t else None, tr.stamp, tr.id, p,
+                          tr.velocity, tr.radius, tr.covariance)
 
     def flush(self) -> None:
-        for fh in (self._traj, self._obs, self._tracks):
+        """Write every waiting row now (and the MCAP copy's batch)."""
+        for fh, rows in self._rows.items():
             if not fh.closed:
+                if rows:
+                    fh.write("".join(rows))
+                    rows.clear()
                 fh.flush()
+        self._to_mcap("flush")
+        self._next_flush = time.monotonic() + FLUSH_S
+
+    def maybe_flush(self, now: float | None = None) -> bool:
+        """flush() when FLUSH_S have passed since the last one (now: time.monotonic() s).
+        Called once a cycle; True when it wrote."""
+        if (time.monotonic() if now is None else now) < self._next_flush:
+            return False
+        self.flush()
+        return True
 
     def summary(self, data: dict) -> None:
         path = self.dir / "summary.json"
@@ -191,10 +207,6 @@ class FlightLog:
             for fh in (self._traj, self._obs, self._tracks, self._events):
                 if not fh.closed:
                     fh.close()
-
-
-def _none(x: float) -> float | None:
-    return x if math.isfinite(x) else None
 
 
 def _json_default(obj: Any) -> Any:
