@@ -62,6 +62,16 @@ class _Cmd:
     by_track: bool = False  # an extra setpoint between slots, answering new tracks
 
 
+def percentile95(values: Any) -> float:
+    """The 95th percentile of a few numbers, linear between the closest ranks
+    (np.percentile's default), without numpy's overhead on a short deque."""
+    a = sorted(values)
+    at = 0.95 * (len(a) - 1)
+    lo = int(at)
+    hi = min(lo + 1, len(a) - 1)
+    return a[lo] + (a[hi] - a[lo]) * (at - lo)
+
+
 def default_mission_timeout(mission: Mission) -> float:
     """s of mission time allowed: twice the route at cruise speed plus 30 s."""
     length = float(np.sum(np.linalg.norm(np.diff(mission.route, axis=0), axis=1)))
@@ -207,7 +217,7 @@ class DeadlineLoop:
     def _update_lead(self, compute_s: float) -> None:
         self._plan_times.append(compute_s)
         if len(self._plan_times) >= 5 and (self._cycles % 10 == 0 or compute_s > self._lead_s):
-            p95 = float(np.percentile(np.fromiter(self._plan_times, float), 95))
+            p95 = percentile95(self._plan_times)
             self._lead_s = min(max(p95 + 0.0005, 0.001), 0.008)
 
     def _yaw_for(self, v_enu: np.ndarray, fallback: float) -> float:
@@ -249,10 +259,14 @@ class DeadlineLoop:
             self.clearance.update(t, pos, truth, "virtual")
             obstacles = merge(obstacles, truth)
         lim = self.mission.vehicle
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        if not all(map(math.isfinite, (*pos, *vel))):
             raise Abort(ExitCode.FAILED, "non-finite vehicle state")
         self.route_monitor.update(t, pos)
-        sensed = obstacles.within(pos, lim.sensing_range) if len(obstacles) else obstacles
+        sensed = obstacles
+        if len(obstacles):  # Obstacles.within, without the copy when every one is in range
+            inside = np.linalg.norm(obstacles.position - pos, axis=1) <= lim.sensing_range
+            if not inside.all():
+                sensed = obstacles.select(inside)
         sensed = sensed.with_own_covariance(self._own_covariance(t, st))
         brake = None
         if age > self.cfg.stale_brake:
