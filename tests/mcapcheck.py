@@ -12,6 +12,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 from vosc_mission.mcaplog import CHANNELS
+from vosc_mission.viz.recorder import SCENE_HZ
 
 STATE_TOL = 1e-4  # m, m/s: the CSVs hold 4 (service) or 6 (simulator) decimals
 
@@ -50,7 +51,8 @@ def _close(a: list, b: list[str], what: str) -> None:
         assert (x is None and y == "") or abs(x - float(y)) <= STATE_TOL, (what, a, b)
 
 
-def check_run(run: Path, service: bool, scene: bool = True) -> dict:
+def check_run(run: Path, service: bool, scene: bool = True,
+              scene_period: float | None = None) -> dict:
     """Assert flight.mcap holds what the CSVs hold, and (`scene`: a run of the simulator or
     the service's loop) a scene that matches them; returns read_mcap's result."""
     m = read_mcap(run / "flight.mcap")
@@ -102,23 +104,23 @@ def check_run(run: Path, service: bool, scene: bool = True) -> dict:
         assert m["metadata"]["clock"]["log_time"] == "mission_time"
         assert times[0] == 0
     if scene:
-        check_scene(m, [float(r["t"]) for r in traj])
+        check_scene(m, [float(r["t"]) for r in traj], scene_period or SCENE_PERIOD_S)
     return m
 
 
-SCENE_PERIOD_S = 0.1  # vosc_mission.viz.recorder.SCENE_HZ
+SCENE_PERIOD_S = 1.0 / SCENE_HZ  # the simulator's, and a flight's while a live view serves
 MAX_OBSTACLES = 24  # vosc_mission.viz.recorder.MAX_OBSTACLES: the nearest ones drawn
 
 
-def check_scene(m: dict, mission_t: list[float]) -> None:
+def check_scene(m: dict, mission_t: list[float], period: float = 0.1) -> None:
     """The scene channels against the vehicle and obstacle channels of the same file: one
-    /scene and one /planner/cones per 0.1 s of mission time, the vehicle where its state
+    /scene and one /planner/cones per `period` s of mission time, the vehicle where its state
     says, each obstacle at its logged centre and radius, each cone with its apex on the
     vehicle, its axis at the obstacle and the half-angle asin(R~/d)."""
     msgs, times = m["messages"], m["log_times"]
     scenes, cones = msgs["/scene"], msgs["/planner/cones"]
     span = mission_t[-1] - mission_t[0]
-    assert abs(len(scenes) - (span / SCENE_PERIOD_S + 1)) <= 2, (len(scenes), span)
+    assert abs(len(scenes) - (span / period + 1)) <= 2, (len(scenes), span, period)
     assert len(cones) == len(scenes) and times["/planner/cones"] == times["/scene"]
     assert len(msgs["/scene/global"]) >= 1 and times["/scene/global"][0] <= times["/scene"][0]
     states = dict(zip(times["/vehicle/state"], msgs["/vehicle/state"], strict=True))

@@ -13,8 +13,10 @@ ENU; `t` is mission time s, null before the mission starts):
   /tracks            vosc.Track         every track as received and logged (service only)
   /events            vosc.Event         t, event, fields (events.jsonl; simulator: start,
                                         mode changes, end)
-  /scene             foxglove.SceneUpdate  the 3D scene at 10 Hz: vehicle, obstacles at
-                                        their radius and inflated radius, collision cones
+  /scene             foxglove.SceneUpdate  the 3D scene at 10 Hz (a flight with no live
+                                        view: 2 Hz, viz.recorder.RECORD_HZ): vehicle,
+                                        obstacles at their radius and inflated radius,
+                                        collision cones
   /scene/global      foxglove.SceneUpdate  the global B-spline, when it is new
   /scene/local       foxglove.SceneUpdate  the local trajectory, when it changes
   /planner/cones     vosc.Cones         with each /scene: t, speed_mps, command_mps,

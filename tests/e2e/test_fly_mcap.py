@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.mcapcheck import check_run
+from vosc_mission.viz.recorder import RECORD_HZ
 
 pytestmark = pytest.mark.e2e
 
@@ -24,7 +25,7 @@ def test_fly_mission_writes_flight_mcap_matching_the_csvs(tmp_path: Path) -> Non
                            "--log", str(log), "--quiet"], capture_output=True, text=True,
                           timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    m = check_run(log, service=True)
+    m = check_run(log, service=True, scene_period=1.0 / RECORD_HZ)  # no live view: 2 Hz
     summary = json.loads((log / "summary.json").read_text())
     assert len(m["messages"]["/vehicle/state"]) == summary["setpoints"] > 100
     assert len(m["messages"]["/tracks"]) > 0 and len(m["messages"]["/obstacles"]) > 0

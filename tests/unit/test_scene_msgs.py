@@ -9,6 +9,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -178,3 +179,13 @@ def test_nearly_opposite_directions_keep_their_small_offset() -> None:
                                np.array([1.0, 0, 0])),
                        -np.array([27.0, 0.0012, 0]) / np.linalg.norm([27.0, 0.0012, 0]),
                        atol=1e-5)
+
+
+def test_a_flight_records_its_scene_at_the_lower_rate_unless_a_live_view_serves(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from vosc_mission.viz import live, recorder
+
+    monkeypatch.setattr(live, "_active", None)
+    assert recorder.flight_scene_hz() == recorder.RECORD_HZ < recorder.SCENE_HZ
+    monkeypatch.setattr(live, "_active", object())
+    assert recorder.flight_scene_hz() == recorder.SCENE_HZ

@@ -54,7 +54,7 @@ from vosc_mission.service.step import (
 from vosc_mission.service.virtual import VirtualObstacles
 from vosc_mission.service.watchdog import LoopWatchdog
 from vosc_mission.vehicle.link import VehicleLink, VehicleState
-from vosc_mission.viz.recorder import SceneRecorder  # viz: the scene channels
+from vosc_mission.viz.recorder import SceneRecorder, flight_scene_hz  # viz: the scene channels
 
 __all__ = ["MAX_LATE_DECISIONS", "MAX_PLANNER_FAILURES", "Abort", "FlightResult",
            "FlightService", "default_mission_timeout"]
@@ -84,7 +84,8 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self.receiver = receiver
         self.planner = planner
         self.log = flight_log
-        self.scene = SceneRecorder(mission.vehicle, mission.planner, flight_log.mcap)  # viz
+        self.scene = SceneRecorder(mission.vehicle, mission.planner, flight_log.mcap,
+                                   rate_hz=flight_scene_hz())  # viz
         # waypoint passage along the route (progress-based), listed in the summary
         self.route_monitor = RouteMonitor(mission.route, mission.vehicle, mission.planner,
                                           mission.waypoints)

@@ -5,7 +5,9 @@ trajectory, as Foxglove scene messages (viz.scene_msgs) handed to a sink.
 
 Channels (the sink's topics; mcaplog.CHANNELS registers them):
 
-  /scene          foxglove.SceneUpdate  every 1/rate_hz s of mission time: entities
+  /scene          foxglove.SceneUpdate  every 1/rate_hz s of mission time (SCENE_HZ;
+                                        the service's log with no live view: RECORD_HZ,
+                                        `flight_scene_hz`): entities
                                         `vehicle`, `obstacle/<id>`, `cone/<id>` (the
                                         topic is cleared first, so gone ones vanish)
   /scene/global   foxglove.SceneUpdate  entity `global`: when the planner's global
@@ -23,7 +25,8 @@ commanded velocity (in range, approaching, time to collision within the horizon)
 planner's own test uses its reference velocity, which it does not expose.
 
 Cost per pass: two identity tests; per scene tick (10 Hz): two compiled cone calls and
-the messages of at most MAX_OBSTACLES obstacles (measured: docs/foxglove.md).
+the messages of at most MAX_OBSTACLES obstacles (measured: docs/foxglove.md), ~1 ms of
+CPU, which is why a flight records its scene at RECORD_HZ unless a live view shows it.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from vosc_mission.core.types import Obstacles
 from vosc_mission.viz import scene_msgs as sm
 
 SCENE_HZ = 10.0  # /scene and /planner/cones per second of mission time
+RECORD_HZ = 2.0  # the same in a flight's log while no live view serves (~1 ms a pass)
 ARROW_S = 1.0  # s: a velocity arrow is the distance covered in this time
 MAX_OBSTACLES = 24  # nearest obstacles drawn per scene (bounds the per-tick cost)
 PATH_STEP_S = 0.1  # s between the global trajectory's drawn points
@@ -48,6 +52,14 @@ MAX_LOCAL_POINTS = 300
 MIN_VEHICLE_RADIUS = 0.2  # m, the vehicle's sphere when its body radius is smaller
 
 Sink = Callable[[str, float, dict[str, Any]], None]  # (topic, time on the file's clock s, msg)
+
+
+def flight_scene_hz() -> float:
+    """The scene rate of a flight (Hz of mission time): SCENE_HZ while a live view serves
+    (viz.live), else RECORD_HZ for the log alone."""
+    from vosc_mission.viz import live
+
+    return SCENE_HZ if live.active() is not None else RECORD_HZ
 
 
 def _v(a: np.ndarray) -> list[float]:
