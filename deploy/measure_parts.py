@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""CPU of the service's per-datagram and per-setpoint bookkeeping, in-process.
+
+    python deploy/measure_parts.py [--n N] [--repeat R]
+
+Feeds N track datagrams (one track with a 3x3 covariance and no velocity, as the mock's
+perception sends them) through `TrackIntake.process` into a `TrackTable` with the
+flight log's `track` rows, and writes N setpoints' rows (`FlightLog.cycle`, `.obstacles`
+with one obstacle, the per-cycle flush) plus the table's prediction, into a temporary
+directory; prints one JSON object with the median over R repeats of the thread CPU time
+(time.thread_time) per call, in µs. Run it against another build with
+`env PYTHONPATH=/path/to/tree python -P deploy/measure_parts.py` (docs/hardware.md §8).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vosc_mission.core.tracking import TrackingParams, TrackTable
+from vosc_mission.service.flightlog import FlightLog
+from vosc_mission.service.receiver import TrackIntake, TrackReceiver
+from vosc_mission.tracks import Track, encode_message
+
+T0 = 1.7e9  # UNIX s of the first datagram
+
+
+def _datagrams(n: int, rng: np.random.Generator) -> list[tuple[bytes, float]]:
+    out = []
+    for k in range(n):
+        stamp = T0 + 0.05 * k
+        pos = np.array([12.0, 6.0 - 0.1 * k, 2.5]) + rng.normal(0.0, 0.05, 3)
+        tr = Track("crosser", stamp, pos, 1.0, None, np.eye(3) * 0.0025)
+        out.append((encode_message([tr], stamp), stamp + 0.002))
+    return out
+
+
+def _per_call(fn, n: int) -> float:
+    start = time.thread_time()
+    for k in range(n):
+        fn(k)
+    return (time.thread_time() - start) / n * 1e6
+
+
+def run_once(n: int, seed: int) -> dict[str, float]:
+    """µs of thread CPU per call of each part, one pass of n datagrams and n setpoints."""
+    rng = np.random.default_rng(seed)
+    grams = _datagrams(n, rng)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = FlightLog(Path(tmp) / "log")
+        table = TrackTable(TrackingParams(meas_std=0.05))
+        receiver = TrackReceiver("127.0.0.1", 0)
+        intake = TrackIntake(receiver, table, max_age=1.0, max_future=0.5,
+                             on_track=lambda tr, arrival: log.track(1.0, arrival, tr))
+
+        def datagram(k: int) -> None:
+            data, arrival = grams[k]
+            receiver.push(data, arrival)
+            intake.process(0.005, now_unix=lambda: arrival)
+
+        out = {"datagram_us": _per_call(datagram, n)}
+        z = np.zeros(3)
+        flush = getattr(log, "maybe_flush", log.flush)  # this tree's per-cycle flush
+        ids, pos = ("crosser",), np.array([[12.0, 0.0, 2.5]])
+        vel, rad, cov = np.array([[0.0, -2.0, 0.0]]), np.array([1.0]), np.eye(3)[None] * 0.01
+
+        def setpoint(k: int) -> None:
+            t = 0.02 * k
+            log.cycle(t, z, z, z, "track", 0, False, 1, 0.2, 90.0, z, 1, 3.0, 0.1, 8.0,
+                      T0 + t, "OFFBOARD")
+            log.obstacles(t, ids, pos, rad, vel, cov)
+            flush()
+
+        out["setpoint_log_us"] = _per_call(setpoint, n)
+        end = T0 + 0.05 * n
+        out["table_prediction_us"] = _per_call(lambda k: table.obstacles(end + 1e-4 * k), n)
+        log.close()
+        receiver.close()
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=2000, help="datagrams and setpoints per repeat")
+    p.add_argument("--repeat", type=int, default=5)
+    ns = p.parse_args(argv)
+    runs = [run_once(ns.n, seed) for seed in range(ns.repeat)]
+    print(json.dumps({k: round(statistics.median(r[k] for r in runs), 1) for k in runs[0]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
