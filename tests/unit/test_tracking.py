@@ -192,3 +192,43 @@ def test_model_matrices_are_the_kronecker_products(dt: float, q: float) -> None:
     Q = q * np.kron(np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]), eye)
     assert np.array_equal(tracking.transition_matrix(dt), F)
     assert np.array_equal(tracking.process_noise(dt, q), Q)
+
+
+def _predicted(table: TrackTable, tid: str, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The documented prediction of one track to t, from its stored state (reference)."""
+    x, P, stamp = table.state(tid)
+    dt = max(t - stamp, 0.0)
+    q = table.params.accel_psd
+    cov = (P[:3, :3] + dt * (P[:3, 3:] + P[3:, :3]) + dt**2 * P[3:, 3:]
+           + q * np.float64(dt) ** 3 / 3.0 * np.eye(3))
+    return x[:3] + x[3:] * dt, cov
+
+
+_steps = st.lists(st.tuples(st.sampled_from(["a", "b", "c", "d"]), st.floats(0.0, 0.6),
+                            st.booleans(), st.floats(-5.0, 5.0), st.sampled_from([0, 1, 1, 2])),
+                  min_size=1, max_size=40)
+
+
+@settings(max_examples=150, deadline=None)
+@given(_steps, st.integers(1, 3))
+def test_prediction_between_updates_is_the_stored_state_propagated(steps, capacity) -> None:
+    """obstacles(t) gathers the live tracks once per change of the table: after any mix of
+    new tracks, updates, evictions, prunes and reads it is still every live track's own
+    state propagated to t (the reference formula above), and nothing else."""
+    table = TrackTable(TrackingParams(capacity=capacity, max_age=1.0, meas_std=0.1))
+    table.parked_ids = frozenset({"d"})
+    t = 100.0
+    for tid, gap, with_vel, x, read in steps:
+        t += gap
+        table.ingest(_det(tid, t, [x, 1.0, 2.0], [0.5, 0.0, 0.0] if with_vel else None,
+                          np.eye(3) * 0.01 if not with_vel else None))
+        reads = ((), (t, t + 0.05), (t, t + 0.05, t + 1.5))[read]  # t + 1.5 prunes, parks "d"
+        for when in reads:
+            obs = table.obstacles(when)
+            assert len(obs) == len(table) and set(obs.ids) == set(table._slot)
+            for k, oid in enumerate(obs.ids):
+                pos, cov = _predicted(table, oid, when)
+                np.testing.assert_allclose(obs.position[k], pos, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(obs.covariance[k], cov, rtol=1e-12, atol=1e-15)
+                x, _, _ = table.state(oid)
+                assert np.array_equal(obs.velocity[k], x[3:])

@@ -115,7 +115,8 @@ class TrackTable:
         self._updates = np.zeros(n, dtype=np.int64)
         self._ids: list[str | None] = [None] * n
         self._slot: dict[str, int] = {}
-        self._ids_cache: tuple[np.ndarray, tuple[str, ...]] | None = None
+        # the live tracks gathered for obstacles(): ids and state blocks, None once stale
+        self._live: tuple | None = None
         self.reference: np.ndarray | None = None  # (3,) m, e.g. the vehicle: far tracks go first
 
     def set_reference(self, point: np.ndarray | None) -> None:
@@ -151,7 +152,6 @@ class TrackTable:
         self._slot[obs.id] = slot
         self._active[slot] = True
         self._updates[slot] = 0
-        self._ids_cache = None
         self._init(slot, obs)
         return outcome
 
@@ -169,6 +169,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] = 1
+        self._live = None
 
     def _set_direct(self, slot: int, obs: Observation) -> None:
         """A reported velocity (already estimated by the sender) replaces the state."""
@@ -186,6 +187,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] += 1
+        self._live = None
 
     def _update(self, slot: int, obs: Observation) -> None:
         if obs.velocity is not None:
@@ -207,6 +209,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] += 1
+        self._live = None
 
     def _free(self, slot: int) -> None:
         tid = self._ids[slot]
@@ -215,7 +218,7 @@ class TrackTable:
         self._ids[slot] = None
         self._active[slot] = False
         self._stamp[slot] = -np.inf
-        self._ids_cache = None
+        self._live = None
 
     def prune(self, t: float) -> int:
         """Drop tracks whose last observation is older than max_age at time t (s); a parked id
@@ -228,6 +231,7 @@ class TrackTable:
                 self._x[slot, 3:] = 0.0
                 self._P[slot, :3, 3:] = self._P[slot, 3:, :3] = 0.0
                 self._stamp[slot] = t
+                self._live = None
                 continue
             self._free(int(slot))
             dropped += 1
@@ -252,21 +256,18 @@ class TrackTable:
         (the vehicle's own position uncertainty is added by its user: Obstacles.with_own_covariance).
         """
         self.prune(t)
-        if self._ids_cache is None:
+        live = self._live
+        if live is None:  # gathered once per change of the table, not once per call
             idx = np.flatnonzero(self._active)
-            self._ids_cache = (idx, tuple(self._ids[i] for i in idx))  # type: ignore[misc]
-        idx, ids = self._ids_cache
-        if len(idx) == 0:
+            x, P = self._x[idx], self._P[idx]
+            live = self._live = (
+                tuple(self._ids[i] for i in idx), x[:, :3], x[:, 3:], P[:, :3, :3],
+                P[:, :3, 3:] + P[:, 3:, :3], P[:, 3:, 3:], self._stamp[idx], self._radius[idx])
+        ids, xp, xv, Ppp, Pcross, Pvv, stamp, radius = live
+        if len(ids) == 0:
             return Obstacles.empty()
-        x = self._x[idx]
-        P = self._P[idx]
-        dt = np.maximum(t - self._stamp[idx], 0.0)
-        pos = x[:, :3] + x[:, 3:] * dt[:, None]
+        dt = np.maximum(t - stamp, 0.0)
+        pos = xp + xv * dt[:, None]
         d1 = dt[:, None, None]
-        cov = (
-            P[:, :3, :3]
-            + d1 * (P[:, :3, 3:] + P[:, 3:, :3])
-            + d1**2 * P[:, 3:, 3:]
-            + self.params.accel_psd * d1**3 / 3.0 * _I3
-        )
-        return Obstacles(ids, pos, x[:, 3:].copy(), self._radius[idx].copy(), cov)
+        cov = Ppp + d1 * Pcross + d1**2 * Pvv + self.params.accel_psd * d1**3 / 3.0 * _I3
+        return Obstacles(ids, pos, xv.copy(), radius.copy(), cov)
