@@ -2,6 +2,7 @@
 """CPU of the service's per-datagram and per-setpoint bookkeeping, in-process.
 
     python deploy/measure_parts.py [--n N] [--repeat R]
+    python deploy/measure_parts.py --imports
 
 Feeds N track datagrams (one track with a 3x3 covariance and no velocity, as the mock's
 perception sends them) through `TrackIntake.process` into a `TrackTable` with the
@@ -10,28 +11,30 @@ with one obstacle, the per-cycle flush) plus the table's prediction, into a temp
 directory; prints one JSON object with the median over R repeats of the thread CPU time
 (time.thread_time) per call, in µs. Run it against another build with
 `env PYTHONPATH=/path/to/tree python -P deploy/measure_parts.py` (docs/hardware.md §8).
+`--imports`: instead, VmRSS (MiB) after each import fly-mission makes, in order, and after
+loading the planner's cached kernels, as [what, added, total] rows (run it fresh: the
+numbers are this process's).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
-
-from vosc_mission.core.tracking import TrackingParams, TrackTable
-from vosc_mission.service.flightlog import FlightLog
-from vosc_mission.service.receiver import TrackIntake, TrackReceiver
-from vosc_mission.tracks import Track, encode_message
+from typing import Any
 
 T0 = 1.7e9  # UNIX s of the first datagram
 
 
-def _datagrams(n: int, rng: np.random.Generator) -> list[tuple[bytes, float]]:
+def _datagrams(n: int, rng: Any) -> list[tuple[bytes, float]]:
+    import numpy as np
+
+    from vosc_mission.tracks import Track, encode_message
+
     out = []
     for k in range(n):
         stamp = T0 + 0.05 * k
@@ -50,6 +53,12 @@ def _per_call(fn, n: int) -> float:
 
 def run_once(n: int, seed: int) -> dict[str, float]:
     """µs of thread CPU per call of each part, one pass of n datagrams and n setpoints."""
+    import numpy as np
+
+    from vosc_mission.core.tracking import TrackingParams, TrackTable
+    from vosc_mission.service.flightlog import FlightLog
+    from vosc_mission.service.receiver import TrackIntake, TrackReceiver
+
     rng = np.random.default_rng(seed)
     grams = _datagrams(n, rng)
     with tempfile.TemporaryDirectory() as tmp:
@@ -85,11 +94,52 @@ def run_once(n: int, seed: int) -> dict[str, float]:
     return out
 
 
+IMPORTS = (
+    ("numpy", ("numpy",)),
+    ("filterpy.kalman (with it scipy.stats, .sparse, .linalg)", ("filterpy.kalman",)),
+    ("scipy.sparse.csgraph after filterpy", ("scipy.sparse.csgraph",)),
+    ("numba", ("numba",)),
+    ("mavsdk", ("mavsdk",)),
+    ("mcap, lz4, yaml, typer", ("mcap.writer", "lz4.frame", "yaml", "typer")),
+    ("the fly-mission command's modules", ("vosc_mission.service.app",
+                                           "vosc_mission.vehicle.mavsdk_link",
+                                           "vosc_mission.planners", "vosc_mission.commands.fly")),
+)
+
+
+def _rss_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return float(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def imports_rss() -> list[tuple[str, float, float]]:
+    """[what, MiB added, MiB total] after Python, each import and the loaded kernels."""
+    rows = [("python", 0.0, _rss_mib())]
+    for name, modules in IMPORTS:
+        for m in modules:
+            importlib.import_module(m)
+        rows.append((name, 0.0, _rss_mib()))
+    from vosc_mission import kernel_cache
+    from vosc_mission.core.vosc import warm_up
+
+    kernel_cache.configure()  # as fly-mission: the kernels from the cache, not compiled here
+    warm_up()
+    rows.append(("the planner's kernels loaded from the cache", 0.0, _rss_mib()))
+    return [(n, round(t - (rows[k - 1][2] if k else t), 1), round(t, 1))
+            for k, (n, _, t) in enumerate(rows)]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=2000, help="datagrams and setpoints per repeat")
     p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--imports", action="store_true", help="the RSS of each import instead")
     ns = p.parse_args(argv)
+    if ns.imports:
+        print(json.dumps(imports_rss()))
+        return 0
     runs = [run_once(ns.n, seed) for seed in range(ns.repeat)]
     print(json.dumps({k: round(statistics.median(r[k] for r in runs), 1) for k in runs[0]}))
     return 0
