@@ -35,8 +35,8 @@ While a live view serves (vosc_mission.viz.live), every message is written at on
 also goes to it.
 
 The service's per-cycle rows (`cycle`, `obstacles`, `track`) are encoded by format
-strings, byte for byte what `encode` makes of the same dicts (tests/unit/test_mcaplog.py),
-at a third of json.dumps' cost.
+strings, byte for byte what `encode` makes of the same dicts
+(tests/unit/test_flightlog_batch.py), at a third of json.dumps' cost.
 """
 
 from __future__ import annotations
@@ -246,7 +246,7 @@ def _j(x: Any) -> str:
 
 
 def _jv(a: Any) -> str:
-    """A 3-vector as json.dumps writes [_n(a[0]), _n(a[1]), _n(a[2])]."""
+    """A 3-vector as json.dumps writes a list of its numbers (null where not finite)."""
     return f"[{_j(a[0])}, {_j(a[1])}, {_j(a[2])}]"
 
 
