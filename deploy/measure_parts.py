@@ -19,7 +19,6 @@ numbers are this process's).
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import statistics
 import tempfile
@@ -94,16 +93,48 @@ def run_once(n: int, seed: int) -> dict[str, float]:
     return out
 
 
+def _import_numpy() -> None:
+    import numpy  # noqa: F401
+
+
+def _import_filterpy() -> None:
+    import filterpy.kalman  # noqa: F401
+
+
+def _import_csgraph() -> None:
+    import scipy.sparse.csgraph  # noqa: F401
+
+
+def _import_numba() -> None:
+    import numba  # noqa: F401
+
+
+def _import_mavsdk() -> None:
+    import mavsdk  # noqa: F401
+
+
+def _import_log_and_cli() -> None:
+    import lz4.frame  # noqa: F401
+    import mcap.writer  # noqa: F401
+    import typer  # noqa: F401
+    import yaml  # noqa: F401
+
+
+def _import_fly_mission() -> None:
+    import vosc_mission.commands.fly  # noqa: F401
+    import vosc_mission.planners  # noqa: F401
+    import vosc_mission.service.app  # noqa: F401
+    import vosc_mission.vehicle.mavsdk_link  # noqa: F401
+
+
 IMPORTS = (
-    ("numpy", ("numpy",)),
-    ("filterpy.kalman (with it scipy.stats, .sparse, .linalg)", ("filterpy.kalman",)),
-    ("scipy.sparse.csgraph after filterpy", ("scipy.sparse.csgraph",)),
-    ("numba", ("numba",)),
-    ("mavsdk", ("mavsdk",)),
-    ("mcap, lz4, yaml, typer", ("mcap.writer", "lz4.frame", "yaml", "typer")),
-    ("the fly-mission command's modules", ("vosc_mission.service.app",
-                                           "vosc_mission.vehicle.mavsdk_link",
-                                           "vosc_mission.planners", "vosc_mission.commands.fly")),
+    ("numpy", _import_numpy),
+    ("filterpy.kalman (with it scipy.stats, .sparse, .linalg)", _import_filterpy),
+    ("scipy.sparse.csgraph after filterpy", _import_csgraph),
+    ("numba", _import_numba),
+    ("mavsdk", _import_mavsdk),
+    ("mcap, lz4, yaml, typer", _import_log_and_cli),
+    ("the fly-mission command's modules", _import_fly_mission),
 )
 
 
@@ -117,9 +148,8 @@ def _rss_mib() -> float:
 def imports_rss() -> list[tuple[str, float, float]]:
     """[what, MiB added, MiB total] after Python, each import and the loaded kernels."""
     rows = [("python", 0.0, _rss_mib())]
-    for name, modules in IMPORTS:
-        for m in modules:
-            importlib.import_module(m)
+    for name, load in IMPORTS:
+        load()
         rows.append((name, 0.0, _rss_mib()))
     from vosc_mission import kernel_cache
     from vosc_mission.core.vosc import warm_up
