@@ -19,6 +19,8 @@ from filterpy.kalman import KalmanFilter
 from vosc_mission.core.types import Obstacles
 
 _I3 = np.eye(3)
+_AXES = np.arange(3)
+_POS, _VEL = _AXES, _AXES + 3  # fancy indices of the diagonals of the 3x3 blocks
 
 # ingest() outcomes (the service counts them)
 NEW = "new"
@@ -29,8 +31,11 @@ TABLE_FULL = "table_full"  # table full and this track is the farthest: dropped
 
 
 def transition_matrix(dt: float) -> np.ndarray:
-    """F (6x6) of the constant-velocity model over dt seconds: p' = p + v dt, v' = v."""
-    return np.kron(np.array([[1.0, dt], [0.0, 1.0]]), _I3)
+    """F (6x6) of the constant-velocity model over dt seconds: p' = p + v dt, v' = v.
+    (kron([[1, dt], [0, 1]], I3), filled in place: the same numbers, a tenth of the time.)"""
+    F = np.eye(6)
+    F[_POS, _VEL] = dt
+    return F
 
 
 def measurement_matrix() -> np.ndarray:
@@ -42,10 +47,14 @@ def process_noise(dt: float, accel_psd: float) -> np.ndarray:
     """Q (6x6) for continuous white-noise acceleration of spectral density accel_psd (m^2/s^3).
 
     Additive over time (Q(a) propagated plus Q(b) equals Q(a+b)), so tracks can be
-    propagated to any planning time in one step.
+    propagated to any planning time in one step. (accel_psd * kron(block, I3), filled in
+    place: the same numbers.)
     """
-    block = np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-    return accel_psd * np.kron(block, _I3)
+    Q = np.zeros((6, 6))
+    Q[_POS, _POS] = accel_psd * (dt**3 / 3.0)
+    Q[_POS, _VEL] = Q[_VEL, _POS] = accel_psd * (dt**2 / 2.0)
+    Q[_VEL, _VEL] = accel_psd * dt
+    return Q
 
 
 def make_cv_filter(meas_std: float, vel_std: float, accel_psd: float) -> KalmanFilter:
@@ -106,7 +115,8 @@ class TrackTable:
         self._updates = np.zeros(n, dtype=np.int64)
         self._ids: list[str | None] = [None] * n
         self._slot: dict[str, int] = {}
-        self._ids_cache: tuple[np.ndarray, tuple[str, ...]] | None = None
+        # the live tracks gathered for obstacles(): ids and state blocks, None once stale
+        self._live: tuple | None = None
         self.reference: np.ndarray | None = None  # (3,) m, e.g. the vehicle: far tracks go first
 
     def set_reference(self, point: np.ndarray | None) -> None:
@@ -142,7 +152,6 @@ class TrackTable:
         self._slot[obs.id] = slot
         self._active[slot] = True
         self._updates[slot] = 0
-        self._ids_cache = None
         self._init(slot, obs)
         return outcome
 
@@ -160,6 +169,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] = 1
+        self._live = None
 
     def _set_direct(self, slot: int, obs: Observation) -> None:
         """A reported velocity (already estimated by the sender) replaces the state."""
@@ -177,6 +187,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] += 1
+        self._live = None
 
     def _update(self, slot: int, obs: Observation) -> None:
         if obs.velocity is not None:
@@ -198,6 +209,7 @@ class TrackTable:
         self._stamp[slot] = obs.stamp
         self._radius[slot] = obs.radius
         self._updates[slot] += 1
+        self._live = None
 
     def _free(self, slot: int) -> None:
         tid = self._ids[slot]
@@ -206,7 +218,7 @@ class TrackTable:
         self._ids[slot] = None
         self._active[slot] = False
         self._stamp[slot] = -np.inf
-        self._ids_cache = None
+        self._live = None
 
     def prune(self, t: float) -> int:
         """Drop tracks whose last observation is older than max_age at time t (s); a parked id
@@ -219,6 +231,7 @@ class TrackTable:
                 self._x[slot, 3:] = 0.0
                 self._P[slot, :3, 3:] = self._P[slot, 3:, :3] = 0.0
                 self._stamp[slot] = t
+                self._live = None
                 continue
             self._free(int(slot))
             dropped += 1
@@ -243,21 +256,18 @@ class TrackTable:
         (the vehicle's own position uncertainty is added by its user: Obstacles.with_own_covariance).
         """
         self.prune(t)
-        if self._ids_cache is None:
+        live = self._live
+        if live is None:  # gathered once per change of the table, not once per call
             idx = np.flatnonzero(self._active)
-            self._ids_cache = (idx, tuple(self._ids[i] for i in idx))  # type: ignore[misc]
-        idx, ids = self._ids_cache
-        if len(idx) == 0:
+            x, P = self._x[idx], self._P[idx]
+            live = self._live = (
+                tuple(self._ids[i] for i in idx), x[:, :3], x[:, 3:], P[:, :3, :3],
+                P[:, :3, 3:] + P[:, 3:, :3], P[:, 3:, 3:], self._stamp[idx], self._radius[idx])
+        ids, xp, xv, Ppp, Pcross, Pvv, stamp, radius = live
+        if len(ids) == 0:
             return Obstacles.empty()
-        x = self._x[idx]
-        P = self._P[idx]
-        dt = np.maximum(t - self._stamp[idx], 0.0)
-        pos = x[:, :3] + x[:, 3:] * dt[:, None]
+        dt = np.maximum(t - stamp, 0.0)
+        pos = xp + xv * dt[:, None]
         d1 = dt[:, None, None]
-        cov = (
-            P[:, :3, :3]
-            + d1 * (P[:, :3, 3:] + P[:, 3:, :3])
-            + d1**2 * P[:, 3:, 3:]
-            + self.params.accel_psd * d1**3 / 3.0 * _I3
-        )
-        return Obstacles(ids, pos, x[:, 3:].copy(), self._radius[idx].copy(), cov)
+        cov = Ppp + d1 * Pcross + d1**2 * Pvv + self.params.accel_psd * d1**3 / 3.0 * _I3
+        return Obstacles(ids, pos, xv.copy(), radius.copy(), cov)
