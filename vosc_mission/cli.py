@@ -213,11 +213,15 @@ def bench_paper(
     missions: Optional[Path] = typer.Option(
         None, "--missions", help="Directory with the paper_*.yaml missions (default: repo missions/)"
     ),
+    families: Optional[str] = typer.Option(
+        None, "--families", help="Comma-separated subset of exp1-single-dynamic, exp2-multi-dynamic, "
+        "exp3-random, random-dense, random-noisy, random-fast (default: all)"
+    ),
 ) -> None:
     """Experiments 1-3 and harder families for every planner (exit 0 ran, 2 bad input)."""
     from vosc_mission.commands.bench import paper_cmd
 
-    raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions))
+    raise typer.Exit(paper_cmd(out, seeds, jobs, quick, planners, missions, families))
 
 
 @bench_app.command("sweep")

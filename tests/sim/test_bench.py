@@ -14,7 +14,15 @@ from typer.testing import CliRunner
 from vosc_mission.cli import app
 from vosc_mission.mission import load_mission
 from vosc_mission.planners import is_available
-from vosc_mission.sim.bench import EXP1, EXP2, EXP3, RESULT_COLUMNS, Plan
+from vosc_mission.sim.bench import (
+    EXP1,
+    EXP2,
+    EXP3,
+    FAMILIES,
+    FAST,
+    RESULT_COLUMNS,
+    Plan,
+)
 from vosc_mission.sim.bench_latency import threatening_scene
 
 pytestmark = pytest.mark.bench
@@ -76,6 +84,45 @@ def test_bench_paper_bad_input(tmp_path: Path):
     assert res.exit_code == 2
     res = CliRunner().invoke(app, ["bench", "paper", "--out", str(tmp_path), "--seeds", "0"])
     assert res.exit_code == 2
+    res = CliRunner().invoke(app, ["bench", "paper", "--out", str(tmp_path), "--families",
+                                   "exp3-random,nope"])
+    assert res.exit_code == 2
+    assert res.output.strip() == ("--families: unknown family 'nope'; choose from "
+                                  + ", ".join(FAMILIES))
+
+
+def test_bench_families_select_the_runs():
+    from vosc_mission.sim.bench import MISSION_FILES, build_specs, default_missions_dir
+
+    missions = {e: load_mission(default_missions_dir() / f) for e, f in MISSION_FILES.items()}
+    plan = Plan(seeds=2, families=(EXP1, FAST))
+    specs = build_specs(missions, ["vosc", "dwa"], plan)
+    assert {s.experiment for s in specs} == {EXP1, FAST}
+    assert len(specs) == 2 * (1 + 2 * len(plan.fast_counts))
+    every = build_specs(missions, ["vosc"], Plan(seeds=2))
+    assert {s.experiment for s in every} == set(FAMILIES)
+
+
+def _row(exp: str, planner: str, seed: int, success: int, path: float, speed: str) -> dict:
+    return {"experiment": exp, "planner": planner, "obstacles": 4, "seed": seed,
+            "success": success, "path_length_m": path, "flight_time_s": path / 2,
+            "jerk_rms": 1.0, "min_avoid_speed_mps": speed, "accel_energy": 10.0}
+
+
+def test_side_by_side_pairs_the_scenarios_both_flew():
+    from vosc_mission.sim.bench_report import _side_by_side
+
+    rows = [_row(EXP3, "vosc", 0, 1, 12.0, "1.5"), _row(EXP3, "dwa", 0, 1, 10.0, "1.0"),
+            _row(EXP3, "vosc", 1, 1, 20.0, "0.5"), _row(EXP3, "dwa", 1, 0, 99.0, ""),
+            _row(EXP3, "vosc", 2, 0, 99.0, ""), _row(EXP3, "dwa", 2, 1, 30.0, "2.0"),
+            _row(FAST, "vosc", 0, 1, 5.0, ""), _row(FAST, "dwa", 0, 0, 5.0, "")]
+    text = "\n".join(_side_by_side(rows, ["vosc", "dwa"]))
+    assert "| room families: path length m | 12.00 | 10.00 | 1.20 |" in text  # seed 0 only
+    assert "| room families: min speed while avoiding m/s | 1.50 | 1.00 | 1.50 |" in text
+    assert "| room families: success | 2/3 | 2/3 | |" in text
+    assert "| obstacles faster than the vehicle: success | 1/1 | 0/1 | |" in text
+    assert "experiment 1" not in text  # no such runs
+    assert _side_by_side(rows, ["vosc", "orca"]) == []
 
 
 @pytest.mark.parametrize("clock", ["wall", "cpu"])

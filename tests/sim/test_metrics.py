@@ -37,6 +37,33 @@ def test_accel_and_jerk_known_answers() -> None:
     assert metrics.max_speed(lin) == pytest.approx(3.0 * t[-1])
 
 
+def test_accel_energy_known_answers() -> None:
+    t = np.arange(0.0, 4.0 + 1e-9, 0.02)
+    lin = np.outer(t, [0.0, 3.0, 4.0])  # constant 5 m/s^2 for 4 s: 25 x 4
+    assert metrics.accel_energy(t, lin) == pytest.approx(100.0, rel=1e-9)
+    # a brake from 8 m/s to rest and back at 4 m/s^2 (2 s each): 16 x 4 s, as a steady
+    # turn at 4 m/s^2 for 4 s costs
+    v = np.zeros((len(t), 3))
+    v[:, 0] = np.abs(8.0 - 4.0 * t)
+    assert metrics.accel_energy(t, v) == pytest.approx(64.0, rel=1e-9)
+    w = 0.5  # rad/s: |v| = 8 m/s turning at 4 m/s^2
+    turn = 8.0 * np.column_stack([np.cos(w * t), np.sin(w * t), 0.0 * t])
+    assert metrics.accel_energy(t, turn) == pytest.approx(64.0, rel=1e-3)
+    assert metrics.accel_energy(t, np.ones((len(t), 3))) == 0.0
+    assert metrics.accel_energy(t[:1], lin[:1]) == 0.0
+
+
+def test_min_speed_avoiding() -> None:
+    speed = np.array([0.0, 1.0, 4.5, 5.0, 3.0, 2.0, 4.0, 5.0, 1.0])
+    v = np.column_stack([speed, 0 * speed, 0 * speed])
+    modes = ["avoid", "avoid", "track", "track", "avoid", "brake", "avoid", "track", "done"]
+    # the take-off (before 0.9 x 5 m/s) and the samples in track / done do not count
+    assert metrics.min_speed_avoiding(v, modes, 5.0) == 2.0
+    assert metrics.min_speed_avoiding(v, ["track"] * len(speed), 5.0) is None
+    assert metrics.min_speed_avoiding(v, modes, 6.0) is None  # never at cruise
+    assert metrics.min_speed_avoiding(v, modes[:-1], 5.0) is None  # modes not aligned
+
+
 def test_percentiles_ms() -> None:
     d = np.arange(1, 101) * 1e-3  # 1..100 ms
     p50, p99, pmax = metrics.percentiles_ms(d)

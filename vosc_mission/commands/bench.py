@@ -97,10 +97,18 @@ def _available(planners: tuple[str, ...], aliases: dict[str, str] | None = None
 
 
 def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, planners: str | None,
-              missions_dir: Path | None) -> int:
+              missions_dir: Path | None, families: str | None = None) -> int:
     """Run the benchmark; exit 0 when it ran (failed runs are results, not errors)."""
+    from dataclasses import replace
+
     from vosc_mission.mission import MissionError
-    from vosc_mission.sim.bench import PAPER_PLANNERS, Plan, default_missions_dir, run_paper
+    from vosc_mission.sim.bench import (
+        FAMILIES,
+        PAPER_PLANNERS,
+        Plan,
+        default_missions_dir,
+        run_paper,
+    )
     from vosc_mission.sim.bench_report import write_report
 
     if seeds is None:
@@ -118,7 +126,13 @@ def paper_cmd(out: Path, seeds: int | None, jobs: int | None, quick: bool, plann
     if not missions_dir.is_dir():
         err(f"--missions: no such directory {missions_dir}")
         return ExitCode.BAD_INPUT
+    only = _split(families, ())
+    bad = [f for f in only if f not in FAMILIES]
+    if bad:
+        err(f"--families: unknown family {bad[0]!r}; choose from {', '.join(FAMILIES)}")
+        return ExitCode.BAD_INPUT
     plan = Plan.quick(seeds) if quick else Plan(seeds=seeds)
+    plan = replace(plan, families=only)
     jobs = jobs or os.cpu_count() or 1
     start = time.monotonic()
     show = Progress()

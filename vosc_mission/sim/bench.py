@@ -33,7 +33,7 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "path_length_m", "flight_time_s", "jerk_rms", "plan_ms_p50", "plan_ms_p99", "run_dir",
     # extras after the agreed columns
     "reached_goal", "end_reason", "contact_t_s", "final_distance_m", "replans",
-    "geofence_violation_m", "error",
+    "geofence_violation_m", "error", "min_avoid_speed_mps", "accel_energy",
 )
 GEOFENCE_TOLERANCE_M = 0.1  # m outside the mission geofence that counts as leaving it
 PAPER_PLANNERS: tuple[str, ...] = ("vosc", "bspline", "dwa", "orca")
@@ -42,6 +42,8 @@ DENSE, NOISY, FAST = "random-dense", "random-noisy", "random-fast"
 EXP3_COUNTS = (2, 3, 4, 5, 6, 7, 8)
 NOISE_M = 0.1  # m, per-axis position noise of the noisy family
 FAST_FACTOR = (1.2, 1.5)  # obstacle speed range / vehicle max speed in the fast family
+
+FAMILIES: tuple[str, ...] = (EXP1, EXP2, EXP3, DENSE, NOISY, FAST)
 
 MISSION_FILES = {
     EXP1: "paper_single_dynamic.yaml",
@@ -75,6 +77,7 @@ class Plan:
     noisy_counts: tuple[int, ...] = (4, 8)
     fast_counts: tuple[int, ...] = (2, 4)
     scripted: bool = True  # experiments 1 and 2
+    families: tuple[str, ...] = ()  # only these families (FAMILIES); () = every one
 
     @staticmethod
     def quick(seeds: int = 1) -> Plan:
@@ -103,6 +106,8 @@ def build_specs(
     specs: list[RunSpec] = []
 
     def add(exp: str, mission: Mission, count: int, seed: int) -> None:
+        if plan.families and exp not in plan.families:
+            return
         for p in planners:
             specs.append(RunSpec(exp, p, count, seed, mission, f"{exp}/{p}-n{count}-s{seed}"))
 
@@ -160,6 +165,7 @@ def run_one(spec: RunSpec, out_root: str) -> dict:
         contact_t_s=_num(s.contact_t_s), final_distance_m=_num(s.final_distance_m),
         replans=s.replans,
         geofence_violation_m=_num(getattr(s, "geofence_violation_m", None)),
+        min_avoid_speed_mps=_num(s.min_avoid_speed_mps), accel_energy=_num(s.accel_energy),
     )
     return row
 
@@ -226,8 +232,9 @@ def run_paper(
 
 def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:
     """Aggregates per (experiment, planner, obstacles): n, success rate, means over successful
-    runs (path, time, jerk), worst and mean min clearance, median of the per-run p50 and
-    median of the per-run p99 decision times."""
+    runs (path, time, jerk, energy proxy), the slowest speed while avoiding over successful
+    runs, worst and mean min clearance, median of the per-run p50 and median of the per-run
+    p99 decision times."""
     groups: dict[tuple[str, str, int], list[dict]] = {}
     for r in rows:
         groups.setdefault((r["experiment"], r["planner"], int(r["obstacles"])), []).append(r)
@@ -246,6 +253,8 @@ def summarize_groups(rows: Sequence[dict]) -> dict[tuple[str, str, int], dict]:
             "path_length_m": _mean(ok, "path_length_m"),
             "flight_time_s": _mean(ok, "flight_time_s"),
             "jerk_rms": _mean(ok, "jerk_rms"),
+            "min_avoid_speed": _agg(ok, "min_avoid_speed_mps", np.min),
+            "accel_energy": _mean(ok, "accel_energy"),
             "min_clearance_worst": _agg(rs, "min_clearance_m", np.min),
             "min_clearance_mean": _agg(rs, "min_clearance_m", np.mean),
             "plan_ms_p50": _agg(rs, "plan_ms_p50", np.median),

@@ -39,6 +39,9 @@ METRICS = (
     ("path length (m, mean of successful runs)", "path_length_m"),
     ("flight time (s, mean of successful runs)", "flight_time_s"),
     ("smoothness: RMS jerk (m/s^3, mean of successful runs)", "jerk_rms"),
+    ("minimum speed while avoiding (m/s, slowest successful run, from the first time at "
+     "90 % of cruise on)", "min_avoid_speed"),
+    ("energy proxy: integral of |a|^2 (m^2/s^3, mean of successful runs)", "accel_energy"),
     ("minimum clearance (m, worst run / mean)", "min_clearance"),
     ("decision time (ms, median over runs of each run p50 / p99)", "plan_ms"),
 )
@@ -71,8 +74,9 @@ def _scripted_table(exp: str, groups: dict, planners: Sequence[str]) -> list[str
         return []
     lines = [f"## {FAMILY_TITLES[exp]}", "",
              "| planner | success | path length m | flight time s | RMS jerk m/s^3 | "
+             "min speed avoiding m/s | energy proxy m^2/s^3 | "
              "min clearance m | decision p50 ms | decision p99 ms |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     by_planner = {k[1]: groups[k] for k in keys}
     for p in planners:
         g = by_planner.get(p)
@@ -82,7 +86,8 @@ def _scripted_table(exp: str, groups: dict, planners: Sequence[str]) -> list[str
             "contact" if g["contact"] else ("error" if g["error"] else "no (time-out)"))
         lines.append(
             f"| {p} | {ok} | {_f(g['path_length_m'])} | {_f(g['flight_time_s'])} | "
-            f"{_f(g['jerk_rms'])} | {_f(g['min_clearance_worst'])} | "
+            f"{_f(g['jerk_rms'])} | {_f(g['min_avoid_speed'])} | {_f(g['accel_energy'], 0)} | "
+            f"{_f(g['min_clearance_worst'])} | "
             f"{_f(g['plan_ms_p50'], 3)} | {_f(g['plan_ms_p99'], 3)} |"
         )
     ours = by_planner.get("vosc")
@@ -98,6 +103,77 @@ def _scripted_table(exp: str, groups: dict, planners: Sequence[str]) -> list[str
                        f"{abs(dt):.2f} % {'faster' if dt >= 0 else 'slower'} than {p}")
         if rel:
             lines += ["", "vosc path: " + "; ".join(rel) + "."]
+    return lines + [""]
+
+
+ROOM_FAMILIES = (EXP3, DENSE, NOISY)  # the paper's room and its harder variants
+SIDE_METRICS = (("path length m", "path_length_m"), ("flight time s", "flight_time_s"),
+                ("RMS jerk m/s^3", "jerk_rms"),
+                ("min speed while avoiding m/s", "min_avoid_speed_mps"),
+                ("energy proxy m^2/s^3", "accel_energy"))
+
+
+def _paired(rows: Sequence[dict], exps: Sequence[str], a: str, b: str
+            ) -> list[tuple[dict, dict]]:
+    """(row of a, row of b) for every scenario of `exps` that both planners flew to the
+    goal without contact."""
+    def key(r: dict) -> tuple:
+        return r["experiment"], str(r["obstacles"]), str(r["seed"])
+
+    ok_b = {key(r): r for r in rows
+            if r["planner"] == b and r["experiment"] in exps and str(r["success"]) == "1"}
+    return [(r, ok_b[key(r)]) for r in rows
+            if r["planner"] == a and r["experiment"] in exps and str(r["success"]) == "1"
+            and key(r) in ok_b]
+
+
+def _pair_mean(pairs: Sequence[tuple[dict, dict]], col: str) -> tuple[float, float]:
+    vals = [(float(x[col]), float(y[col])) for x, y in pairs
+            if str(x.get(col, "")) != "" and str(y.get(col, "")) != ""]
+    if not vals:
+        return math.nan, math.nan
+    arr = np.array(vals)
+    return float(arr[:, 0].mean()), float(arr[:, 1].mean())
+
+
+def _successes(rows: Sequence[dict], exps: Sequence[str], planner: str) -> str:
+    rs = [r for r in rows if r["planner"] == planner and r["experiment"] in exps]
+    return f"{sum(str(r['success']) == '1' for r in rs)}/{len(rs)}"
+
+
+def _side_by_side(rows: Sequence[dict], planners: Sequence[str]) -> list[str]:
+    """VOSC and DWA on the same scenarios: experiment 1, the mean of the room families
+    over the scenarios both flew successfully, and the success counts."""
+    if "vosc" not in planners or "dwa" not in planners:
+        return []
+    lines = ["## VOSC and DWA side by side", "",
+             "Experiment 1, and the room families (exp. 3, dense, noisy) as the mean over the "
+             "scenarios both planners flew to the goal without contact (for the minimum speed "
+             "while avoiding: the mean of each run's minimum). Minimum speed while avoiding: "
+             "the slowest sample in mode avoid, brake or escape, from the first time the "
+             "vehicle reached 90 % of its cruise speed on. Energy proxy: the integral of "
+             "the squared acceleration over the flight.", "",
+             "| | vosc | dwa | vosc / dwa |", "|---|---:|---:|---:|"]
+
+    def line(label: str, x: float, y: float) -> None:
+        ratio = x / y if math.isfinite(x) and math.isfinite(y) and y != 0.0 else math.nan
+        lines.append(f"| {label} | {_f(x)} | {_f(y)} | {_f(ratio)} |")
+
+    for title, exps in (("experiment 1", (EXP1,)), ("room families", ROOM_FAMILIES)):
+        if not any(r["experiment"] in exps for r in rows):
+            continue
+        pairs = _paired(rows, exps, "vosc", "dwa")
+        for label, col in SIDE_METRICS:
+            x, y = _pair_mean(pairs, col)
+            line(f"{title}: {label}", x, y)
+        if title == "room families":
+            lines.append(f"| {title}: scenarios flown by both | {len(pairs)} | {len(pairs)} | |")
+    for title, exps in (("room families: success", ROOM_FAMILIES), ("obstacles faster than "
+                        "the vehicle: success", (FAST,))):
+        if not any(r["experiment"] in exps for r in rows):
+            continue
+        lines.append(f"| {title} | {_successes(rows, exps, 'vosc')} | "
+                     f"{_successes(rows, exps, 'dwa')} | |")
     return lines + [""]
 
 
@@ -168,6 +244,7 @@ def tables(rows: Sequence[dict], planners: Sequence[str], plan: Plan) -> str:
         "# VOSC benchmark", "",
         f"Regenerate: `vosc bench paper --out DIR --seeds {plan.seeds}"
         f"{' --quick' if plan.exp3_counts != Plan().exp3_counts else ''}"
+        f"{' --families ' + ','.join(plan.families) if plan.families else ''}"
         f" --planners {','.join(planners)}` (Python {platform.python_version()}, "
         f"{platform.machine()}, {os.cpu_count()} CPUs).", "",
         f"{len(rows)} runs, planners {', '.join(planners)}, seeds 0..{plan.seeds - 1} for the "
@@ -178,6 +255,7 @@ def tables(rows: Sequence[dict], planners: Sequence[str], plan: Plan) -> str:
         "the run (machine shared, see `vosc bench latency` for the controlled measurement).",
         "",
     ]
+    lines += _side_by_side(rows, planners)
     for exp in (EXP1, EXP2):
         lines += _scripted_table(exp, groups, planners)
     for exp in (EXP3, DENSE, NOISY, FAST):

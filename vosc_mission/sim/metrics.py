@@ -82,6 +82,45 @@ def jerk_rms(t: np.ndarray, velocity: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(j * j, axis=1))))
 
 
+def accel_energy(t: np.ndarray, velocity: np.ndarray) -> float:
+    """Energy proxy (m^2/s^3): the integral of |a|^2 over the run, a from forward
+    differences of the velocity (each interval's mean acceleration times its length).
+
+    A brake-and-go costs it twice the change of speed, a steady turn its centripetal
+    acceleration for as long as it lasts; like the jerk it compares runs at one rate only.
+    """
+    t = np.asarray(t, float)
+    a = accelerations(t, velocity)
+    if len(a) == 0:
+        return 0.0
+    dt = np.diff(t)
+    return float(np.sum(np.sum(a * a, axis=1) * np.where(dt > 0, dt, 0.0)))
+
+
+AVOIDING_MODES = ("avoid", "brake", "escape")  # planner modes that count as avoiding
+
+
+def min_speed_avoiding(velocity: np.ndarray, modes, cruise: float,
+                       reached: float = 0.9) -> float | None:
+    """Smallest speed (m/s) at the samples whose planner mode is an avoiding one
+    (AVOIDING_MODES), from the first sample at `reached` x cruise speed on (the take-off
+    acceleration is no dip); None when no such sample exists.
+
+    velocity (K, 3) m/s, modes (K,) strings, cruise m/s.
+    """
+    v = np.asarray(velocity, float)
+    m = np.asarray(modes, dtype=object)
+    if len(v) == 0 or len(m) != len(v):
+        return None
+    speed = np.linalg.norm(v, axis=1)
+    up = np.flatnonzero(speed >= reached * cruise)
+    if up.size == 0:
+        return None
+    avoiding = np.isin(m, AVOIDING_MODES)
+    avoiding[: up[0]] = False
+    return float(speed[avoiding].min()) if avoiding.any() else None
+
+
 def percentiles_ms(durations_s: np.ndarray) -> tuple[float, float, float]:
     """(p50, p99, max) in milliseconds of durations given in seconds; zeros if empty."""
     d = np.asarray(durations_s, float)

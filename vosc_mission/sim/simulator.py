@@ -88,6 +88,9 @@ class SimSummary:
     time_budget_s: float
     geofence_violation_m: float | None  # farthest centre excursion outside the geofence
     waypoints: tuple[dict, ...] = ()  # per waypoint, in order: status, t_s, closest_m
+    min_avoid_speed_mps: float | None = None  # slowest while avoiding, once at cruise
+    #                                         (metrics.min_speed_avoiding); None: never
+    accel_energy: float = 0.0  # m^2/s^3, integral of |a|^2 (metrics.accel_energy)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -98,10 +101,14 @@ def route_length(route: np.ndarray) -> float:
     return metrics.path_length(np.asarray(route, float))
 
 
+def cruise_speed(mission: Mission) -> float:
+    """The mission's cruise speed (m/s): planner.cruise_speed, else vehicle.max_speed."""
+    return float(mission.planner.cruise_speed or mission.vehicle.max_speed)
+
+
 def time_budget(mission: Mission) -> float:
     """Time-out (s): TIMEOUT_FACTOR x route length / cruise speed + TIMEOUT_EXTRA_S."""
-    cruise = mission.planner.cruise_speed or mission.vehicle.max_speed
-    return TIMEOUT_FACTOR * route_length(mission.route) / cruise + TIMEOUT_EXTRA_S
+    return TIMEOUT_FACTOR * route_length(mission.route) / cruise_speed(mission) + TIMEOUT_EXTRA_S
 
 
 def sense(
@@ -264,6 +271,8 @@ def run_simulation(
             else metrics.box_violation(pos_log, mission.geofence[0], mission.geofence[1])
         ),
         waypoints=tuple(monitor.records()),
+        min_avoid_speed_mps=metrics.min_speed_avoiding(vel_log, modes, cruise_speed(mission)),
+        accel_energy=metrics.accel_energy(t_log, vel_log),
     )
     if out_dir is not None:
         write_run(
