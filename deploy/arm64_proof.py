@@ -18,7 +18,7 @@ processes it ran, load average, exit code and log file):
   validate, simulate, fly
                `vosc validate`, `vosc simulate`, and `vosc fly-mission` against the
                built-in mock vehicle through the real MAVSDK, all emulated
-  native_*     the same compile and simulate natively (a venv from the same wheel), for
+  native_*     the same compile, simulate and flight natively (a venv from the same wheel), for
                the emulation's slow-down factor
 
 The emulated CPU is QEMU_CPU=cortex-a72 (a Raspberry Pi 4's core), so LLVM generates code
@@ -31,11 +31,13 @@ results.json.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
 import platform
 import resource
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -60,7 +62,8 @@ EXIT_CANNOT_RUN = 3
 PROBE = (
     "import json, platform, sys, llvmlite.binding as b, numba;"
     "print(json.dumps({'machine': platform.machine(), 'python': sys.version.split()[0],"
-    "'numba': numba.__version__, 'llvm_cpu': b.get_host_cpu_name()}))"
+    "'numba': numba.__version__, 'llvm_cpu': b.get_host_cpu_name(),"
+    "'llvm_features': b.get_host_cpu_features().flatten()}))"
 )
 
 
@@ -96,9 +99,13 @@ class Recorder:
                 rc = proc.wait(timeout=timeout)
                 why = ""
             except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, 9)
+                os.killpg(proc.pid, signal.SIGKILL)
                 rc = proc.wait()
                 why = f"timed out after {timeout:.0f} s"
+            except BaseException:  # interrupted: the step's processes go with the proof
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                raise
         wall = time.monotonic() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -252,14 +259,26 @@ class Mounts:
 
 
 def chroot_env() -> dict:
-    """A clean environment for the emulated commands (no host pip configuration)."""
+    """A clean environment for the emulated commands: no host pip configuration, but the
+    host's certificate bundle (copy_inputs puts it in the root), so pip inside trusts
+    what the host trusts on its way to PyPI."""
     return {"PATH": f"{VENV}/bin:/usr/local/bin:/usr/bin:/bin", "HOME": "/root",
             "LANG": "C.UTF-8", "QEMU_CPU": QEMU_CPU, "PYTHONUNBUFFERED": "1",
-            "VOSC_CACHE_DIR": f"{WORK}/cache"}
+            "VOSC_CACHE_DIR": f"{WORK}/cache", "PIP_CERT": f"{WORK}/host-ca.crt",
+            "PIP_DISABLE_PIP_VERSION_CHECK": "1"}
+
+
+def host_ca_bundle() -> Path | None:
+    """The certificate bundle the host's pip uses (PIP_CERT, else the system's)."""
+    for name in (os.environ.get("PIP_CERT"), os.environ.get("SSL_CERT_FILE"),
+                 "/etc/ssl/certs/ca-certificates.crt"):
+        if name and Path(name).is_file():
+            return Path(name)
+    return None
 
 
 def in_root(root: Path, *cmd: str) -> list[str]:
-    return [*NICE, "chroot", str(root), *cmd]
+    return [*NICE, shutil.which("chroot") or "/usr/sbin/chroot", str(root), *cmd]
 
 
 # ------------------------------------------------------------------ the proof
@@ -271,6 +290,8 @@ def copy_inputs(root: Path, wheel: Path, missions: list[Path]) -> None:
         shutil.rmtree(work)
     (work / "dist").mkdir(parents=True)
     shutil.copy2(wheel, work / "dist" / wheel.name)
+    ca = host_ca_bundle() or root / "etc" / "ssl" / "certs" / "ca-certificates.crt"
+    shutil.copyfile(ca, work / "host-ca.crt")
     for m in missions:
         dst = work / m.resolve().relative_to(REPO)
         dst.parent.mkdir(parents=True, exist_ok=True)
@@ -306,6 +327,7 @@ def fly_step(rec: Recorder, name: str, cmd: list[str], log_dir: Path, env: dict)
 
 def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namespace) -> None:
     env = chroot_env()
+    shutil.rmtree(root / VENV.lstrip("/"), ignore_errors=True)  # every run installs anew
     ok = rec.run("venv", in_root(root, "python3", "-m", "venv", VENV), timeout=900, env=env)["ok"]
     if ok:
         pip = [f"{VENV}/bin/python", "-m", "pip", "install", "--only-binary=:all:",
@@ -416,6 +438,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"arm64_proof: --root {args.root}: must be a directory of its own outside the "
               "repository", file=sys.stderr)
         return 2
+    lock = open(f"{root}.lock", "w")  # noqa: SIM115 (held until the process ends)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        print(f"arm64_proof: --root {root}: another proof is running on it", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _interrupted)  # unmount the root on the way out
     rec = Recorder(args.out.resolve())
     rec.data.update({"root": str(root), "suite": SUITE, "simulate_mission": args.simulate,
                      "fly_mission": args.mission})
@@ -437,7 +466,15 @@ def main(argv: list[str] | None = None) -> int:
         rec.save()
         say(f"cannot run here: {exc}")
         return EXIT_CANNOT_RUN
+    except KeyboardInterrupt:
+        rec.data["interrupted"] = True
+        finish(rec)
+        return 130
     return finish(rec)
+
+
+def _interrupted(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def finish(rec: Recorder) -> int:

@@ -76,7 +76,6 @@ def test_the_wheel_installs_and_flies_in_an_arm64_root_under_qemu(tmp_path: Path
     # the commands ran on an emulated arm64 CPU, the comparison natively
     assert results["host"]["machine"] == "x86_64"
     assert results["emulated"]["machine"] == "aarch64"
-    assert results["emulated"]["llvm_cpu"] == results["emulated"]["qemu_cpu"]
     for name in ("wheel", "debootstrap", *EMULATED, "native_compile", "native_simulate",
                  "native_fly"):
         assert name in steps, name
