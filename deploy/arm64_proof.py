@@ -3,6 +3,7 @@
 qemu-user, every step timed.
 
     sudo python3 deploy/arm64_proof.py [--root DIR] [--out DIR] [--mission M] [--fresh]
+                                       [--reuse-install] [--no-native]
 
 Steps (each recorded in OUT/results.json with its command, wall time, CPU time of the
 processes it ran, load average, exit code and log file):
@@ -18,6 +19,9 @@ processes it ran, load average, exit code and log file):
   validate, simulate, fly
                `vosc validate`, `vosc simulate`, and `vosc fly-mission` against the
                built-in mock vehicle through the real MAVSDK, all emulated
+  fly_host_mock
+               the same flight with only the service emulated, the mock vehicle run
+               natively on the host (as on a board, where the autopilot is not emulated)
   native_*     the same compile, simulate and flight natively (a venv from the same wheel), for
                the emulation's slow-down factor
 
@@ -31,6 +35,7 @@ results.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fcntl
 import json
 import os
@@ -38,10 +43,12 @@ import platform
 import resource
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,10 +67,11 @@ EXIT_CANNOT_RUN = 3
 
 # What the emulated Python reports about itself (architecture, CPU seen by LLVM).
 PROBE = (
-    "import json, platform, sys, llvmlite.binding as b, numba;"
+    "import json, platform, sys, importlib.metadata as m, llvmlite.binding as b;"
     "print(json.dumps({'machine': platform.machine(), 'python': sys.version.split()[0],"
-    "'numba': numba.__version__, 'llvm_cpu': b.get_host_cpu_name(),"
-    "'llvm_features': b.get_host_cpu_features().flatten()}))"
+    "'llvm_cpu': b.get_host_cpu_name(), 'llvm_features': b.get_host_cpu_features().flatten(),"
+    "'packages': {p: m.version(p) for p in ('numpy', 'scipy', 'numba', 'llvmlite', 'mavsdk',"
+    "'pymavlink')}}))"
 )
 
 
@@ -286,8 +294,13 @@ def in_root(root: Path, *cmd: str) -> list[str]:
 
 def copy_inputs(root: Path, wheel: Path, missions: list[Path]) -> None:
     work = root / WORK.lstrip("/")
-    if work.exists():
-        shutil.rmtree(work)
+    for entry in work.glob("*") if work.exists() else ():
+        if entry.name == "cache":  # the kernel cache goes with the venv (emulated_steps)
+            continue
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
     (work / "dist").mkdir(parents=True)
     shutil.copy2(wheel, work / "dist" / wheel.name)
     ca = host_ca_bundle() or root / "etc" / "ssl" / "certs" / "ca-certificates.crt"
@@ -325,63 +338,109 @@ def fly_step(rec: Recorder, name: str, cmd: list[str], log_dir: Path, env: dict)
     return step
 
 
-def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namespace) -> None:
+def probe(python: list[str], env: dict) -> dict:
+    """What a Python reports about itself: architecture, the CPU LLVM sees, versions."""
+    proc = subprocess.run([*python, "-c", PROBE], env=env, capture_output=True, text=True,
+                          timeout=600)
+    if proc.returncode:
+        return {"error": (proc.stderr.strip().splitlines() or ["?"])[-1]}
+    return json.loads(proc.stdout)
+
+
+def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namespace,
+                   native_python: Path | None) -> None:
     env = chroot_env()
-    shutil.rmtree(root / VENV.lstrip("/"), ignore_errors=True)  # every run installs anew
-    ok = rec.run("venv", in_root(root, "python3", "-m", "venv", VENV), timeout=900, env=env)["ok"]
-    if ok:
+    vosc = f"{VENV}/bin/vosc"
+    work = root / WORK.lstrip("/")
+    if args.reuse_install and (root / VENV.lstrip("/") / "bin" / "vosc").exists():
+        rec.add({"name": "pip_install", "ok": True, "reused": True, "wall_s": 0.0,
+                 "cpu_s": 0.0, "note": f"--reuse-install: the venv {VENV} and its kernel cache"})
+    else:
+        shutil.rmtree(root / VENV.lstrip("/"), ignore_errors=True)  # every run installs anew
+        shutil.rmtree(work / "cache", ignore_errors=True)
+        if not rec.run("venv", in_root(root, "python3", "-m", "venv", VENV), timeout=900,
+                       env=env)["ok"]:
+            return
         pip = [f"{VENV}/bin/python", "-m", "pip", "install", "--only-binary=:all:",
                "--progress-bar", "off", f"{WORK}/dist/{wheel.name}"]
-        ok = rec.run("pip_install", in_root(root, *pip), timeout=5400, env=env)["ok"]
-    if not ok:
-        return
-    probe = subprocess.run(in_root(root, f"{VENV}/bin/python", "-c", PROBE), env=env,
-                           capture_output=True, text=True, timeout=600)
-    rec.data["emulated"] = (json.loads(probe.stdout) if probe.returncode == 0
-                            else {"error": (probe.stderr.strip().splitlines() or ["?"])[-1]})
-    rec.data["emulated"]["qemu_cpu"] = QEMU_CPU
-    rec.save()
-    shutil.rmtree(root / WORK.lstrip("/") / "cache", ignore_errors=True)
-    rec.run("compile", in_root(root, f"{VENV}/bin/vosc", "compile"), timeout=7200, env=env,
-            note="first compile, empty cache")
-    rec.run("compile_warm", in_root(root, f"{VENV}/bin/vosc", "compile"), timeout=1800, env=env)
-    rec.run("validate", in_root(root, f"{VENV}/bin/vosc", "validate", f"{WORK}/{args.simulate}"),
-            timeout=1800, env=env)
-    step = rec.run("simulate", in_root(root, f"{VENV}/bin/vosc", "simulate",
-                                       f"{WORK}/{args.simulate}", "--out", f"{WORK}/sim",
-                                       "--quiet"), timeout=3600, env=env)
-    step["summary"] = read_summary(root / WORK.lstrip("/") / "sim" / "summary.json")
-    rec.save()
-    fly_step(rec, "fly", in_root(root, f"{VENV}/bin/vosc", "fly-mission",
-                                 f"{WORK}/{args.mission}", "--log", f"{WORK}/fly"),
-             root / WORK.lstrip("/") / "fly", env)
-
-
-def native_steps(rec: Recorder, wheel: Path, args: argparse.Namespace) -> None:
-    """The same compile, simulate and flight natively, from a venv with the same wheel."""
-    tmp = Path(tempfile.mkdtemp(prefix="vosc-native-"))
-    try:
-        venv = tmp / "venv"
-        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-        ok = rec.run("native_pip_install", [*NICE, str(venv / "bin" / "python"), "-m", "pip",
-                                            "install", "--only-binary=:all:", "--progress-bar",
-                                            "off", str(wheel)], timeout=1800)["ok"]
-        if not ok:
+        if not rec.run("pip_install", in_root(root, *pip), timeout=5400, env=env)["ok"]:
             return
-        env = {**os.environ, "VOSC_CACHE_DIR": str(tmp / "cache"), "PYTHONUNBUFFERED": "1"}
-        vosc = str(venv / "bin" / "vosc")
-        rec.run("native_compile", [*NICE, vosc, "compile"], timeout=1800, env=env,
+    rec.data["emulated"] = {**probe(in_root(root, f"{VENV}/bin/python"), env),
+                            "qemu_cpu": QEMU_CPU}
+    rec.save()
+    if not args.reuse_install:
+        rec.run("compile", in_root(root, vosc, "compile"), timeout=7200, env=env,
                 note="first compile, empty cache")
-        rec.run("native_compile_warm", [*NICE, vosc, "compile"], timeout=600, env=env)
-        step = rec.run("native_simulate", [*NICE, vosc, "simulate", str(REPO / args.simulate),
-                                           "--out", str(tmp / "sim"), "--quiet"],
-                       timeout=1800, env=env)
-        step["summary"] = read_summary(tmp / "sim" / "summary.json")
-        rec.save()
-        fly_step(rec, "native_fly", [*NICE, vosc, "fly-mission", str(REPO / args.mission),
-                                     "--log", str(tmp / "fly")], tmp / "fly", env)
+    rec.run("compile_warm", in_root(root, vosc, "compile"), timeout=1800, env=env)
+    rec.run("validate", in_root(root, vosc, "validate", f"{WORK}/{args.simulate}"),
+            timeout=1800, env=env)
+    step = rec.run("simulate", in_root(root, vosc, "simulate", f"{WORK}/{args.simulate}",
+                                       "--out", f"{WORK}/sim", "--quiet"), timeout=3600, env=env)
+    step["summary"] = read_summary(work / "sim" / "summary.json")
+    rec.save()
+    fly_step(rec, "fly", in_root(root, vosc, "fly-mission", f"{WORK}/{args.mission}",
+                                 "--log", f"{WORK}/fly"), work / "fly", env)
+    if native_python is not None:
+        with host_mock(native_python, REPO / args.mission, rec.out / "host-mock") as (port, tp):
+            fly_step(rec, "fly_host_mock", in_root(
+                root, vosc, "fly-mission", f"{WORK}/{args.mission}", "--log", f"{WORK}/fly-host",
+                "--connect", f"udpout://127.0.0.1:{port}", "--tracks", f"udp://127.0.0.1:{tp}"),
+                work / "fly-host", env)
+
+
+@contextlib.contextmanager
+def host_mock(python: Path, mission: Path, log: Path) -> Iterator[tuple[int, int]]:
+    """The mock vehicle run natively on free loopback ports (as PX4 is not on the board):
+    yields its MAVLink port and the port it sends tracks to."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        tracks_port = int(s.getsockname()[1])
+    proc = subprocess.Popen([str(python), "-m", "vosc_mission.vehicle.mock", "--mission",
+                             str(mission), "--tracks-to", f"127.0.0.1:{tracks_port}", "--log",
+                             str(log)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True, start_new_session=True)
+    try:
+        assert proc.stdout is not None
+        ready = json.loads(proc.stdout.readline() or "{}")
+        if ready.get("event") != "ready":
+            raise RuntimeError(f"the host mock exited with {proc.poll()} before its ready line")
+        yield int(ready["mavlink_port"]), tracks_port
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def native_venv(rec: Recorder, wheel: Path, tmp: Path) -> Path | None:
+    """A native venv with the same wheel; its python, or None when the install failed."""
+    venv = tmp / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    if not rec.run("native_pip_install", [*NICE, str(python), "-m", "pip", "install",
+                                          "--only-binary=:all:", "--progress-bar", "off",
+                                          str(wheel)], timeout=1800)["ok"]:
+        return None
+    rec.data["native"] = probe([str(python)], dict(os.environ))
+    rec.save()
+    return python
+
+
+def native_steps(rec: Recorder, python: Path, tmp: Path, args: argparse.Namespace) -> None:
+    """The same compile, simulate and flight natively."""
+    env = {**os.environ, "VOSC_CACHE_DIR": str(tmp / "cache"), "PYTHONUNBUFFERED": "1"}
+    vosc = str(python.parent / "vosc")
+    rec.run("native_compile", [*NICE, vosc, "compile"], timeout=1800, env=env,
+            note="first compile, empty cache")
+    rec.run("native_compile_warm", [*NICE, vosc, "compile"], timeout=600, env=env)
+    step = rec.run("native_simulate", [*NICE, vosc, "simulate", str(REPO / args.simulate),
+                                       "--out", str(tmp / "sim"), "--quiet"], timeout=1800, env=env)
+    step["summary"] = read_summary(tmp / "sim" / "summary.json")
+    rec.save()
+    fly_step(rec, "native_fly", [*NICE, vosc, "fly-mission", str(REPO / args.mission),
+                                 "--log", str(tmp / "fly")], tmp / "fly", env)
 
 
 def slow_down(rec: Recorder) -> None:
@@ -422,6 +481,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="mission flown against the built-in mock (a path in the repository)")
     p.add_argument("--fresh", action="store_true", help="debootstrap again even if ROOT is complete")
     p.add_argument("--no-native", action="store_true", help="skip the native comparison steps")
+    p.add_argument("--reuse-install", action="store_true",
+                   help="keep the root's venv and kernel cache from the last run (no pip "
+                        "install, no first compile): only the commands run again")
     return p.parse_args(argv)
 
 
@@ -456,10 +518,12 @@ def main(argv: list[str] | None = None) -> int:
         if wheel is None or not make_root(rec, root, args.fresh):
             return finish(rec)
         copy_inputs(root, wheel, [REPO / args.simulate, REPO / args.mission])
-        with Mounts(root):
-            emulated_steps(rec, root, wheel, args)
-        if not args.no_native:
-            native_steps(rec, wheel, args)
+        with tempfile.TemporaryDirectory(prefix="vosc-native-") as tmp:
+            python = None if args.no_native else native_venv(rec, wheel, Path(tmp))
+            with Mounts(root):
+                emulated_steps(rec, root, wheel, args, python)
+            if python is not None:
+                native_steps(rec, python, Path(tmp), args)
         slow_down(rec)
     except CannotRun as exc:
         rec.data["cannot_run"] = str(exc)
