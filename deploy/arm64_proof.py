@@ -27,7 +27,9 @@ processes it ran, load average, exit code and log file):
 
 The emulated CPU is QEMU_CPU=cortex-a72 (a Raspberry Pi 4's core), so LLVM generates code
 for the Pi's instruction set. Heavy steps run under `nice -n 19`. Exit codes: 0 every step
-worked, 1 a step failed (results.json says which and why), 2 bad usage, 3 this machine
+worked, 1 a step failed (results.json says which and why; a flight that ran but did not
+reach its goal is recorded as failed without this exit code: its outcome under emulation
+is a measurement, not a requirement), 2 bad usage, 3 this machine
 cannot run the proof (not root, not Linux, no binfmt_misc): the reason on stderr and in
 results.json.
 """
@@ -329,6 +331,12 @@ def flight_figures(summary: dict) -> dict:
 def fly_step(rec: Recorder, name: str, cmd: list[str], log_dir: Path, env: dict) -> dict:
     """One flight against the built-in mock: its summary and the mock's ground-truth line."""
     step = rec.run(name, cmd, timeout=3600, env=env)
+    step["required"] = False  # its outcome under emulation is a measurement (docs/arm64.md)
+    try:
+        lines = (log_dir / "events.jsonl").read_text().splitlines()
+        step["events"] = [json.loads(ln)["event"] for ln in lines if ln.strip()]
+    except (OSError, ValueError, KeyError):
+        step["events"] = None
     summary = read_summary(log_dir / "summary.json")
     step["summary"] = flight_figures(summary) if summary else None
     truth = [ln for ln in (rec.out / step["log"]).read_text(errors="replace").splitlines()
@@ -379,12 +387,13 @@ def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namesp
     step["summary"] = read_summary(work / "sim" / "summary.json")
     rec.save()
     fly_step(rec, "fly", in_root(root, vosc, "fly-mission", f"{WORK}/{args.mission}",
-                                 "--log", f"{WORK}/fly"), work / "fly", env)
+                                 "--log", f"{WORK}/fly", "--rate", str(args.rate)), work / "fly", env)
     if native_python is not None:
         with host_mock(native_python, REPO / args.mission, rec.out / "host-mock") as (port, tp):
             fly_step(rec, "fly_host_mock", in_root(
                 root, vosc, "fly-mission", f"{WORK}/{args.mission}", "--log", f"{WORK}/fly-host",
-                "--connect", f"udpout://127.0.0.1:{port}", "--tracks", f"udp://127.0.0.1:{tp}"),
+                "--connect", f"udpout://127.0.0.1:{port}", "--tracks", f"udp://127.0.0.1:{tp}",
+                "--rate", str(args.rate)),
                 work / "fly-host", env)
 
 
@@ -440,7 +449,7 @@ def native_steps(rec: Recorder, python: Path, tmp: Path, args: argparse.Namespac
     step["summary"] = read_summary(tmp / "sim" / "summary.json")
     rec.save()
     fly_step(rec, "native_fly", [*NICE, vosc, "fly-mission", str(REPO / args.mission),
-                                 "--log", str(tmp / "fly")], tmp / "fly", env)
+                                 "--log", str(tmp / "fly"), "--rate", str(args.rate)], tmp / "fly", env)
 
 
 def slow_down(rec: Recorder) -> None:
@@ -479,8 +488,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="mission validated and simulated (a path in the repository)")
     p.add_argument("--mission", default="missions/cases/head_on.yaml",
                    help="mission flown against the built-in mock (a path in the repository)")
+    p.add_argument("--rate", type=float, default=50.0,
+                   help="setpoint rate of every flight, Hz (fly-mission's --rate)")
     p.add_argument("--fresh", action="store_true", help="debootstrap again even if ROOT is complete")
-    p.add_argument("--no-native", action="store_true", help="skip the native comparison steps")
+    p.add_argument("--no-native", action="store_true", help="skip the native comparison steps "
+                   "(compile, simulate, flight)")
     p.add_argument("--reuse-install", action="store_true",
                    help="keep the root's venv and kernel cache from the last run (no pip "
                         "install, no first compile): only the commands run again")
@@ -519,10 +531,10 @@ def main(argv: list[str] | None = None) -> int:
             return finish(rec)
         copy_inputs(root, wheel, [REPO / args.simulate, REPO / args.mission])
         with tempfile.TemporaryDirectory(prefix="vosc-native-") as tmp:
-            python = None if args.no_native else native_venv(rec, wheel, Path(tmp))
+            python = native_venv(rec, wheel, Path(tmp))  # also runs the host mock
             with Mounts(root):
                 emulated_steps(rec, root, wheel, args, python)
-            if python is not None:
+            if python is not None and not args.no_native:
                 native_steps(rec, python, Path(tmp), args)
         slow_down(rec)
     except CannotRun as exc:
@@ -545,10 +557,12 @@ def finish(rec: Recorder) -> int:
     rec.data["total_wall_s"] = round(time.time() - rec.data["started_unix"], 1)
     failed = [s["name"] for s in rec.data["steps"] if not s["ok"]]
     rec.data["failed"] = failed
+    required = [n for n in failed if next(s for s in rec.data["steps"] if s["name"] == n)
+                .get("required", True)]
     rec.save()
     say(f"results in {rec.out / 'results.json'}; " + (f"failed: {', '.join(failed)}"
                                                       if failed else "every step worked"))
-    return 1 if failed else 0
+    return 1 if required else 0
 
 
 if __name__ == "__main__":

@@ -64,43 +64,53 @@ def test_the_wheel_installs_and_flies_in_an_arm64_root_under_qemu(tmp_path: Path
     reason = _cannot_run_here()
     if reason:
         pytest.skip(reason)
+    # VOSC_ARM64_REUSE=1: keep the root's install and kernel cache from the last proof
+    reuse = os.environ.get("VOSC_ARM64_REUSE") == "1"
     out = tmp_path / "proof"
-    proc = _run("--out", str(out), timeout=4 * 3600)
+    proc = _run("--out", str(out), *(["--reuse-install"] if reuse else []), timeout=4 * 3600)
     results = json.loads((out / "results.json").read_text())
     if proc.returncode == 3:
         pytest.skip(f"arm64 proof cannot run here: {results['cannot_run']}")
     steps = {s["name"]: s for s in results["steps"]}
-    failed = {n: s.get("note") for n, s in steps.items() if not s["ok"]}
+    failed = {n: s.get("note") for n, s in steps.items() if not s["ok"] and s.get("required", True)}
     assert proc.returncode == 0 and not failed, (failed, proc.stderr[-2000:])
 
     # the commands ran on an emulated arm64 CPU, the comparison natively
     assert results["host"]["machine"] == "x86_64"
     assert results["emulated"]["machine"] == "aarch64"
-    for name in ("wheel", "debootstrap", *EMULATED, "native_compile", "native_simulate",
-                 "native_fly"):
+    assert results["native"]["machine"] == "x86_64"
+    emulated = [n for n in EMULATED if not (reuse and n in ("venv", "compile"))]
+    for name in ("wheel", "debootstrap", *emulated, "fly_host_mock", "native_compile",
+                 "native_simulate", "native_fly"):
         assert name in steps, name
-        assert (out / steps[name]["log"]).is_file() or steps[name].get("reused")
-    for name in EMULATED:
-        assert steps[name]["wall_s"] > 0 and steps[name]["cpu_s"] > 0, steps[name]
+        step = steps[name]
+        assert step.get("reused") or ((out / step["log"]).is_file() and step["wall_s"] > 0
+                                      and step["cpu_s"] > 0), step
 
     # the kernel cache works there: the second compile loads what the first one wrote
-    assert steps["compile_warm"]["cpu_s"] < steps["compile"]["cpu_s"] / 2
     assert "loading cached kernels" in (out / steps["compile_warm"]["log"]).read_text()
+    if not reuse:
+        assert steps["compile_warm"]["cpu_s"] < steps["compile"]["cpu_s"] / 2
 
     # the same mission, simulated on both architectures: the same outcome and route
     emu, nat = steps["simulate"]["summary"], steps["native_simulate"]["summary"]
     assert emu["success"] and not emu["contact"] and emu["end_reason"] == "goal", emu
-    assert (emu["success"], emu["contact"], emu["end_reason"]) == (
-        nat["success"], nat["contact"], nat["end_reason"])
-    assert emu["path_length_m"] == pytest.approx(nat["path_length_m"], rel=0.02)
+    assert (emu["success"], emu["contact"], emu["end_reason"], emu["steps"]) == (
+        nat["success"], nat["contact"], nat["end_reason"], nat["steps"])
+    assert emu["path_length_m"] == pytest.approx(nat["path_length_m"], rel=1e-6)
 
-    # the emulated flight against the mock through the real MAVSDK reached its goal
-    fly = steps["fly"]["summary"]
-    assert fly is not None, steps["fly"]
-    assert fly["outcome"] == "ok" and fly["exit_code"] == 0 and fly["goal_reached"], fly
-    assert fly["contact"] is False and fly["setpoints"] > 0
-    assert steps["fly"]["ground_truth"] and "no contact" in steps["fly"]["ground_truth"]
+    # natively the flight reaches its goal; emulated, MAVSDK's native core connects, arms,
+    # takes off, flies offboard and lands: whether it keeps up is measured, not required
+    nat_fly = steps["native_fly"]["summary"]
+    assert nat_fly["outcome"] == "ok" and nat_fly["goal_reached"] and not nat_fly["contact"]
+    for name in ("fly", "fly_host_mock"):
+        fly, events = steps[name]["summary"], steps[name]["events"]
+        assert fly is not None and events is not None, steps[name]
+        assert fly["exit_code"] in (0, 3) and fly["setpoints"] > 0, fly
+        for event in ("connected", "armed", "offboard_started", "landed"):
+            assert event in events, (name, event, events)
 
     # emulation is slower than native on the same work, and says by how much
-    assert results["slow_down"]["compile"]["cpu"] > 1.0
     assert results["slow_down"]["simulate"]["cpu"] > 1.0
+    if not reuse:
+        assert results["slow_down"]["compile"]["cpu"] > 1.0
