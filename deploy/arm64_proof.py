@@ -388,13 +388,29 @@ def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namesp
     rec.save()
     fly_step(rec, "fly", in_root(root, vosc, "fly-mission", f"{WORK}/{args.mission}",
                                  "--log", f"{WORK}/fly", "--rate", str(args.rate)), work / "fly", env)
-    if native_python is not None:
+    if native_python is None:
+        return
+    try:
         with host_mock(native_python, REPO / args.mission, rec.out / "host-mock") as (port, tp):
             fly_step(rec, "fly_host_mock", in_root(
                 root, vosc, "fly-mission", f"{WORK}/{args.mission}", "--log", f"{WORK}/fly-host",
                 "--connect", f"udpout://127.0.0.1:{port}", "--tracks", f"udp://127.0.0.1:{tp}",
-                "--rate", str(args.rate)),
-                work / "fly-host", env)
+                "--rate", str(args.rate)), work / "fly-host", env)
+    except RuntimeError as exc:
+        rec.add({"name": "fly_host_mock", "ok": False, "required": False, "wall_s": 0.0,
+                 "cpu_s": 0.0, "note": str(exc)})
+
+
+# Run natively from the native venv: the package's own mock launcher, kept alive until
+# its standard input closes; prints the mock's MAVLink port.
+HOST_MOCK = (
+    "import subprocess, sys\n"
+    "from vosc_mission.vehicle.mock.process import start_mock\n"
+    "with start_mock(mission=sys.argv[1], tracks_to=sys.argv[2], log=sys.argv[3],"
+    " stderr=subprocess.DEVNULL) as mock:\n"
+    "    print(mock.mavlink_port, flush=True)\n"
+    "    sys.stdin.read()\n"
+)
 
 
 @contextlib.contextmanager
@@ -404,23 +420,17 @@ def host_mock(python: Path, mission: Path, log: Path) -> Iterator[tuple[int, int
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         tracks_port = int(s.getsockname()[1])
-    proc = subprocess.Popen([str(python), "-m", "vosc_mission.vehicle.mock", "--mission",
-                             str(mission), "--tracks-to", f"127.0.0.1:{tracks_port}", "--log",
-                             str(log)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True, start_new_session=True)
-    try:
-        assert proc.stdout is not None
-        ready = json.loads(proc.stdout.readline() or "{}")
-        if ready.get("event") != "ready":
-            raise RuntimeError(f"the host mock exited with {proc.poll()} before its ready line")
-        yield int(ready["mavlink_port"]), tracks_port
-    finally:
-        proc.terminate()
+    with subprocess.Popen([str(python), "-c", HOST_MOCK, str(mission),
+                           f"127.0.0.1:{tracks_port}", str(log)], stdin=subprocess.PIPE,
+                          stdout=subprocess.PIPE, text=True) as proc:
+        assert proc.stdin is not None and proc.stdout is not None
+        port = proc.stdout.readline().strip()
         try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            if not port.isdigit():
+                raise RuntimeError(f"the host mock exited with {proc.wait()} before its port")
+            yield int(port), tracks_port
+        finally:
+            proc.stdin.close()  # start_mock terminates the mock on the way out
 
 
 def native_venv(rec: Recorder, wheel: Path, tmp: Path) -> Path | None:
