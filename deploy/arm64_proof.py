@@ -250,7 +250,10 @@ class Mounts:
         self.done: list[Path] = []
 
     def __enter__(self) -> Mounts:
-        shutil.copyfile("/etc/resolv.conf", self.root / "etc" / "resolv.conf")
+        resolv = self.root / "etc" / "resolv.conf"
+        if resolv.is_symlink():  # it would point into the host's own /run or /etc
+            resolv.unlink()
+        shutil.copyfile("/etc/resolv.conf", resolv)
         for args, point in ((["-t", "proc", "proc"], "proc"), (["-t", "sysfs", "sys"], "sys"),
                             (["--bind", "/dev"], "dev"), (["--bind", "/dev/pts"], "dev/pts")):
             target = self.root / point
@@ -360,7 +363,8 @@ def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namesp
     env = chroot_env()
     vosc = f"{VENV}/bin/vosc"
     work = root / WORK.lstrip("/")
-    if args.reuse_install and (root / VENV.lstrip("/") / "bin" / "vosc").exists():
+    reused = args.reuse_install and (root / VENV.lstrip("/") / "bin" / "vosc").exists()
+    if reused:
         rec.add({"name": "pip_install", "ok": True, "reused": True, "wall_s": 0.0,
                  "cpu_s": 0.0, "note": f"--reuse-install: the venv {VENV} and its kernel cache"})
     else:
@@ -376,7 +380,7 @@ def emulated_steps(rec: Recorder, root: Path, wheel: Path, args: argparse.Namesp
     rec.data["emulated"] = {**probe(in_root(root, f"{VENV}/bin/python"), env),
                             "qemu_cpu": QEMU_CPU}
     rec.save()
-    if not args.reuse_install:
+    if not reused:
         rec.run("compile", in_root(root, vosc, "compile"), timeout=7200, env=env,
                 note="first compile, empty cache")
     rec.run("compile_warm", in_root(root, vosc, "compile"), timeout=1800, env=env)
