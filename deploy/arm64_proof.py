@@ -526,18 +526,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"arm64_proof: --root {args.root}: must be a directory of its own outside the "
               "repository", file=sys.stderr)
         return 2
-    lock = open(f"{root}.lock", "w")  # noqa: SIM115 (held until the process ends)
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        print(f"arm64_proof: --root {root}: another proof is running on it", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGTERM, _interrupted)  # unmount the root on the way out
     rec = Recorder(args.out.resolve())
     rec.data.update({"root": str(root), "suite": SUITE, "simulate_mission": args.simulate,
                      "fly_mission": args.mission})
     try:
         check_host()
+        lock = open(f"{root}.lock", "w")  # held until the process ends
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            print(f"arm64_proof: --root {root}: another proof is running on it",
+                  file=sys.stderr)
+            return 2
+        signal.signal(signal.SIGTERM, _interrupted)  # unmount the root on the way out
         rec.data["host"].update(ensure_tools(rec))
         rec.save()
         wheel = build_wheel(rec, rec.out)
