@@ -3,7 +3,8 @@ qemu-user (docs/arm64.md).
 
 The slow test runs the whole proof (debootstrap on the first run, ~9 min; pip install,
 the first kernel compile, validate, simulate and two mock flights, emulated; the same
-natively: ~26 min on the project's 2-core machine with the root made, ~35 with it) and asserts on its results.json. It skips, with the script's reason, where the
+natively: ~26 min on the project's 2-core machine with the root made, ~35 with
+debootstrap) and asserts on its results.json. It skips, with the script's reason, where the
 proof cannot run (not root, no binfmt_misc). The root is kept between runs
 (`$VOSC_ARM64_ROOT`, default `../arm64-root` beside the repository). The other tests check
 the script's refusals of bad usage, which need neither root nor emulation.
