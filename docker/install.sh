@@ -6,7 +6,7 @@
 #   install.sh venv WHEEL_DIR VENV_DIR   new venv, install that wheel WITHOUT extras
 #                                        (no test/bench/quad), binary wheels only, then
 #                                        smoke-test `vosc --help`, compile the
-#                                        planner kernel (numba cache in the venv)
+#                                        planner kernel (numba cache per user, kernel_cache.py)
 #
 # PYTHON (default python3) is the interpreter that builds the wheel and the venv.
 # Dependencies come from the package index pip is configured for (PIP_* variables work).
@@ -37,7 +37,7 @@ venv)
     "$PYTHON" -m venv "$2"
     "$2/bin/python" -m pip install --only-binary=:all: "$3"
     "$2/bin/vosc" --help >/dev/null
-    # compile the planner's numba kernel now (cached in the venv): the first flight
+    # compile the planner's numba kernel now (cached per user): the first flight
     # then loads it in a fraction of a second instead of compiling for tens of seconds
     "$2/bin/vosc" compile
     echo "install.sh: $(basename "$3") installed in $2"

@@ -131,8 +131,12 @@ def _say(line: str) -> None:
 
 def _ground_truth_line(mission_path: Path, log_dir: Path, vehicle: str | None = None) -> str:
     """One line judging the built-in mock's ground truth (goal, contact, clearance); for a
-    fleet's vehicle, its own truth (LOG/vehicle/ID/) against the obstacles."""
+    fleet's vehicle, its own truth (LOG/vehicle/ID/) against the obstacles. The goal is
+    judged within the mission's tolerance plus the error of the mock's estimate, which the
+    service flies on."""
     from vosc_mission.sim.metrics import RunLogError, judge_run
+    from vosc_mission.vehicle.mock.config import MockConfig
+    from vosc_mission.vehicle.mock.estimate import goal_slack
 
     truth = log_dir / "vehicle"
     try:
@@ -144,7 +148,8 @@ def _ground_truth_line(mission_path: Path, log_dir: Path, vehicle: str | None = 
 
             mission = pick_vehicle(load_fleet(mission_path), vehicle).mission
             truth = truth / vehicle
-        v = judge_run(truth / "trajectory.csv", truth / "obstacles.csv", mission)
+        v = judge_run(truth / "trajectory.csv", truth / "obstacles.csv", mission,
+                      goal_slack=goal_slack(MockConfig()))
     except (RunLogError, OSError, ValueError) as exc:
         return f"ground truth ({truth}): not judged ({exc})"
     contact = f"CONTACT at t = {v.contact_t_s:.2f} s" if v.contact else "no contact"

@@ -17,8 +17,12 @@ rate (x1 - x2) / T is the velocity error, std dev sigma / T; its autocorrelation
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from vosc_mission.vehicle.mock.config import MockConfig
 
 
 class EstimateError:
@@ -70,3 +74,9 @@ def error_bound(sigma: float | None) -> float:
     """m: the estimate's error norm at its 99.9th percentile (0 when the mock reports the
     truth), what a judge of the true trajectory allows at the goal."""
     return 0.0 if sigma is None else ERROR_NORM_P999 * float(sigma)
+
+
+def goal_slack(config: MockConfig) -> float:
+    """m a judge of the mock's true trajectory allows at the goal: the estimate's error
+    bound when the mock's estimate wanders (`estimate_drift`), else 0."""
+    return error_bound(config.position_sigma) if config.estimate_drift is not None else 0.0
