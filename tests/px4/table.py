@@ -33,7 +33,7 @@ VOSC = [sys.executable, "-m", "vosc_mission.cli", "fly-mission"]
 def default_missions() -> list[Path]:
     m = ROOT / "missions"
     return [m / "paper_single_dynamic.yaml", m / "paper_multi_dynamic.yaml",
-            *sorted((m / "cases").glob("*.yaml"))]
+            m / "paper_random_indoor.yaml", *sorted((m / "cases").glob("*.yaml"))]
 
 
 def _free_port() -> int:
