@@ -43,8 +43,10 @@ class EstimateError:
 
     def advance(self, now: float) -> None:
         """Advance the error to `now` (s, any monotonic clock)."""
-        if self._last is None or now <= self._last:
-            self._last = now if self._last is None else self._last
+        if self._last is None:
+            self._last = now
+            return
+        if now <= self._last:  # no time passed, or a clock that stepped back
             return
         dt = now - self._last
         self._last = now

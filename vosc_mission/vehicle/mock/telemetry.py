@@ -59,11 +59,10 @@ class TelemetrySender:
         """What the vehicle reports of itself: its estimate (the truth plus the estimate's
         error, when the mock models one)."""
         m = self.model
-        position, velocity = m.position.copy(), m.velocity.copy()
+        velocity = m.velocity.copy()
         if self.estimate is not None:
-            position += self.estimate.position
             velocity += self.estimate.velocity
-        return {"position": position, "velocity": velocity,
+        return {"position": m.estimated, "velocity": velocity,
                 "acceleration": m.acceleration.copy(), "yaw": m.yaw}
 
     def _kinematics(self) -> dict:
