@@ -70,29 +70,19 @@ class MockConfig:
     fleet_origins: str = "shared"  # "shared": one local origin; "home": each at its home
 
 
-def _sigma(text: str) -> float | None:
-    """--position-sigma: metres in [0, 100], or none."""
+def _number_or_none(text: str, option: str, units: str, lo: float, hi: float,
+                    low_open: bool = False) -> float | None:
+    """An option's value: a number in [lo, hi] ((lo, hi] when low_open) of `units`
+    ("metres", "seconds"), or the word none (None)."""
     if text.strip().lower() == "none":
         return None
     try:
         value = float(text)
     except ValueError:
-        raise ConfigError(f"--position-sigma: {text!r} is neither metres nor 'none'") from None
-    if not 0.0 <= value <= 100.0:
-        raise ConfigError(f"--position-sigma: {value:g} outside [0, 100] m")
-    return value
-
-
-def _drift(text: str) -> float | None:
-    """--estimate-drift: seconds in (0, 600], or none."""
-    if text.strip().lower() == "none":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise ConfigError(f"--estimate-drift: {text!r} is neither seconds nor 'none'") from None
-    if not 0.0 < value <= 600.0:
-        raise ConfigError(f"--estimate-drift: {value:g} outside (0, 600] s")
+        raise ConfigError(f"{option}: {text!r} is neither {units} nor 'none'") from None
+    if not ((lo < value) if low_open else (lo <= value)) or not value <= hi:
+        bracket = "(" if low_open else "["
+        raise ConfigError(f"{option}: {value:g} outside {bracket}{lo:g}, {hi:g}] {units[0]}")
     return value
 
 
@@ -250,8 +240,10 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     if ns.track_noise is not None and not (0.0 <= ns.track_noise <= 100.0):
         raise ConfigError(f"--track-noise: {ns.track_noise:g} outside [0, 100] m")
     cfg.track_rate, cfg.track_noise = ns.track_rate, ns.track_noise
-    cfg.position_sigma = _sigma(ns.position_sigma)
-    cfg.estimate_drift = _drift(ns.estimate_drift)
+    cfg.position_sigma = _number_or_none(ns.position_sigma, "--position-sigma", "metres",
+                                         0.0, 100.0)
+    cfg.estimate_drift = _number_or_none(ns.estimate_drift, "--estimate-drift", "seconds",
+                                         0.0, 600.0, low_open=True)
     cfg.track_frame, cfg.track_velocity = ns.track_frame, ns.track_velocity
     _positive(ns.rate, "--rate", 1.0, 2000.0)
     _positive(ns.lag, "--lag", 0.0, 10.0)
