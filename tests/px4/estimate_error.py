@@ -17,15 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from tests.px4 import stepfit
-from tests.px4.sitl import TRUTH_BASE_PORT, TruthRecorder, start_sitl
-from tests.px4.step_response import _save, fly, truth_ned
+from tests.px4.step_response import _save, fly, fly_on_sitl
 
 S = stepfit.Segment
 SCRIPT = (S(20.0, (0.0, 0.0, 0.0)), S(12.0, (5.0, 0.0, 0.0)), S(10.0, (0.0, 0.0, 0.0)),
@@ -66,17 +63,7 @@ def figures(out_dir: Path) -> dict:
 def record(instance: int, out_dir: Path) -> None:
     """Fly SCRIPT on a new PX4 SITL instance and save what it recorded in out_dir."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    truth = TruthRecorder(TRUTH_BASE_PORT + instance)
-    sitl = None
-    try:
-        sitl = start_sitl(Path(tempfile.mkdtemp(prefix=f"px4-{instance}-")), instance)
-        flight = fly(sitl.mavsdk_url, SCRIPT, "velocity")
-        time.sleep(0.5)
-        _save(out_dir, flight, truth_ned(truth.rows()))
-    finally:
-        if sitl is not None:
-            sitl.stop()
-        truth.close()
+    _save(out_dir, *fly_on_sitl(instance, lambda url: fly(url, SCRIPT, "velocity")))
 
 
 def main(argv: list[str] | None = None) -> int:

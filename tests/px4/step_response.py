@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -275,36 +276,34 @@ def fly_conformance(url: str) -> Flight:
 
 def record_reference(instance: int, path: Path) -> dict:
     """Fly the conformance script on PX4 SITL `instance` and store its summary at `path`."""
-    truth = TruthRecorder(TRUTH_BASE_PORT + instance)
-    sitl = None
-    try:
-        sitl = start_sitl(Path(tempfile.mkdtemp(prefix=f"px4-{instance}-")), instance)
-        flight = fly_conformance(sitl.mavsdk_url)
-        time.sleep(0.5)
-        ref = summary(flight, truth_ned(truth.rows()))
-    finally:
-        if sitl is not None:
-            sitl.stop()
-        truth.close()
+    ref = summary(*fly_on_sitl(instance, fly_conformance))
     path.write_text(json.dumps(ref, separators=(",", ":")) + "\n")
     return ref
 
 
-def _fly_sitl(instance: int, mode: str, out_dir: Path, results: dict) -> None:
+def fly_on_sitl(instance: int, flight_of: Callable[[str], Flight]) -> tuple[Flight, np.ndarray]:
+    """Start PX4 SITL `instance` (fresh work dir, own ports), fly `flight_of(mavsdk_url)` on
+    it while recording SIH's truth, stop it; (the flight, the truth as truth_ned rows)."""
     truth = TruthRecorder(TRUTH_BASE_PORT + instance)
     sitl = None
     try:
         sitl = start_sitl(Path(tempfile.mkdtemp(prefix=f"px4-{instance}-")), instance)
-        flight = fly(sitl.mavsdk_url, stepfit.IDENT_SCRIPT, mode)
-        time.sleep(0.5)
-        _save(out_dir, flight, truth_ned(truth.rows()))
-        results[mode] = "ok"
-    except Exception as exc:  # reported by main
-        results[mode] = f"{type(exc).__name__}: {exc}"
+        flight = flight_of(sitl.mavsdk_url)
+        time.sleep(0.5)  # the truth's last rows
+        return flight, truth_ned(truth.rows())
     finally:
         if sitl is not None:
             sitl.stop()
         truth.close()
+
+
+def _fly_sitl(instance: int, mode: str, out_dir: Path, results: dict) -> None:
+    try:
+        flight, truth = fly_on_sitl(instance, lambda url: fly(url, stepfit.IDENT_SCRIPT, mode))
+        _save(out_dir, flight, truth)
+        results[mode] = "ok"
+    except Exception as exc:  # reported by main
+        results[mode] = f"{type(exc).__name__}: {exc}"
 
 
 def main(argv: list[str] | None = None) -> int:
