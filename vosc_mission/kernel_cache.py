@@ -193,7 +193,7 @@ def _step_signatures(group: str) -> list[tuple[Any, tuple]]:
         return [(xk.cone_order, (mat, prm, mo)), (xk.scan, (mat, prm, mo, vec)),
                 (xk.hit_matrix, (mat, prm, mo, mat)), (xk.free_of, (mat, prm, mo, mat, ind)),
                 (xk.exact_ttc, (mat, prm, mo, mat, i, order)),
-                (xk.least_bad, (mat, prm, mo, mat, vec, order, vec, vec)),
+                (xk.least_bad, (mat, prm, mo, mat, vec, order, i)),
                 (ck.sample_grid, (mat, ind, i, f)), (ck.dodges, (mat, i, f)),
                 (ck.cheapest_free, (mat, flag, vec, f, prm, mo)), (ck.nearest_rows, (mat, vec, i)),
                 (ck.refine, (mat, prm, mo, order, mat, i, i, f, i, vec, f, f, vec))]

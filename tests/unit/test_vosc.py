@@ -273,6 +273,34 @@ def test_fully_blocked_sphere_changes_speed_or_brakes():
     assert np.linalg.norm(res.velocity) <= 3.0 + 1e-9
 
 
+def _miss(p_rel: np.ndarray, g: np.ndarray) -> float:
+    """Closest approach (m) of the relative ray p_rel + g t, t >= 0."""
+    t = max(0.0, float(-(p_rel @ g)) / float(g @ g))
+    return float(np.linalg.norm(p_rel + g * t))
+
+
+@pytest.mark.parametrize("ramp", [False, True])
+def test_least_bad_dodges_a_faster_obstacle_sideways(ramp):
+    """An obstacle overtakes from behind at twice the vehicle's speed and its cone covers
+    every velocity the vehicle can fly (R~ / |d| = sin 31 deg > 5 / 10): nothing is safe.
+    Fleeing straight ahead has the longest time to collision but hits it centrally;
+    the least-bad choice keeps the largest closest approach, sideways."""
+    pos, vel = np.array([[-12.0, 0.0, 0.0]]), np.array([[10.0, 0.0, 0.0]])
+    v = np.array([5.0, 0.0, 0.0])
+    cones = make(pos, vel, [6.2 - 0.2], v=v, margin=0.0)
+    kw = {"v_now": v, "max_accel": 5.0, "latency": 0.1} if ramp else {}
+    res = avoid(v, cones, max_speed=5.0, horizon=10.0, **kw)
+    assert res.mode == "brake" and not res.feasible
+    assert np.linalg.norm(res.velocity) <= 5.0 + 1e-9
+    p_rel = -pos[0]  # the vehicle relative to the obstacle
+    flee = _miss(p_rel, v - vel[0])
+    chosen = _miss(p_rel, res.velocity - vel[0])
+    # the best any velocity of the 5 m/s sphere can do: 12 m x sin 30 deg
+    assert flee == pytest.approx(0.0, abs=1e-9)
+    assert chosen >= 0.8 * 12.0 * 0.5
+    assert np.hypot(res.velocity[1], res.velocity[2]) >= 3.0  # a sideways dodge
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(17, 120), dense=st.booleans())
 def test_cascaded_search_gives_the_full_tests_answer(seed, n, dense):

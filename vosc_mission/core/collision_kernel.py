@@ -22,6 +22,7 @@ from vosc_mission.core.vosc_params_kernel import (
     DD,
     DW,
     DW2,
+    MISS_WEIGHT,
     MVD,
     MVW,
     OO,
@@ -30,6 +31,7 @@ from vosc_mission.core.vosc_params_kernel import (
     TINY,
     TOL,
     TTCW,
+    U0,
     VO0,
     W0,
     WW,
@@ -217,12 +219,39 @@ def free_of(cs, prm, mo, v, order):
 
 
 @kernel
-def least_bad_score(v, worst, u0, vo0) -> float:
-    """Least-bad score of one candidate v (3,) with time to collision `worst` (s): the
-    largest time to collision first, then the smallest closing speed on the most urgent
-    threat (an unavoidable contact)."""
-    closing = (v[0] - vo0[0]) * u0[0] + (v[1] - vo0[1]) * u0[1] + (v[2] - vo0[2]) * u0[2]
-    return min(worst, SCORE_TTC_CAP) - CLOSING_WEIGHT * closing
+def urgent_miss(cs, prm, mo, j, vx, vy, vz) -> float:
+    """Closest approach (m, capped at R~) to the centre of cone j's obstacle if the vehicle
+    changes from v_now to the candidate (vx, vy, vz) as the collision test models it
+    (latency, then a ramp at max_accel) and flies it on: the relative position after the
+    change, then the straight relative ray from there."""
+    gx, gy, gz = vx - cs[j, VO0], vy - cs[j, VO0 + 1], vz - cs[j, VO0 + 2]
+    dx, dy, dz = cs[j, D0], cs[j, D0 + 1], cs[j, D0 + 2]
+    if mo.ramp:
+        ex, ey, ez = vx - mo.v_now[0], vy - mo.v_now[1], vz - mo.v_now[2]
+        tau = math.sqrt(ex * ex + ey * ey + ez * ez) / prm.max_accel
+        k = prm.latency + 0.5 * tau
+        h = 0.5 * tau
+        dx -= cs[j, W0] * k + gx * h
+        dy -= cs[j, W0 + 1] * k + gy * h
+        dz -= cs[j, W0 + 2] * k + gz * h
+    dd = dx * dx + dy * dy + dz * dz
+    gd = gx * dx + gy * dy + gz * dz
+    gg = gx * gx + gy * gy + gz * gz
+    miss2 = dd - gd * gd / gg if (gd > 0.0) & (gg > TINY) else dd
+    return min(math.sqrt(max(miss2, 0.0)), math.sqrt(cs[j, R2]))
+
+
+@kernel
+def least_bad_score(cs, prm, mo, v, worst, j) -> float:
+    """Least-bad score of one candidate v (3,) with time to collision `worst` (s) when no
+    candidate is safe; j is the most urgent cone. The closest approach to that obstacle
+    first (MISS_WEIGHT s per m, up to R~: an obstacle faster than the vehicle is dodged
+    sideways, not fled from), then the time to collision (time to replan), then the
+    smallest closing speed on it (an unavoidable contact is the gentlest)."""
+    closing = ((v[0] - cs[j, VO0]) * cs[j, U0] + (v[1] - cs[j, VO0 + 1]) * cs[j, U0 + 1]
+               + (v[2] - cs[j, VO0 + 2]) * cs[j, U0 + 2])
+    miss = urgent_miss(cs, prm, mo, j, v[0], v[1], v[2])
+    return MISS_WEIGHT * miss + min(worst, SCORE_TTC_CAP) - CLOSING_WEIGHT * closing
 
 
 @kernel
@@ -247,9 +276,10 @@ def exact_ttc(cs, prm, mo, v, i, order) -> float:
 
 
 @kernel
-def least_bad(cs, prm, mo, pv, ub, order, u0, vo0):
+def least_bad(cs, prm, mo, pv, ub, order, j):
     """(velocity (3,), its ttc s) of the best least-bad score among blocked candidates
-    pv (C, 3) with upper bounds ub (C,) s on their time to collision (free_of).
+    pv (C, 3) with upper bounds ub (C,) s on their time to collision (free_of); j is the
+    most urgent cone.
 
     Branch and bound: the candidate with the best score bound is made exact until the
     best score is an exact one (the same answer as scoring every candidate exactly)."""
@@ -260,11 +290,11 @@ def least_bad(cs, prm, mo, pv, ub, order, u0, vo0):
     score = np.empty(n)
     exact = np.zeros(n, np.bool_)
     for i in range(n):
-        score[i] = least_bad_score(pv[i], worst[i], u0, vo0)
+        score[i] = least_bad_score(cs, prm, mo, pv[i], worst[i], j)
     while True:
         i = int(np.argmax(score))
         if exact[i]:
             return pv[i].copy(), worst[i]
         worst[i] = exact_ttc(cs, prm, mo, pv, i, order)
-        score[i] = least_bad_score(pv[i], worst[i], u0, vo0)
+        score[i] = least_bad_score(cs, prm, mo, pv[i], worst[i], j)
         exact[i] = True

@@ -82,8 +82,8 @@ class Avoidance:
 
     velocity (3,) m/s; mode: "free" (desired velocity already safe), "avoid" (same speed,
     deflected), "speed" (speed changed), "brake" (no safe velocity: zero or the least bad
-    one, largest time to collision), "escape" (inside an inflated radius: along the
-    contact normal); threats: cones the desired velocity was in; deflection (rad) between
+    one: largest miss distance and time to collision), "escape" (inside an inflated
+    radius: along the contact normal); threats: cones the desired velocity was in; deflection (rad) between
     desired and chosen velocity; feasible: outside every relevant cone; min_ttc (s) of the
     chosen velocity over relevant cones (inf when none); candidates evaluated.
     """
@@ -129,8 +129,8 @@ def avoid(
     `budget.max_generators` most urgent threats, then once more with the cones blocking
     the candidates nearest
     v_des); other speeds (0.75, 0.5, 0.25 of it, half way to and at max_speed; closest to
-    v_des wins); zero velocity and eight dodges; the least bad candidate (largest time to
-    collision). Inside an inflated radius: escape along the contact normal at max_speed.
+    v_des wins); zero velocity and eight dodges; the least bad candidate (largest closest
+    approach to the most urgent obstacle, then largest time to collision). Inside an inflated radius: escape along the contact normal at max_speed.
 
     `pad` (rad) widens the cones when generating boundary candidates so they are outside
     with a margin. With the current velocity `v_now` (m/s) and `max_accel` (m/s^2) a

@@ -70,8 +70,6 @@ from vosc_mission.core.vosc_params_kernel import (
     TINY,
     TTC,
     TTCW,
-    U0,
-    VO0,
     Motion,
     SearchParams,
     angle3,
@@ -213,7 +211,7 @@ def contact_certain(cs, threats, latency) -> bool:
 
 
 @stage
-def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr, u0, vo0):
+def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr):
     """Contact within the latency is certain: only the least bad of stop, the dodges from
     the most urgent cone and slower v_des (CERTAIN_SHARES). The decision tuple."""
     few = 9 + (2 if s_des > SLOW else 0)
@@ -229,7 +227,7 @@ def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr, u0, vo0
         mode = BRAKE if not (v != 0.0).any() else AVOID
         t = exact_ttc(cs, prm, mo, cand, best, order)
         return v, mode, n_thr, angle3(v_des, v), True, t, few
-    v, t = least_bad(cs, prm, mo, cand, ub0, order, u0, vo0)
+    v, t = least_bad(cs, prm, mo, cand, ub0, order, gen[0])
     return v, BRAKE, n_thr, angle3(v_des, v), False, t, few
 
 
@@ -416,18 +414,17 @@ def search(cs, prm, mo, v_des, s_des, threats):
     safe: a certain contact (the least bad of a few), the near generatrix point B (one
     threat), the same-speed boundaries with the cap intersections K, the velocity-change
     sweep, the cones blocking the nearest candidates, other speeds; when nothing is safe
-    the least bad candidate seen (largest time to collision, then the gentlest contact).
+    the least bad candidate seen (largest miss distance and time to collision, then the
+    gentlest contact).
     Returns (velocity (3,), mode, threats, deflection rad, feasible, min_ttc s,
     candidates evaluated)."""
     n_thr = threats.shape[0]
     set_desired(cs, v_des)
     per_batch, max_generators, samples = batch_budget(prm, cs.shape[0])
     gen = threats[stable_order(column(cs, threats, TTC))][:max_generators]
-    u0 = cs[gen[0], U0:U0 + 3].copy()
-    vo0 = cs[gen[0], VO0:VO0 + 3].copy()
     order = cone_order(cs, prm, mo)
     if mo.ramp and contact_certain(cs, threats, prm.latency):
-        return certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr, u0, vo0)
+        return certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr)
     n_eval = 0
     vb = np.zeros((0, 3))
     ub_b = np.zeros(0)
@@ -468,7 +465,7 @@ def search(cs, prm, mo, v_des, s_des, threats):
         return v, mode, n_thr, angle3(v_des, v), True, t, n_eval
     pool = np.concatenate((vb, same, sweep, others, blocked))
     ub = np.concatenate((ub_b, ub_same, ub_sweep, ub_others, ub_blocked))
-    v, t = least_bad(cs, prm, mo, pool, ub, order, u0, vo0)
+    v, t = least_bad(cs, prm, mo, pool, ub, order, gen[0])
     return v, BRAKE, n_thr, angle3(v_des, v), False, t, n_eval
 
 

@@ -36,9 +36,12 @@ REFINE_POINTS = 9  # the finer grid of phi around the best boundary sample
 # taken at RESEE_LATENCY x latency + RESEE_S + RESEE_RAMP x |v - v_now| / max_accel, i.e.
 # latency + tau/2 overshot by 30 % plus 20 ms (tau = |v - v_now| / max_accel).
 RESEE_LATENCY, RESEE_S, RESEE_RAMP = 1.3, 0.02, 0.65
-# Least-bad score: time to collision (capped at SCORE_TTC_CAP s) minus CLOSING_WEIGHT x the
-# closing speed on the most urgent threat (m/s), so an unavoidable contact is the gentlest.
-SCORE_TTC_CAP, CLOSING_WEIGHT = 1e3, 0.1
+# Least-bad score (s): MISS_WEIGHT (s/m) x the closest approach to the most urgent obstacle
+# (m, up to its R~), plus the time to collision (capped at SCORE_TTC_CAP s), minus
+# CLOSING_WEIGHT (s^2/m) x the closing speed on that obstacle (m/s): a metre more of miss
+# distance is worth two seconds more before contact, and an unavoidable contact is the
+# gentlest.
+MISS_WEIGHT, SCORE_TTC_CAP, CLOSING_WEIGHT = 2.0, 1e3, 0.1
 SLOW = 1e-6  # m/s: a desired speed below this is "no speed" (no same-speed candidates)
 TURN_MIN_SPEED = 0.2  # m/s: below this the turn away from v_now costs nothing (commit)
 PUSH_MIN_SHARE = 0.2  # push-out: a tangent slide shorter than this share of |v_des| is
