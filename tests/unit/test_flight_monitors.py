@@ -115,3 +115,38 @@ def test_feedforward_never_pushes_along_the_velocity_near_the_speed_limit() -> N
     assert a[0] <= 0.0
     a = ff(np.array([2.0, 0.3, 0]), np.array([1.96, 0.0, 0]), dt)
     assert a[0] <= 1e-12 and a[1] > 0.0  # sideways is still free
+
+
+def test_feedforward_does_not_wind_up_while_the_vehicle_is_held_back() -> None:
+    """A vehicle held still (on the floor) under a 2 m/s command: the error (2 m/s) is
+    beyond the window, so the integral stays at zero and nothing is pushed once it is
+    free; back within the window it integrates again."""
+    ff = AccelFeedforward(FeedforwardParams(integral_gain=1.0, integral_max=2.0, window=1.0))
+    dt, cmd = 0.02, np.array([2.0, 0.0, 0.0])
+    ff(cmd, np.zeros(3), dt)
+    for _ in range(90):  # 1.8 s stalled
+        a = ff(cmd, np.zeros(3), dt)
+    assert np.allclose(a, 0.0) and np.allclose(ff.state.integral, 0.0)
+    for _ in range(10):
+        a = ff(cmd, np.array([1.5, 0.0, 0.0]), dt)
+    assert a[0] == pytest.approx(10 * 0.5 * dt)
+    # an error beyond the window that opposes the integral still unwinds it
+    ff(cmd, np.array([3.2, 0.0, 0.0]), dt)
+    assert ff.state.integral[0] < 10 * 0.5 * dt
+
+
+def test_feedforward_pulls_back_above_the_speed_limit() -> None:
+    """Flown 0.3 m/s over a 2 m/s limit: a deceleration of over_gain x 0.3 m/s against
+    the velocity, whatever the command asks."""
+    ff = AccelFeedforward(FeedforwardParams(speed_limit=2.0, over_gain=3.0))
+    dt = 0.02
+    ff(np.array([2.0, 0.0, 0.0]), np.array([2.3, 0.0, 0.0]), dt)
+    a = ff(np.array([2.0, 0.0, 0.0]), np.array([2.3, 0.0, 0.0]), dt)
+    # the pull back plus the integral of the two steps' -0.3 m/s error
+    assert a[0] == pytest.approx(-0.9 - 2 * 0.3 * dt, abs=1e-9) and np.allclose(a[1:], 0.0)
+    ff = AccelFeedforward(FeedforwardParams(speed_limit=2.0, over_gain=3.0))
+    flown, cmd = np.array([0.0, 1.6, 1.6]), np.array([0.0, 1.4, 1.4])  # 2.26 m/s flown
+    ff(cmd, flown, dt)
+    a = ff(cmd, flown, dt)
+    along = float(a @ flown) / float(np.linalg.norm(flown))
+    assert along <= -3.0 * (np.linalg.norm(flown) - 2.0) + 1e-9

@@ -2,7 +2,7 @@
 follows the commands closely instead of lagging behind them.
 
 PX4's multicopter velocity controller adds a setpoint's acceleration to the output of its
-velocity PID. Two terms go there (ENU, m/s^2):
+velocity PID. Three terms go there (ENU, m/s^2):
 - the command's own rate of change, (v_k - v_(k-1)) / dt: a ramp is then flown without
   the lag a pure P loop leaves (measured on PX4 SITL: p99 |commanded - flown| 2.35 m/s
   velocity-only, 1.34 m/s with it, on the same 3 m/s^2 ramps);
@@ -13,6 +13,12 @@ velocity PID. Two terms go there (ENU, m/s^2):
   faster than it winds up once the vehicle flies past the command (no overshoot from a
   wound-up integral), and near the speed limit nothing accelerates the vehicle further
   along its velocity (PX4 SITL flew 6 % over max_speed without this guard).
+  It winds up only while the error is small (at most `window`): a larger error is a
+  transient the rate term and PX4's loop handle, or a vehicle held back. On PX4 SITL a
+  vehicle that scraped the floor of the indoor room stood still for 1.8 s under a 2 m/s
+  command; the integral wound to its bound, and once free PX4 flew 2.45 m/s.
+- above the speed limit, a pull back of `over_gain` x the excess against the velocity
+  (PX4's own velocity integrator winds up too).
 Pure: dt is an argument.
 """
 
@@ -35,6 +41,8 @@ class FeedforwardParams:
     unwind: float = 5.0  # integral gain factor when the error opposes the integral
     speed_limit: float = float("inf")  # m/s, the mission's max_speed
     guard: float = 0.95  # share of speed_limit above which no acceleration along the velocity
+    window: float = 1.0  # m/s, the integral winds up only while |error| is at most this
+    over_gain: float = 3.0  # 1/s, deceleration per m/s flown over speed_limit
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,8 @@ def feedforward_step(p: FeedforwardParams, state: FeedforwardState, cmd: np.ndar
     flown = np.asarray(flown, float)
     err = cmd - flown
     if np.all(np.isfinite(err)):
+        if float(np.linalg.norm(err)) > p.window:  # a transient or a stall: only unwind
+            err = np.where(err * integral < 0.0, err, 0.0)
         err = np.where(np.abs(err) > p.deadband, err, 0.0)
         gain = np.where(err * integral < 0.0, p.integral_gain * p.unwind, p.integral_gain)
         step = gain * err * dt
@@ -76,6 +86,8 @@ def feedforward_step(p: FeedforwardParams, state: FeedforwardState, cmd: np.ndar
             ahead = float(integral @ flown) / speed
             if ahead > 0.0:
                 integral = integral - ahead * flown / speed
+        if speed > p.speed_limit:
+            acc = acc - p.over_gain * (speed - p.speed_limit) * flown / speed
     n = float(np.linalg.norm(acc))
     acc = acc * (p.max_accel / n) if n > p.max_accel else acc
     return acc, FeedforwardState(integral, last)
