@@ -5,6 +5,8 @@ PX4's LOCAL_POSITION_NED from the GCS link (a stream the service never sees) for
 clearance, speed and tracking. SIH's true state is read too: the truth's distance to the
 estimate is the estimator's error (0.4-1.1 m in height measured on SIH), which a real
 obstacle at a surveyed position would add to the clearance; it is reported, not judged.
+So is the truth's lowest height above SIH's ground: in the indoor room the vehicle, at
+0.7 m by PX4's estimate, can be on the floor by the truth.
 The truth is aligned to the local frame once, before arming (the service's "ready" event).
 Mission time t = unix time - the "offboard_started" event's unix time.
 """
@@ -18,6 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from vosc_mission.mission import Mission
+
+# m: SIH's truth this close to its ground plane (its z at rest on the ground is 0) is
+# taken as the vehicle on the floor.
+FLOOR_CONTACT_M = 0.05
 
 
 @dataclass
@@ -33,6 +39,8 @@ class SitlVerdict:
     velocity_error_p99_mps: float  # p99 of |commanded - flown velocity| at the same instant
     true_min_clearance_m: float | None  # the same from SIH's truth (estimator error included)
     estimate_error_p99_m: float  # p99 of |truth - estimate| over the mission
+    true_min_height_m: float  # SIH's truth: lowest height above its ground during the mission
+    floor_contact: bool  # true_min_height_m within FLOOR_CONTACT_M of the ground (reported)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -82,6 +90,8 @@ def judge_sitl(estimate: np.ndarray, truth: np.ndarray, log_dir: Path,
     true_c, _ = _clearance(tt[tflying], true_pos[tflying], mission)
     est_at = np.stack([np.interp(tt[tflying], t, estimate[:, 1 + a]) for a in range(3)], axis=1)
     est_err = np.linalg.norm(true_pos[tflying] - est_at, axis=1)
+    # SIH's own frame, before the alignment: z = 0 is its ground (where the vehicle stood)
+    height = float(truth[tflying, 3].min()) if tflying.any() else float("nan")
     return SitlVerdict(
         goal_reached="goal_reached" in ev, goal_distance_m=round(goal_d, 3),
         contact=min_c is not None and min_c < 0.0,
@@ -91,6 +101,7 @@ def judge_sitl(estimate: np.ndarray, truth: np.ndarray, log_dir: Path,
         velocity_error_p99_mps=round(_velocity_error(log_dir, tf, vf), 3),
         true_min_clearance_m=None if true_c is None else round(true_c, 3),
         estimate_error_p99_m=round(float(np.percentile(est_err, 99)), 3) if est_err.size else float("nan"),
+        true_min_height_m=round(height, 3), floor_contact=height <= FLOOR_CONTACT_M,
     )
 
 

@@ -20,12 +20,14 @@ from vosc_mission.service.flightlog import FlightLog
 from vosc_mission.service.receiver import TrackReceiver
 from vosc_mission.service.runner import FlightService
 from vosc_mission.service.step import (
+    FLOOR_MARGIN_M,
     MAX_LATE_DECISIONS,
     MAX_PLANNER_FAILURES,
     PlanOutcome,
     StepLimits,
     StepState,
     compute_setpoint,
+    keep_in_box,
 )
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
@@ -120,6 +122,29 @@ def test_geofence_limits_the_speed_towards_the_wall_and_a_breach_is_fatal() -> N
     assert near.command[0] == pytest.approx(math.sqrt(100.0 * 0.01)) and near.fatal is None
     out = _step(StepState(), _go([0.0, 0, 0]), lim, position=[12.0, 0, 5])
     assert out.fatal_kind == "geofence" and "2.0 m" in out.fatal
+
+
+def test_the_body_keeps_clear_of_the_fence_and_further_from_its_floor() -> None:
+    """Fence floor at 0 m, body radius 0.2 m: the centre is kept above 0.2 + the floor
+    margin (no descent there, a limited one above), and 0.2 m inside every wall."""
+    fence = (np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 3.0]))
+    lo, hi = keep_in_box(fence, 0.2)
+    np.testing.assert_allclose(lo, [0.2, 0.2, 0.2 + FLOOR_MARGIN_M])
+    np.testing.assert_allclose(hi, [9.8, 9.8, 2.8])
+    lim = StepLimits(2.0, 4.0, geofence=fence, keep_in=(lo, hi))
+    floor = 0.2 + FLOOR_MARGIN_M
+    at = _step(StepState(command=np.array([0.0, 0, -1.0])), _go([0.0, 0, -1.0]), lim,
+               position=[5.0, 5.0, floor])
+    assert at.command[2] == pytest.approx(0.0) and at.fatal is None
+    above = _step(StepState(command=np.array([0.0, 0, -1.0])), _go([0.0, 0, -1.0]), lim,
+                  position=[5.0, 5.0, floor + 0.1])
+    assert above.command[2] == pytest.approx(-math.sqrt(4.0 * 0.1))
+    wall = _step(StepState(command=np.array([1.0, 0, 0])), _go([1.0, 0, 0]), lim,
+                 position=[9.8, 5.0, 1.5])
+    assert wall.command[0] == pytest.approx(0.0)
+    # a fence too low for the margin keeps the middle of that axis
+    lo, hi = keep_in_box((np.zeros(3), np.array([10.0, 10.0, 0.5])), 0.2)
+    assert lo[2] == hi[2] == pytest.approx(0.25)
 
 
 class _Recorder:

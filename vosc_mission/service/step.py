@@ -8,7 +8,8 @@ The service's deadline loop and the simulator both call `compute_setpoint`, so w
 - otherwise the planner's velocity clamped to max_speed, scaled into PX4's per-axis box
   (envelope.into_box), straight up while the vehicle is still on the ground
   (safety.liftoff), and rate-limited to max_accel against the last sent command;
-- the geofence limits the speed towards each wall (a breach of more than 1 m is fatal);
+- the geofence limits the speed towards each wall so the body stays inside, and at the
+  floor FLOOR_MARGIN_M higher (a breach of the fence by more than 1 m is fatal);
 - the acceleration feed-forward (core.feedforward) goes with it when asked for.
 
 Pure: the decision, the times and the state are arguments; the next state comes back in
@@ -33,6 +34,12 @@ from vosc_mission.service import safety
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
 MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 GEOFENCE_BREACH_M = 1.0  # m outside the geofence that ends the mission
+# m kept between the body and the geofence's floor, beyond the body radius: PX4's height
+# estimate wanders from the truth (0.25 m std dev on SIH, correlated over seconds; 0.4-0.6 m
+# seen within a flight). On PX4 SITL, with the centre allowed down to the fence's floor,
+# the indoor room's vehicle sat on the floor by SIH's truth, stuck, and was hit by an
+# obstacle; with 0.3 m it still touched the floor in 3 of 6 flights.
+FLOOR_MARGIN_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,7 @@ class StepLimits:
     period: float | None = None
     feedforward: FeedforwardParams | None = None
     late_flown: float = 0.0  # s
+    keep_in: tuple[np.ndarray, np.ndarray] | None = None  # the box the centre is kept in
 
 
 def step_limits(mission: Any, envelope: Envelope | None = None, period: float | None = None,
@@ -59,7 +67,22 @@ def step_limits(mission: Any, envelope: Envelope | None = None, period: float | 
     ff = (FeedforwardParams(max_accel=lim.max_accel, speed_limit=lim.max_speed)
           if feedforward else None)
     return StepLimits(lim.max_speed, lim.max_accel, envelope or Envelope(), mission.geofence,
-                      period, ff, late_flown=float(mission.planner.avoid.latency))
+                      period, ff, late_flown=float(mission.planner.avoid.latency),
+                      keep_in=keep_in_box(mission.geofence, lim.body_radius))
+
+
+def keep_in_box(geofence: tuple[np.ndarray, np.ndarray] | None,
+                body_radius: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box (ENU m) the vehicle's centre is kept in: the geofence less the body radius
+    on every side and FLOOR_MARGIN_M more above its floor; an axis too short for that
+    keeps its middle."""
+    if geofence is None:
+        return None
+    lower, upper = (np.asarray(b, float) for b in geofence)
+    lo = lower + body_radius + np.array([0.0, 0.0, FLOOR_MARGIN_M])
+    hi = upper - body_radius
+    mid = 0.5 * (lower + upper)
+    return np.where(lo <= hi, lo, mid), np.where(lo <= hi, hi, mid)
 
 
 @dataclass(frozen=True)
@@ -181,6 +204,7 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         out = safety.outside_by(position, lower, upper)
         if out > GEOFENCE_BREACH_M:
             fatal, kind = f"geofence breached by {out:.1f} m", "geofence"
+        lower, upper = limits.keep_in or limits.geofence
         cmd = safety.clamp_geofence(cmd, position, lower, upper, limits.max_accel, velocity)
     acc = None
     ff = state.feedforward
