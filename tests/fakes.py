@@ -211,7 +211,10 @@ def fly(tmp_path: Path, link: FakeLink, planner, mission_text: str = MISSION_YAM
     mpath.write_text(mission_text)
     mission = load_mission(mpath)
     receiver = TrackReceiver("127.0.0.1", 0)
-    receiver.bind()
+    _, port = receiver.bind()
+    sender = cfg.pop("sender", None)  # async sender(port): a track feed, once offboard starts
+    if sender is not None:
+        link.after_offboard(lambda: sender(port))
     log_dir = tmp_path / "log"
     virtual = cfg.pop("virtual", None)
     config = ServiceConfig(connect_url="udpout://127.0.0.1:1", log_dir=log_dir,

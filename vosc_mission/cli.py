@@ -311,6 +311,10 @@ def fly_mission(
     tracks_timeout: float = typer.Option(
         1.0, "--tracks-timeout", help="End the mission if a heard track feed is silent this long, s (0 = never)"
     ),
+    tracks_coast: float = typer.Option(
+        3.0, "--tracks-coast", help="Once the feed is lost, fly on the last tracks (predicted) "
+        "at most this long until the vehicle can stop clear of them, s (0 = end at once)"
+    ),
     virtual_obstacles: bool = typer.Option(
         False, "--virtual-obstacles", help="Play the mission's obstacles as tracks on the mission "
         "clock, merged with --tracks (tests on a real vehicle in an empty field, PX4 SITL)"
@@ -340,7 +344,7 @@ def fly_mission(
     raise typer.Exit(_with_live("fly-mission", live, live_port, lambda: fly_cmd(
         mission, connect, tracks, log, rate, on_exit, planner, connect_timeout, timeout,
         ready_timeout, tracks_timeout, virtual_obstacles, quiet, mock_plant, vehicle, share,
-        origin)))
+        origin, tracks_coast)))
 
 
 @app.command(

@@ -78,6 +78,9 @@ def test_tracks_stopped_mid_flight_ends_the_mission_in_hold(tmp_path: Path) -> N
     proc, log = _fly_with(tmp_path, "--fault-at", '1.5:{"tracks_drop": 1.0}')
     assert proc.returncode == 3, proc.stdout + proc.stderr
     assert "track feed silent" in proc.stderr
+    assert "on the last tracks" in proc.stderr, proc.stderr  # a coast on the last picture
+    coast = [e for e in _events(log) if e["event"] == "coast"]
+    assert len(coast) == 1 and coast[0]["obstacles"] >= 1
     assert "mode=HOLD" in mock_states(log / "vehicle")[-1]
     _assert_log_intact(log)
 

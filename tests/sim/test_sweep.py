@@ -10,7 +10,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -211,6 +211,7 @@ def test_chunk_size_amortises_the_task_overhead():
     assert sd.chunk_size(5.0, 10**6, 2) == 1  # a long run is worth a task of its own
 
 
+@example(run_s=0.7, left=8, threads=1)  # 0.007 / (0.01 * 0.7) rounds above 1.0
 @given(run_s=st.floats(1e-4, 10.0), left=st.integers(1, 10**6), threads=st.integers(1, 64))
 def test_chunk_size_bounds(run_s: float, left: int, threads: int):
     pytest.importorskip("distributed")

@@ -17,7 +17,8 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
             timeout: float | None, ready_timeout: float = 30.0,
             tracks_timeout: float = 1.0, virtual_obstacles: bool = False,
             quiet: bool = False, mock_plant: str | None = None, vehicle: str | None = None,
-            share: list[str] | None = None, origin: str | None = None) -> int:
+            share: list[str] | None = None, origin: str | None = None,
+            tracks_coast: float = 3.0) -> int:
     """`vosc fly-mission`: returns the exit code (docs/service.md; a fleet's vehicle with
     --vehicle, --share and --origin: docs/fleet.md)."""
     from vosc_mission.mission import MissionError
@@ -41,7 +42,7 @@ def fly_cmd(mission: Path, connect: str | None, tracks: str | None, log_dir: Pat
         try:
             result = fly_mission(mission, connect, tracks, log_dir, rate, on_exit, planner,
                                  connect_timeout, timeout, ready_timeout=ready_timeout,
-                                 tracks_timeout=tracks_timeout,
+                                 tracks_timeout=tracks_timeout, tracks_coast=tracks_coast,
                                  virtual_obstacles=virtual_obstacles,
                                  progress=None if quiet else _say,
                                  on_status=None if printer is None else printer.update,

@@ -152,6 +152,8 @@ def fly_mission(
         raise ServiceInputError(f"--rate: {rate_hz:g} Hz outside [1, 500]")
     if not 0.0 <= float(overrides.get("tracks_timeout", 1.0)) <= 3600.0:
         raise ServiceInputError(f"--tracks-timeout: {overrides['tracks_timeout']:g} s outside [0, 3600]")
+    if not 0.0 <= float(overrides.get("tracks_coast", 3.0)) <= 60.0:
+        raise ServiceInputError(f"--tracks-coast: {overrides['tracks_coast']:g} s outside [0, 60]")
     if on_exit not in ("land", "hold"):
         raise ServiceInputError(f"--on-exit: expected land or hold, got {on_exit!r}")
     if connect is not None:

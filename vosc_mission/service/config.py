@@ -36,6 +36,8 @@ class ServiceConfig:
     stall_hold: float = 1.0  # s without a setpoint from the loop -> watchdog Hold
     tracks_timeout: float = 1.0  # s without any valid track message (heartbeats count) once
     #                              the feed was heard -> mission ended (Hold); 0 = no check
+    tracks_coast: float = 3.0  # s at most flown on the last obstacle picture once the
+    #                            perception is lost, before the mission ends (core/coast.py)
     degraded_gap: float = 0.2  # s without a valid message while the kernel drops -> brake
     track_max_age: float = 1.0  # s, tracks older than this are dropped (and aged out)
     track_max_future: float = 0.25  # s, stamps further ahead of our clock are dropped

@@ -253,6 +253,10 @@ class DeadlineLoop:
         now_unix = time.time()
         self._check_feed(t, now_unix)
         obstacles = self.table.obstacles(now_unix)
+        if self._coast is not None:  # perception lost: the last picture, predicted
+            obstacles = self._coasting(t, now_unix, pos)
+        elif len(obstacles):
+            self._picture = (now_unix, obstacles)
         self.clearance.update(t, pos, obstacles, "track")
         if self.virtual is not None:
             truth = self.virtual.at(t)

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from vosc_mission.core.coast import clear_to_stop, predict
+from vosc_mission.core.types import Obstacles
 from vosc_mission.service.config import ExitCode
 from vosc_mission.service.outcome import Abort
 from vosc_mission.service.virtual import merge
@@ -46,14 +48,17 @@ class FeedHealth:
         )
 
     def _check_feed(self, t: float, now_unix: float) -> None:
-        """The track feed went silent after it was heard: perception lost, end the mission."""
+        """The track feed went silent after it was heard: perception lost (a coast on the
+        last picture, then the end of the mission: `_coasting`)."""
         limit = self.cfg.tracks_timeout
         if limit <= 0:
             return
         last = self.intake.last_ok
         if last is None and self.intake.last_heard is not None and t > limit:
-            raise Abort(ExitCode.FAILED, f"no current track in {t:.1f} s of mission: the feed arrives "
-                        "but every track is stale or from the future (sender's clock?)")
+            self._perception_lost(t, now_unix, f"no current track in {t:.1f} s of mission: the "
+                                  "feed arrives but every track is stale or from the future "
+                                  "(sender's clock?)")
+            return
         if last is None:
             if t > limit and not self._feed_warned:
                 self._feed_warned = True
@@ -64,9 +69,52 @@ class FeedHealth:
         if now_unix - last > limit:
             heard = self.intake.last_heard
             if heard is not None and now_unix - heard <= limit:
-                raise Abort(ExitCode.FAILED, f"no current track for {now_unix - last:.1f} s: the feed "
-                            "arrives but every track is stale or from the future (sender's clock?)")
-            raise Abort(ExitCode.FAILED, f"track feed silent for {now_unix - last:.1f} s: perception lost")
+                self._perception_lost(t, now_unix, f"no current track for {now_unix - last:.1f} s:"
+                                      " the feed arrives but every track is stale or from the "
+                                      "future (sender's clock?)")
+            else:
+                self._perception_lost(t, now_unix, f"track feed silent for {now_unix - last:.1f} s:"
+                                      " perception lost")
+        elif self._coast is not None:  # the feed is back before the coast ended
+            self.log.event("perception_back", t, coasted_s=round(now_unix - self._coast[0], 2))
+            self._coast = None
+
+    def _perception_lost(self, t: float, now_unix: float, reason: str) -> None:
+        """Begin the coast on the last obstacle picture, or end the mission at once when
+        there is none seen within the track age plus the feed's time-out (or the coast is
+        off)."""
+        if self._coast is not None:
+            return
+        recent = self.cfg.track_max_age + max(self.cfg.tracks_timeout, 0.0)
+        if (self._picture is None or now_unix - self._picture[0] > recent
+                or self.coast_params.max_s <= 0):
+            raise Abort(ExitCode.FAILED, reason)
+        self._coast = (now_unix, reason)
+        taken, picture = self._picture
+        self.log.event("coast", t, reason=reason, obstacles=len(picture),
+                       picture_age_s=round(now_unix - taken, 2))
+
+    def _coasting(self, t: float, now_unix: float, pos: np.ndarray) -> Obstacles:
+        """While coasting: the last picture predicted to now; Abort (the loss's reason)
+        once the vehicle can stop where it is clear of it, or the coast is over."""
+        assert self._coast is not None and self._picture is not None
+        began, reason = self._coast
+        taken, picture = self._picture
+        p, dt = self.coast_params, now_unix - taken
+        if clear_to_stop(picture, dt, pos, self.mission.vehicle.body_radius, p):
+            raise Abort(ExitCode.FAILED, f"{reason}; ended after {now_unix - began:.1f} s on the "
+                        "last tracks, clear of every one")
+        if now_unix - began >= p.max_s:
+            raise Abort(ExitCode.FAILED, f"{reason}; ended after {p.max_s:.1f} s on the last "
+                        f"tracks, not yet clear of them{self._nearest_text(picture, dt, pos)}")
+        return predict(picture, dt, p)
+
+    def _nearest_text(self, picture: Obstacles, dt: float, pos: np.ndarray) -> str:
+        now = predict(picture, dt, self.coast_params)
+        c = (np.linalg.norm(now.position - pos, axis=1) - now.radius
+             - self.mission.vehicle.body_radius)
+        k = int(np.argmin(c))
+        return f" (nearest {now.ids[k]} at clearance {c[k]:.2f} m)"
 
 
     def _log_counters(self, t: float) -> None:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from vosc_mission.core.clearance import ClearanceMonitor
+from vosc_mission.core.coast import CoastParams
 from vosc_mission.core.frames import ned_to_enu
 from vosc_mission.core.goal import GoalMonitor, GoalRule
 from vosc_mission.core.route import RouteMonitor
@@ -119,6 +120,11 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._last_slot_send = -math.inf  # loop time of the last slot send (not a track one)
         self._last_yaw = 0.0
         self._feed_warned = False
+        # the last obstacle picture (unix s, Obstacles) and, once the perception is lost,
+        # the coast on it: (unix s it began, the loss's reason)
+        self._picture: tuple[float, Any] | None = None
+        self._coast: tuple[float, str] | None = None
+        self.coast_params = CoastParams(max_s=cfg.tracks_coast)
         # Statistics over the last STATS_WINDOW samples: memory stays bounded on long flights
         # and under floods of valid tracks (one latency sample per answered datagram).
         self._send_times: deque[float] = deque(maxlen=STATS_WINDOW)

@@ -59,7 +59,8 @@ def chunk_size(mean_run_s: float | None, runs_left: int, threads: int) -> int:
     run time is known."""
     if not mean_run_s or mean_run_s <= 0 or runs_left <= 0:
         return 1
-    want = math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * mean_run_s))
+    # the rounding error of the division must not add a run (0.007 / (0.01 * 0.7) > 1.0)
+    want = math.ceil(TASK_OVERHEAD_S / (OVERHEAD_SHARE * mean_run_s) * (1.0 - 1e-12))
     spread = runs_left // (CHUNKS_PER_THREAD * max(threads, 1))
     return max(1, min(want, MAX_CHUNK, spread))
 
