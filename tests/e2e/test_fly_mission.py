@@ -115,6 +115,9 @@ def test_flies_the_mission_avoids_the_obstacle_and_lands(tmp_path: Path) -> None
     summary = json.loads((log / "summary.json").read_text())
     assert summary["goal_reached"] is True and summary["exit_code"] == 0
     assert summary["tracks"]["tracks_ok"] > 0
+    # the mock's range sensor measures the truth's height; its estimate wanders from it
+    lo, hi = summary["range_offset_m"]
+    assert -1.0 < lo <= hi < 1.0 and hi - lo > 0.0, summary["range_offset_m"]
     # The service's own log is readable by the plotting/judging code.
     own = read_trajectory(log / "trajectory.csv")
     assert own.t.size == summary["setpoints"]

@@ -147,6 +147,22 @@ def test_the_body_keeps_clear_of_the_fence_and_further_from_its_floor() -> None:
     assert lo[2] == hi[2] == pytest.approx(0.25)
 
 
+def test_a_range_height_holds_the_floor_where_the_estimate_would_not() -> None:
+    """The estimate says 0.3 m above the keep-in floor, the range sensor 0.2 m below it:
+    the floor is kept by the range (no descent), the breach rule stays on the estimate."""
+    fence = (np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 3.0]))
+    lim = StepLimits(2.0, 4.0, geofence=fence, keep_in=keep_in_box(fence, 0.2))
+    floor = 0.2 + FLOOR_MARGIN_M
+    est = np.array([5.0, 5.0, floor + 0.3])
+    down = _go([0.0, 0, -1.0])
+    by_estimate = _step(StepState(command=np.array([0.0, 0, -1.0])), down, lim, position=est)
+    assert by_estimate.command[2] == pytest.approx(-1.0)
+    by_range = compute_setpoint(StepState(command=np.array([0.0, 0, -1.0])), lim, position=est,
+                                velocity=ZERO, in_air=True, outcome=down, dt=0.02, send_dt=0.02,
+                                fence_position=est - [0.0, 0.0, 0.5])
+    assert by_range.command[2] == pytest.approx(0.0) and by_range.fatal is None
+
+
 class _Recorder:
     """A planner wrapper: fails now and then (a few steps in a row) and records every
     input and answer, so the same decisions can be handed to the service afterwards."""

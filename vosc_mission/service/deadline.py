@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from vosc_mission.core.frames import cov_ned_to_enu, enu_to_ned, yaw_ned_deg_from_enu_velocity
+from vosc_mission.core.rangefloor import height_offset
 from vosc_mission.core.types import Obstacles
 from vosc_mission.mission import Mission
 from vosc_mission.service import safety
@@ -281,7 +282,8 @@ class DeadlineLoop:
             self._count("tracks_degraded", t, kernel_dropped=self.receiver.counters["kernel_dropped"])
         outcome = (None if brake is not None
                    else plan_once(self.planner, t, pos, vel, sensed, time.perf_counter))
-        sp = self._step(t, pos, vel, st.in_air, outcome, now, send_at, brake, by_track)
+        sp = self._step(t, pos, vel, st.in_air, outcome, now, send_at, brake, by_track,
+                        fence_position=self._range_position(t, pos, st, now))
         self._update_lead(time.perf_counter() - c0)
         self._plan_all.append(sp.plan_s)
         decision = sp.decision
@@ -293,6 +295,19 @@ class DeadlineLoop:
             goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
             flight_mode=st.flight_mode, by_track=by_track,
         )
+
+    def _range_position(self, t: float, pos: np.ndarray, st: VehicleState,
+                        now: float) -> np.ndarray:
+        """The position (ENU m) the geofence's floor and ceiling are kept by: the estimate
+        with its height replaced by a current downward range reading's (core/rangefloor)."""
+        dz = height_offset(st.range_down, now, self.range_params)
+        if dz is None:
+            return pos
+        if self._range_offsets is None:
+            self._range_offsets = [dz, dz]
+            self.log.event("range_height", t, offset_m=round(dz, 3))
+        self._range_offsets = [min(self._range_offsets[0], dz), max(self._range_offsets[1], dz)]
+        return pos + np.array([0.0, 0.0, dz])
 
     def _own_covariance(self, t: float, st: VehicleState) -> np.ndarray | None:
         """The vehicle's own position covariance (ENU, m^2) to add to the tracks', or None
@@ -311,7 +326,8 @@ class DeadlineLoop:
 
     def _step(self, t: float, pos: np.ndarray, vel: np.ndarray, in_air: bool,
               outcome: PlanOutcome | None, now: float, send_at: float | None = None,
-              brake: str | None = None, by_track: bool = False) -> Setpoint:
+              brake: str | None = None, by_track: bool = False,
+              fence_position: np.ndarray | None = None) -> Setpoint:
         """The setpoint step (service.step.compute_setpoint) with this flight's state and
         limits, at loop time `now` (s) for a send at `send_at` (s; None: now); counts its
         events, raises Abort when it says the mission cannot go on.
@@ -336,7 +352,7 @@ class DeadlineLoop:
             dt = send_dt = T
         sp = compute_setpoint(self._step_state, self.limits, position=pos, velocity=vel,
                               in_air=in_air, outcome=outcome, dt=dt, send_dt=send_dt,
-                              brake=brake)
+                              brake=brake, fence_position=fence_position)
         for name, fields in sp.events:
             self._count(name, t, **fields)
         if sp.fatal is not None:

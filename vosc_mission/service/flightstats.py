@@ -47,6 +47,9 @@ class FlightStats:
             "watchdog_hold": self.watchdog.held,
             "goal_rule": self.arrival.how,
             "virtual_obstacles": 0 if self.virtual is None else len(self.virtual),
+            # downward range height minus the estimate's, min and max (m; None: no range)
+            "range_offset_m": (None if self._range_offsets is None
+                               else [round(x, 3) for x in self._range_offsets]),
             "waypoints": self.route_monitor.records(),
         }
         out.update(self.clearance.summary())

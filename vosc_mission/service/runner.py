@@ -31,6 +31,7 @@ from vosc_mission.core.clearance import ClearanceMonitor
 from vosc_mission.core.coast import CoastParams
 from vosc_mission.core.frames import ned_to_enu
 from vosc_mission.core.goal import GoalMonitor, GoalRule
+from vosc_mission.core.rangefloor import RangeParams
 from vosc_mission.core.route import RouteMonitor
 from vosc_mission.core.tracking import TrackingParams, TrackTable
 from vosc_mission.core.types import Planner
@@ -111,6 +112,8 @@ class FlightService(FlightSequence, DeadlineLoop, FeedHealth, FlightStats):
         self._waiter: asyncio.Future | None = None
         self._t0: float | None = None  # loop time of offboard start
         self._own_cov_seen = False  # the autopilot's position covariance logged once
+        self.range_params = RangeParams()
+        self._range_offsets: list[float] | None = None  # min, max range - estimate height, m
         self._offboard = False
         self._offboard_attempted = False
         self._armed_by_us = False

@@ -144,13 +144,15 @@ class Setpoint:
 
 def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarray,
                      velocity: np.ndarray, in_air: bool, outcome: PlanOutcome | None,
-                     dt: float, send_dt: float, brake: str | None = None) -> Setpoint:
+                     dt: float, send_dt: float, brake: str | None = None,
+                     fence_position: np.ndarray | None = None) -> Setpoint:
     """The setpoint for one step (see the module doc).
 
     outcome: the planner's call, None when `brake` (a mode name such as "brake_stale")
     is set and the planner was not asked. dt (s): the time from the last sent setpoint
     to this one's slot, for the acceleration limit; send_dt (s): the same for the
-    feed-forward's rate term.
+    feed-forward's rate term. fence_position (ENU m): where the keep-in box is held, when
+    a downward range sensor knows the height better than the estimate (None: position).
     """
     failures, late = state.failures, state.late
     events: list[tuple[str, dict[str, Any]]] = []
@@ -205,7 +207,8 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         if out > GEOFENCE_BREACH_M:
             fatal, kind = f"geofence breached by {out:.1f} m", "geofence"
         lower, upper = limits.keep_in or limits.geofence
-        cmd = safety.clamp_geofence(cmd, position, lower, upper, limits.max_accel, velocity)
+        held = position if fence_position is None else fence_position
+        cmd = safety.clamp_geofence(cmd, held, lower, upper, limits.max_accel, velocity)
     acc = None
     ff = state.feedforward
     if limits.feedforward is not None:

@@ -17,6 +17,8 @@ from typing import Protocol
 
 import numpy as np
 
+from vosc_mission.core.rangefloor import RangeReading
+
 
 class LinkError(RuntimeError):
     """Base class of link failures; str() is one line for the operator."""
@@ -94,6 +96,7 @@ class VehicleState:
     armable: bool
     # (3, 3) m^2, local NED: the autopilot's own position covariance (None = not reported)
     position_covariance_ned: np.ndarray | None = None
+    range_down: RangeReading | None = None  # the latest downward range reading, if any
 
     def position_age(self, now: float) -> float:
         """Seconds since the last position update (inf when never)."""

@@ -41,6 +41,7 @@ from mavsdk.plugins.offboard import (
 )
 from mavsdk.plugins.param import ParamError, ParamResult
 
+from vosc_mission.core.rangefloor import RangeReading
 from vosc_mission.preflight import INT_PARAMS, PARAMS, VehicleReport
 from vosc_mission.vehicle.link import (
     ArmDenied,
@@ -59,6 +60,7 @@ log = logging.getLogger(__name__)
 
 TELEMETRY_RATE_HZ = 50.0  # requested LOCAL_POSITION_NED rate
 ODOMETRY_RATE_HZ = 5.0  # requested ODOMETRY rate: only its position covariance is read
+DOWNWARD_PITCH_DEG = 270.0  # MAVSDK's pitch of a downward range sensor (MAV_SENSOR_ROTATION_PITCH_270)
 UNUSED_RATE_HZ = 1.0  # ATTITUDE and GLOBAL_POSITION_INT: streamed at 50 Hz, read by nobody here
 
 _MAVSDK_LOG = logging.getLogger("mavsdk")
@@ -126,6 +128,7 @@ class MavsdkLink:
         self._vel = np.full(3, np.nan)
         self._pos_time = -math.inf
         self._pos_cov: np.ndarray | None = None
+        self._range: RangeReading | None = None
         self._armed = False
         self._in_air = False
         self._mode = "UNKNOWN"
@@ -173,6 +176,7 @@ class MavsdkLink:
         with contextlib.suppress(MavsdkError):
             await self._telemetry.set_rate_odometry(ODOMETRY_RATE_HZ)
         self._spawn(self._follow(self._telemetry.subscribe_odometry(), self._on_odometry))
+        self._spawn(self._follow(self._telemetry.subscribe_distance_sensor(), self._on_range))
         self._spawn(self._follow(self._telemetry.subscribe_armed(), self._on_armed))
         self._spawn(self._follow(self._telemetry.subscribe_in_air(), self._on_in_air))
         self._spawn(self._follow(self._telemetry.subscribe_flight_mode(), self._on_mode))
@@ -208,6 +212,15 @@ class MavsdkLink:
 
     def _on_odometry(self, odom: Any) -> None:
         self._pos_cov = position_covariance(odom.pose_covariance.covariance_matrix)
+
+    def _on_range(self, ds: Any) -> None:
+        """A downward range reading, with the estimate's height when it arrived."""
+        pitch = float(getattr(ds.orientation, "pitch_deg", math.nan))
+        if not math.isclose(pitch % 360.0, DOWNWARD_PITCH_DEG, abs_tol=1.0):
+            return  # not facing down: not the floor
+        self._range = RangeReading(float(ds.current_distance_m), float(ds.minimum_distance_m),
+                                   float(ds.maximum_distance_m), -float(self._pos[2]),
+                                   time.monotonic())
 
     def _on_armed(self, armed: bool) -> None:
         self._armed = bool(armed)
@@ -245,6 +258,7 @@ class MavsdkLink:
             local_position_ok=self._local_ok,
             armable=self._armable,
             position_covariance_ned=self._pos_cov,
+            range_down=self._range,
         )
 
     async def wait_ready(self, timeout_s: float) -> VehicleState:

@@ -16,6 +16,8 @@ from vosc_mission.vehicle.mock.transport import (
     EARTH_RADIUS,
     FIRMWARE_VERSION,
     POSITION_MESSAGES,
+    RANGE_DOWN,
+    RANGE_MAX_CM,
     SENSORS,
     M,
 )
@@ -63,7 +65,8 @@ class TelemetrySender:
         if self.estimate is not None:
             velocity += self.estimate.velocity
         return {"position": m.estimated, "velocity": velocity,
-                "acceleration": m.acceleration.copy(), "yaw": m.yaw}
+                "acceleration": m.acceleration.copy(), "yaw": m.yaw,
+                "height": max(-float(m.position[2]), 0.0)}  # the truth's, as a range sensor
 
     def _kinematics(self) -> dict:
         return self._frozen if self._frozen is not None else self._snapshot()
@@ -133,6 +136,10 @@ class TelemetrySender:
             roll = math.atan2(right, flight.GRAVITY)
             pitch = -math.atan2(fwd, flight.GRAVITY)
             return self.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, 0.0, 0.0, 0.0)
+        if mid == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:  # as SIH's: the true height, 1 cm steps
+            cm = min(int(round(k["height"] * 100)), RANGE_MAX_CM)
+            return self.mav.distance_sensor_encode(self._boot_ms(now), 0, RANGE_MAX_CM, cm,
+                                                   M.MAV_DISTANCE_SENSOR_LASER, 0, RANGE_DOWN, 0)
         if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             lat, lon, alt = self._geodetic(p)
             fix = 3 if m.healthy(now) else 0
