@@ -21,6 +21,8 @@ from vosc_mission.service.receiver import TrackReceiver
 from vosc_mission.service.runner import FlightService
 from vosc_mission.service.step import (
     FLOOR_MARGIN_M,
+    FLOOR_RETURN_GAIN,
+    FLOOR_RETURN_MPS,
     MAX_LATE_DECISIONS,
     MAX_PLANNER_FAILURES,
     PlanOutcome,
@@ -149,7 +151,8 @@ def test_the_body_keeps_clear_of_the_fence_and_further_from_its_floor() -> None:
 
 def test_a_range_height_holds_the_floor_where_the_estimate_would_not() -> None:
     """The estimate says 0.3 m above the keep-in floor, the range sensor 0.2 m below it:
-    the floor is kept by the range (no descent), the breach rule stays on the estimate."""
+    the floor is kept by the range (a climb back, no descent), the breach rule stays on
+    the estimate."""
     fence = (np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 3.0]))
     lim = StepLimits(2.0, 4.0, geofence=fence, keep_in=keep_in_box(fence, 0.2))
     floor = 0.2 + FLOOR_MARGIN_M
@@ -160,7 +163,17 @@ def test_a_range_height_holds_the_floor_where_the_estimate_would_not() -> None:
     by_range = compute_setpoint(StepState(command=np.array([0.0, 0, -1.0])), lim, position=est,
                                 velocity=ZERO, in_air=True, outcome=down, dt=0.02, send_dt=0.02,
                                 fence_position=est - [0.0, 0.0, 0.5])
-    assert by_range.command[2] == pytest.approx(0.0) and by_range.fatal is None
+    assert by_range.command[2] == pytest.approx(FLOOR_RETURN_GAIN * 0.2)
+    assert by_range.fatal is None
+    # 0.3 m under the kept floor by the range: climbing back at 0.3 m/s, whatever was asked
+    under = compute_setpoint(StepState(command=np.array([0.0, 0, -1.0])), lim, position=est,
+                             velocity=ZERO, in_air=True, outcome=down, dt=0.02, send_dt=0.02,
+                             fence_position=np.array([5.0, 5.0, floor - 0.3]))
+    assert under.command[2] == pytest.approx(FLOOR_RETURN_GAIN * 0.3)
+    deep = compute_setpoint(StepState(), lim, position=est, velocity=ZERO, in_air=True,
+                            outcome=down, dt=0.02, send_dt=0.02,
+                            fence_position=np.array([5.0, 5.0, floor - 2.0]))
+    assert deep.command[2] == pytest.approx(FLOOR_RETURN_MPS)
 
 
 class _Recorder:

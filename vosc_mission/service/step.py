@@ -9,7 +9,9 @@ The service's deadline loop and the simulator both call `compute_setpoint`, so w
   (envelope.into_box), straight up while the vehicle is still on the ground
   (safety.liftoff), and rate-limited to max_accel against the last sent command;
 - the geofence limits the speed towards each wall so the body stays inside, and at the
-  floor FLOOR_MARGIN_M higher (a breach of the fence by more than 1 m is fatal);
+  floor FLOOR_MARGIN_M higher, climbing back when under it (a breach of the fence by more
+  than 1 m is fatal); a downward range sensor's height, when given, holds floor and
+  ceiling instead of the estimate's (core.rangefloor);
 - the acceleration feed-forward (core.feedforward) goes with it when asked for.
 
 Pure: the decision, the times and the state are arguments; the next state comes back in
@@ -40,6 +42,12 @@ GEOFENCE_BREACH_M = 1.0  # m outside the geofence that ends the mission
 # the indoor room's vehicle sat on the floor by SIH's truth, stuck, and was hit by an
 # obstacle; with 0.3 m it still touched the floor in 3 of 6 flights.
 FLOOR_MARGIN_M = 0.5
+# Below the kept floor (by a range sensor's height: PX4's estimate can drift 1 m from it
+# while its velocity loop holds the estimate's vertical speed) the vehicle climbs back at
+# FLOOR_RETURN_GAIN per metre under it, at most FLOOR_RETURN_MPS: a zero vertical command
+# alone let it sink 0.5 m below the kept floor on PX4 SITL.
+FLOOR_RETURN_GAIN = 1.0  # 1/s
+FLOOR_RETURN_MPS = 0.5  # m/s
 
 
 @dataclass(frozen=True)
@@ -209,6 +217,10 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         lower, upper = limits.keep_in or limits.geofence
         held = position if fence_position is None else fence_position
         cmd = safety.clamp_geofence(cmd, held, lower, upper, limits.max_accel, velocity)
+        under = float(lower[2] - held[2])
+        if under > 0.0 and brake is None:  # under the kept floor: back up to it
+            cmd = cmd.copy()
+            cmd[2] = max(cmd[2], min(FLOOR_RETURN_GAIN * under, FLOOR_RETURN_MPS))
     acc = None
     ff = state.feedforward
     if limits.feedforward is not None:
