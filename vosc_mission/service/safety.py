@@ -28,6 +28,29 @@ def clamp_accel(v: np.ndarray, v_prev: np.ndarray, dt: float, max_accel: float) 
     return v_prev + dv * (step / n) if n > step else np.asarray(v, float)
 
 
+def vertical_after_horizontal(v: np.ndarray, flown: np.ndarray, max_speed: float) -> np.ndarray:
+    """v (ENU m/s) with its vertical part grown only as far as the flown horizontal speed
+    leaves room under max_speed while that speed still lags above its command.
+
+    PX4 changes vertical speed with thrust alone but horizontal speed only by tilting, so
+    a command that trades horizontal for vertical speed is flown vertical first: on PX4
+    SITL a dodge upwards at 1.9 m/s horizontal was flown at 2.17 m/s (1.08 x max_speed)
+    before the horizontal slowed. A vertical command smaller than the flown one is kept."""
+    v = np.asarray(v, float)
+    flown = np.asarray(flown, float)
+    if not np.all(np.isfinite(flown)):
+        return v
+    flown_h = math.hypot(flown[0], flown[1])
+    if flown_h <= math.hypot(v[0], v[1]):
+        return v  # the horizontal is not slowing down: nothing waits for it
+    room = max(math.sqrt(max(max_speed * max_speed - flown_h * flown_h, 0.0)), abs(flown[2]))
+    if abs(v[2]) <= room:
+        return v
+    out = v.copy()
+    out[2] = math.copysign(room, v[2])
+    return out
+
+
 LIFTOFF_CLIMB = 0.6  # m/s, climb asked while landed: PX4 takes off only above ~0.3 m/s up
 
 

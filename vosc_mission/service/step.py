@@ -7,7 +7,9 @@ The service's deadline loop and the simulator both call `compute_setpoint`, so w
   in a row end the mission (`Setpoint.fatal`);
 - otherwise the planner's velocity clamped to max_speed, scaled into PX4's per-axis box
   (envelope.into_box), straight up while the vehicle is still on the ground
-  (safety.liftoff), and rate-limited to max_accel against the last sent command;
+  (safety.liftoff), and rate-limited to max_accel against the last sent command; a
+  vertical part grows only as the flown horizontal speed leaves room under max_speed
+  (safety.vertical_after_horizontal: PX4 flies vertical changes first);
 - the geofence limits the speed towards each wall so the body stays inside, and at the
   floor FLOOR_MARGIN_M higher, climbing back when under it (a breach of the fence by more
   than 1 m is fatal); a downward range sensor's height, when given, holds floor and
@@ -209,6 +211,7 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         if not in_air:  # a route starting on the ground: lift off first
             cmd = safety.liftoff(cmd, limits.max_speed)
         cmd = safety.clamp_accel(cmd, state.command, dt, limits.max_accel)
+        cmd = safety.vertical_after_horizontal(cmd, velocity, limits.max_speed)
     if limits.geofence is not None and fatal is None:
         lower, upper = limits.geofence
         out = safety.outside_by(position, lower, upper)
