@@ -174,6 +174,14 @@ def test_a_range_height_holds_the_floor_where_the_estimate_would_not() -> None:
                             outcome=down, dt=0.02, send_dt=0.02,
                             fence_position=np.array([5.0, 5.0, floor - 2.0]))
     assert deep.command[2] == pytest.approx(FLOOR_RETURN_MPS)
+    # flying at max_speed when under it: the horizontal gives way to the climb-back
+    fast = _go([2.0, 0, 0])
+    climb = compute_setpoint(StepState(command=np.array([2.0, 0, 0])), lim, position=est,
+                             velocity=np.array([2.0, 0, 0]), in_air=True, outcome=fast,
+                             dt=0.02, send_dt=0.02,
+                             fence_position=np.array([5.0, 5.0, floor - 2.0]))
+    assert climb.command[2] == pytest.approx(FLOOR_RETURN_MPS)
+    assert float(np.linalg.norm(climb.command)) == pytest.approx(2.0)
 
 
 class _Recorder:

@@ -223,7 +223,12 @@ def compute_setpoint(state: StepState, limits: StepLimits, *, position: np.ndarr
         under = float(lower[2] - held[2])
         if under > 0.0 and brake is None:  # under the kept floor: back up to it
             cmd = cmd.copy()
-            cmd[2] = max(cmd[2], min(FLOOR_RETURN_GAIN * under, FLOOR_RETURN_MPS))
+            cmd[2] = max(cmd[2], min(FLOOR_RETURN_GAIN * under, FLOOR_RETURN_MPS,
+                                     limits.max_speed))
+            room = math.sqrt(max(limits.max_speed ** 2 - cmd[2] ** 2, 0.0))
+            horizontal = math.hypot(cmd[0], cmd[1])
+            if horizontal > room:  # the horizontal gives way, within max_speed
+                cmd[:2] *= room / horizontal
     acc = None
     ff = state.feedforward
     if limits.feedforward is not None:
