@@ -40,7 +40,7 @@ class SitlVerdict:
     true_min_clearance_m: float | None  # the same from SIH's truth (estimator error included)
     estimate_error_p99_m: float  # p99 of |truth - estimate| over the mission
     true_min_height_m: float  # SIH's truth: lowest height above its ground during the mission
-    floor_contact: bool  # true_min_height_m within FLOOR_CONTACT_M of the ground (reported)
+    floor_contact: bool  # true_min_height_m within FLOOR_CONTACT_M of the ground (a failure)
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -58,6 +58,8 @@ def _assert_clean(proc, verdict, summary) -> None:
     assert proc.returncode == 0, detail
     assert verdict.goal_reached and not verdict.contact, detail
     assert verdict.speed_ratio <= SPEED_OVERSHOOT_MAX, detail
+    # by SIH's truth the vehicle never rested on the ground during the mission
+    assert not verdict.floor_contact, detail
     # the service's own account of the closest approach agrees in sign with the truth
     assert summary["contact"] is False, detail
     # every waypoint passed, in order, before the goal
@@ -88,7 +90,11 @@ SLOW = [
 
 @pytest.mark.parametrize(("mission", "instance"), DEFAULT, ids=[m for m, _ in DEFAULT])
 def test_fly_on_px4_sitl(px4_sitl, tmp_path: Path, mission: str, instance: int) -> None:
-    _assert_clean(*fly_on_sitl(px4_sitl, ROOT / "missions" / mission, instance, tmp_path))
+    proc, verdict, summary = fly_on_sitl(px4_sitl, ROOT / "missions" / mission, instance, tmp_path)
+    _assert_clean(proc, verdict, summary)
+    if load_mission(ROOT / "missions" / mission).geofence is not None:
+        # SIH's downward range sensor reached the service: the room's floor was kept by it
+        assert summary["range_offset_m"] is not None, summary
     # PX4's ODOMETRY reached the planner: its own position uncertainty widened the cones
     events = [json.loads(x) for x in (tmp_path / "log" / "events.jsonl").read_text().splitlines()]
     own = [e for e in events if e["event"] == "own_covariance"]
