@@ -7,15 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.px4.sitl import (
-    GCS_PORT,
-    SKIP_REASON,
-    EstimateRecorder,
-    Sitl,
-    TruthRecorder,
-    sitl_dir,
-    start_sitl,
-)
+from tests.px4.sitl import SKIP_REASON, Sitl, TruthRecorder, sitl_dir, sitl_starter
 
 
 @pytest.fixture
@@ -26,26 +18,5 @@ def px4_sitl(tmp_path: Path) -> Iterator[Callable[[int], tuple[Sitl, TruthRecord
     PX4 SITL is absent."""
     if sitl_dir() is None:
         pytest.skip(SKIP_REASON)
-    started: list[tuple[Sitl, TruthRecorder]] = []
-
-    def start(instance: int, estimate: bool = True) -> tuple[Sitl, TruthRecorder]:
-        truth = TruthRecorder(19410 + instance)
-        try:
-            sitl = start_sitl(tmp_path / f"px4-{instance}", instance)
-        except Exception:
-            truth.close()
-            raise
-        started.append((sitl, truth))
-        if estimate:
-            sitl.estimate = EstimateRecorder(GCS_PORT, sysid=instance + 1)
-        assert truth.wait_for_samples(5, 15.0), "no HIL_STATE_QUATERNION from SIH"
-        return sitl, truth
-
-    try:
+    with sitl_starter(tmp_path) as start:
         yield start
-    finally:
-        for sitl, truth in started:
-            sitl.stop()
-            truth.close()
-            if sitl.estimate is not None:
-                sitl.estimate.close()

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from tests.px4.sitl import GCS_PORT, TRUTH_BASE_PORT, EstimateRecorder, TruthRecorder, start_sitl
+from tests.px4.sitl import sitl_starter
 from tests.px4.test_fly_sitl import fly_on_sitl
 
 
@@ -37,33 +37,12 @@ def seeded(mission: Path, seed: int, out_dir: Path) -> Path:
 
 def fly_one(mission: Path, instance: int, work: Path) -> dict:
     """One flight on a fresh SITL instance: the exit code and the verdict."""
-    started: list = []
-
-    def start(inst: int, estimate: bool = True):
-        truth = TruthRecorder(TRUTH_BASE_PORT + inst)
-        try:
-            sitl = start_sitl(work / f"px4-{inst}", inst)
-        except Exception:
-            truth.close()
-            raise
-        started.append((sitl, truth))
-        if estimate:
-            sitl.estimate = EstimateRecorder(GCS_PORT, sysid=inst + 1)
-        if not truth.wait_for_samples(5, 15.0):
-            raise RuntimeError("no HIL_STATE_QUATERNION from SIH")
-        return sitl, truth
-
     try:
-        proc, verdict, _ = fly_on_sitl(start, mission, instance, work)
+        with sitl_starter(work) as start:
+            proc, verdict, _ = fly_on_sitl(start, mission, instance, work)
         return {"mission": mission.stem, "exit": proc.returncode, **verdict.as_dict()}
     except Exception as exc:  # one failed start or flight does not end the series
         return {"mission": mission.stem, "error": f"{exc.__class__.__name__}: {exc}"}
-    finally:
-        for sitl, truth in started:
-            sitl.stop()
-            truth.close()
-            if sitl.estimate is not None:
-                sitl.estimate.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,6 +17,8 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,3 +184,35 @@ class TruthRecorder(_Recorder):
         north = math.radians(lat - lat0) * EARTH_RADIUS_M
         east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
         return (now, east, north, alt - alt0, m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
+
+
+@contextmanager
+def sitl_starter(work: Path) -> Iterator[Callable[..., tuple[Sitl, TruthRecorder]]]:
+    """`start(instance, estimate=True)` -> (running PX4 SITL in work/px4-N, its truth
+    recorder); with `estimate`, `sitl.estimate` records PX4's local position from the GCS
+    link (without, the shared GCS port 14550 stays free). Everything started is stopped
+    on leaving, whatever happened."""
+    started: list[tuple[Sitl, TruthRecorder]] = []
+
+    def start(instance: int, estimate: bool = True) -> tuple[Sitl, TruthRecorder]:
+        truth = TruthRecorder(TRUTH_BASE_PORT + instance)
+        try:
+            sitl = start_sitl(work / f"px4-{instance}", instance)
+        except Exception:
+            truth.close()
+            raise
+        started.append((sitl, truth))
+        if estimate:
+            sitl.estimate = EstimateRecorder(GCS_PORT, sysid=instance + 1)
+        if not truth.wait_for_samples(5, 15.0):
+            raise RuntimeError("no HIL_STATE_QUATERNION from SIH")
+        return sitl, truth
+
+    try:
+        yield start
+    finally:
+        for sitl, truth in started:
+            sitl.stop()
+            truth.close()
+            if sitl.estimate is not None:
+                sitl.estimate.close()

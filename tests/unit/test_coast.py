@@ -31,7 +31,7 @@ def test_predict_moves_at_constant_velocity_and_grows_the_uncertainty() -> None:
 
 def test_an_obstacle_on_its_way_to_the_vehicle_forbids_stopping() -> None:
     """Held at 5 m, an obstacle 12 m away closing at 3 m/s passes through within 4 s."""
-    assert not clear_to_stop(one([12.0, 0.0, 5.0], [-3.0, 0.0, 0.0]), 0.0,
+    assert not clear_to_stop(predict(one([12.0, 0.0, 5.0], [-3.0, 0.0, 0.0]), 0.0, P),
                              np.array([0.0, 0.0, 5.0]), 0.2, P)
 
 
@@ -41,14 +41,14 @@ def test_an_obstacle_through_the_column_below_forbids_landing() -> None:
     pic = one([9.0, 0.0, 2.0], [-3.0, 0.0, 0.0])
     pos = np.array([0.0, 0.0, 5.0])
     held_only = CoastParams(**{**P.__dict__, "descent_mps": 0.0})
-    assert clear_to_stop(pic, 0.0, pos, 0.2, held_only)
-    assert not clear_to_stop(pic, 0.0, pos, 0.2, P)
+    assert clear_to_stop(predict(pic, 0.0, P), pos, 0.2, held_only)
+    assert not clear_to_stop(predict(pic, 0.0, P), pos, 0.2, P)
 
 
 def test_receding_and_distant_obstacles_allow_stopping() -> None:
     pos = np.array([0.0, 0.0, 5.0])
-    assert clear_to_stop(one([6.0, 0.0, 5.0], [2.0, 0.0, 0.0]), 0.0, pos, 0.2, P)
-    assert clear_to_stop(Obstacles.empty(), 0.0, pos, 0.2, P)
+    assert clear_to_stop(predict(one([6.0, 0.0, 5.0], [2.0, 0.0, 0.0]), 0.0, P), pos, 0.2, P)
+    assert clear_to_stop(predict(Obstacles.empty(), 0.0, P), pos, 0.2, P)
 
 
 @settings(max_examples=100, deadline=None)
@@ -59,7 +59,7 @@ def test_clear_means_clear_at_every_instant_of_the_horizon(x, y, vx, vy, age) ->
     the margin from the held vehicle over a fine grid of the horizon."""
     pic = one([x, y, 5.0], [vx, vy, 0.0])
     pos = np.array([0.0, 0.0, 5.0])
-    if clear_to_stop(pic, age, pos, 0.2, P):
+    if clear_to_stop(predict(pic, age, P), pos, 0.2, P):
         for s in np.linspace(0.0, P.horizon_s, 601):
             at = predict(pic, age + s, P).position[0]
             assert np.linalg.norm(at - pos) >= 0.5 + 0.2 + P.margin_m - 0.05
@@ -72,7 +72,7 @@ def test_an_old_picture_is_less_certain(age: float) -> None:
     (3 x 0.2 x 2^2 / 2 = 1.2 m) are more than the metre to spare."""
     pos = np.array([0.0, 0.0, 5.0])
     pic = one([0.5 + 0.2 + P.margin_m + 1.0, 0.0, 5.0], [0.0, 0.0, 0.0])
-    assert clear_to_stop(pic, age, pos, 0.2, P) is (age == 0.0)
+    assert clear_to_stop(predict(pic, age, P), pos, 0.2, P) is (age == 0.0)
 
 
 class _Log:

@@ -45,14 +45,13 @@ def predict(picture: Obstacles, dt: float, p: CoastParams) -> Obstacles:
                      picture.radius, cov + grow[None])
 
 
-def clear_to_stop(picture: Obstacles, dt: float, position: np.ndarray, body_radius: float,
+def clear_to_stop(now: Obstacles, position: np.ndarray, body_radius: float,
                   p: CoastParams) -> bool:
     """True when the vehicle at `position`, held there or descending from it, keeps
     margin_m plus three std devs of the predicted position from every obstacle of the
-    picture (taken dt seconds ago, flying on at constant velocity) for horizon_s."""
-    if len(picture) == 0:
+    picture predicted to now (`predict`), flying on at constant velocity, for horizon_s."""
+    if len(now) == 0:
         return True
-    now = predict(picture, dt, p)
     pos = np.asarray(position, float)
     ts = np.linspace(0.0, p.horizon_s, p.samples)  # (S,)
     obs = now.position[None] + now.velocity[None] * ts[:, None, None]  # (S, N, 3)

@@ -1,6 +1,6 @@
 """The height above the ground from a downward range sensor, for the room's floor.
 
-PX4's height estimate wanders from the truth (0.4-0.6 m on PX4 SITL's SIH quadrotor, by
+PX4's height estimate wanders from the truth (0.3-1.3 m on PX4 SITL's SIH quadrotor, by
 its truth), so a vehicle kept above the geofence's floor by the estimate alone can sit on
 the real floor. A downward range sensor (PX4 streams DISTANCE_SENSOR; SIH simulates one)
 measures the height itself. Each reading gives the offset between the measured and the

@@ -30,12 +30,19 @@ class FeedHealth:
         obs = self.table.obstacles(time.time())
         if self.virtual is not None:
             obs = merge(obs, self.virtual.world.at(t))
-        if len(obs) == 0:
+        nearest = self._nearest(obs, pos)
+        if nearest is None:
             return {}
+        return {"nearest_id": nearest[0], "clearance_m": round(nearest[1], 3)}
+
+    def _nearest(self, obs: Obstacles, pos: np.ndarray) -> tuple[str, float] | None:
+        """The obstacle of `obs` nearest to the body at `pos` and its clearance (m)."""
+        if len(obs) == 0:
+            return None
         c = (np.linalg.norm(obs.position - pos, axis=1) - obs.radius
              - self.mission.vehicle.body_radius)
         k = int(np.argmin(c))
-        return {"nearest_id": obs.ids[k], "clearance_m": round(float(c[k]), 3)}
+        return obs.ids[k], float(c[k])
 
     def _feed_degraded(self, now_unix: float) -> bool:
         """The kernel is dropping datagrams (a flood) and the feed's own messages stopped
@@ -100,21 +107,17 @@ class FeedHealth:
         assert self._coast is not None and self._picture is not None
         began, reason = self._coast
         taken, picture = self._picture
-        p, dt = self.coast_params, now_unix - taken
-        if clear_to_stop(picture, dt, pos, self.mission.vehicle.body_radius, p):
+        p = self.coast_params
+        now = predict(picture, now_unix - taken, p)
+        if clear_to_stop(now, pos, self.mission.vehicle.body_radius, p):
             raise Abort(ExitCode.FAILED, f"{reason}; ended after {now_unix - began:.1f} s on the "
                         "last tracks, clear of every one")
         if now_unix - began >= p.max_s:
+            nearest = self._nearest(now, pos)
+            where = "" if nearest is None else f" (nearest {nearest[0]} at clearance {nearest[1]:.2f} m)"
             raise Abort(ExitCode.FAILED, f"{reason}; ended after {p.max_s:.1f} s on the last "
-                        f"tracks, not yet clear of them{self._nearest_text(picture, dt, pos)}")
-        return predict(picture, dt, p)
-
-    def _nearest_text(self, picture: Obstacles, dt: float, pos: np.ndarray) -> str:
-        now = predict(picture, dt, self.coast_params)
-        c = (np.linalg.norm(now.position - pos, axis=1) - now.radius
-             - self.mission.vehicle.body_radius)
-        k = int(np.argmin(c))
-        return f" (nearest {now.ids[k]} at clearance {c[k]:.2f} m)"
+                        f"tracks, not yet clear of them{where}")
+        return now
 
 
     def _log_counters(self, t: float) -> None:
