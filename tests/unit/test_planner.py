@@ -363,9 +363,10 @@ def test_sensing_speed_limit_stops_on_the_free_distance(rng, radius, accel, late
 
 
 def _side_row_world(on_route: bool) -> World:
-    """Spheres r = 6 m every 10 m along y = 14 m (always one in the 15 m range, never in
-    the way), plus optionally one on the route at x = 150 m."""
-    pos = [[x, 14.0, 0.0] for x in np.arange(0.0, 221.0, 10.0)]
+    """Spheres r = 6 m every 10 m along y = 13 m (always one in the 15 m range, also
+    while the vehicle passes 5 m over or under the route, never in the way), plus
+    optionally one on the route at x = 150 m."""
+    pos = [[x, 13.0, 0.0] for x in np.arange(0.0, 221.0, 10.0)]
     if on_route:
         pos.append([150.0, 0.0, 0.0])
     n = len(pos)

@@ -235,7 +235,7 @@ def test_ready_iff_px4_leaves_the_route_a_usable_speed(
     result = assess(report, mission(max_speed=speed, max_accel=accel))
     # the test mission's route is level: only the horizontal bound matters along it; a
     # mission slow by its own choice is not PX4's doing and is not refused
-    assert result.ready is (xy >= MIN_CRUISE or speed <= xy)
+    assert result.ready is (xy >= MIN_CRUISE or speed <= xy * (1.0 + 1e-9))  # ulps: equal
     capped = {f.item for f in result.findings if f.level == "info" and "capped" in f.message}
     assert ("MPC_TILTMAX_AIR" in capped) is (accel > 9.81 * math.tan(math.radians(tilt)) + 1e-9)
 

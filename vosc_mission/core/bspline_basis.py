@@ -104,6 +104,12 @@ class BSpline:
         # plain-float copies for the scalar fast path (`point`)
         object.__setattr__(self, "_kl", np.asarray(self.knots, float).tolist())
         object.__setattr__(self, "_cl", np.asarray(self.control, float).tolist())
+        # the last non-empty knot span: the domain's end belongs to it (a knot vector that
+        # repeats its end more than degree + 1 times has empty spans there)
+        last = n - 1
+        while last > self.degree and not self.knots[last] < self.knots[last + 1]:
+            last -= 1
+        object.__setattr__(self, "_last", last)
 
     def point(self, u: float) -> list[float]:
         """C(u) for one parameter by de Boor's algorithm on plain floats (fast scalar path)."""
@@ -112,7 +118,8 @@ class BSpline:
         lo, hi = kl[p], kl[n]
         u = lo if u < lo else (hi if u > hi else u)
         span = bisect.bisect_right(kl, u) - 1
-        span = p if span < p else (n - 1 if span > n - 1 else span)
+        last = self._last  # type: ignore[attr-defined]
+        span = p if span < p else (last if span > last else span)
         d = [cl[span - p + j] for j in range(p + 1)]
         for r in range(1, p + 1):
             for j in range(p, r - 1, -1):
@@ -130,9 +137,8 @@ class BSpline:
         return float(self.knots[self.degree]), float(self.knots[n])
 
     def _span(self, u: np.ndarray) -> np.ndarray:
-        n = self.control.shape[0]
         span = np.searchsorted(self.knots, u, side="right") - 1
-        return np.clip(span, self.degree, n - 1)
+        return np.clip(span, self.degree, self._last)  # type: ignore[attr-defined]
 
     def __call__(self, u: np.ndarray | float) -> np.ndarray:
         """Points (K, d) at parameters u (K,), or (d,) for a scalar u."""

@@ -400,9 +400,12 @@ class VoscPlanner(RouteTracking):
         p_j, v_j = gt.state(t_join)
         v0 = clip_norm(v_star, self.limits.max_speed)
         poly = float(np.linalg.norm(q - p) + np.linalg.norm(p_j - q))
-        t_est = 1.15 * max(poly / max(self.cruise, 1e-3),
-                           float(np.linalg.norm(v_j - v0)) / self.limits.max_accel, 0.1)
-        try:  # a duration guess first (one limit check), the full search only if it fails
+        # the duration guess: the polyline at cruise speed (a spline is shorter than its
+        # polyline, so it is flown at most at cruise on average); a longer guess (1.15 x)
+        # passed the limits more often but slowed every detour by as much
+        t_est = max(poly / max(self.cruise, 1e-3),
+                    float(np.linalg.norm(v_j - v0)) / self.limits.max_accel, 0.1)
+        try:  # the guess first (one limit check), the full search only if it fails
             lt = local_bspline(p, v0, q, p_j, v_j, self.cruise, self.limits.max_accel,
                                duration=t_est)
             if not lt.feasible:

@@ -234,17 +234,29 @@ def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr):
 @stage
 def near_generatrix_point(cs, prm, mo, order, v_des, s_des, threats):
     """One threat: the paper's point B, where the near generatrix meets the speed sphere
-    (same speed, least deflection; Eqs. 11-17). Returns (found, velocity (3,), ttc s,
-    candidates evaluated, the candidate (0 or 1, 3), its time bound (0 or 1,))."""
-    pb, okb = boundary(cs, prm, mo, threats[:1], np.ones(1), np.zeros(1), np.zeros(1, np.int64),
-                       np.array([s_des]), np.full(1, np.nan))
-    if not okb[0]:
+    (same speed, least deflection; Eqs. 11-17). With the velocity-change model B is taken
+    on the cone re-seen after the change and on the cone as seen now (k = 0): the first
+    is the nearer to v_des while the vehicle closes in, the second stays free while it
+    moves away (skimming an obstacle), where every re-seen point can be blocked by the
+    change itself and the search would turn the vehicle far round or slow it. The
+    cheapest free one wins. Returns (found, velocity (3,), ttc s, candidates evaluated,
+    the candidates (0-2, 3), their time bounds)."""
+    n_b = 2 if mo.ramp else 1
+    kb = np.full(n_b, np.nan)
+    if mo.ramp:
+        kb[1] = 0.0
+    pb, okb = boundary(cs, prm, mo, np.full(n_b, threats[0]), np.ones(n_b), np.zeros(n_b),
+                       np.zeros(n_b, np.int64), np.full(n_b, s_des), kb)
+    keep = np.flatnonzero(okb)
+    if not keep.shape[0]:
         return False, np.zeros(3), 0.0, 0, np.zeros((0, 3)), np.zeros(0)
+    pb = np.ascontiguousarray(pb[keep])
     fb, ub_b = free_of(cs, prm, mo, pb, order.all)
-    if fb[0]:
-        t = exact_ttc(cs, prm, mo, pb, 0, order)
-        return True, pb[0].copy(), t, 1, pb, ub_b
-    return False, np.zeros(3), 0.0, 1, pb, ub_b
+    best = cheapest_free(pb, fb, v_des, s_des, prm, mo)
+    if best >= 0:
+        t = exact_ttc(cs, prm, mo, pb, best, order)
+        return True, pb[best].copy(), t, pb.shape[0], pb, ub_b
+    return False, np.zeros(3), 0.0, pb.shape[0], pb, ub_b
 
 
 @stage
