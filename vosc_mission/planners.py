@@ -12,8 +12,6 @@ import importlib
 import importlib.util
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:  # pragma: no cover
     from vosc_mission.core.types import Planner
     from vosc_mission.mission import Mission
@@ -67,17 +65,7 @@ def make_planner(name: str, mission: Mission) -> Planner:
     Raises ValueError for an unknown name and PlannerUnavailable when an optional
     dependency (rvo23d for "orca") is missing.
     """
-    from vosc_mission.core.fence import keep_in_box
-
     cls = planner_class(name)
-    # every planner flies the route inside the box the setpoint step keeps the centre in
-    # (the geofence less the body radius, and a margin above its floor): a waypoint under
-    # that floor pulled every tracking correction into it, and the step cancelled it
-    box = keep_in_box(mission.geofence, mission.vehicle.body_radius)
-    route = mission.route if box is None else np.clip(mission.route, *box)
-    extra: dict = {}
-    if getattr(cls, "takes_fence", False):  # its own detours stay in the box too
-        extra["keep_in"] = box
     if getattr(cls, "takes_waypoints", False):  # hold times, leg speeds, acceptance radii
-        return cls(route, mission.vehicle, mission.planner, mission.waypoints, **extra)
-    return cls(route, mission.vehicle, mission.planner, **extra)
+        return cls(mission.route, mission.vehicle, mission.planner, mission.waypoints)
+    return cls(mission.route, mission.vehicle, mission.planner)

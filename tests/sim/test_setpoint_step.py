@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import vosc_mission.sim.simulator as simulator
-from vosc_mission.core.fence import FLOOR_MARGIN_M, keep_in_box
 from vosc_mission.core.types import PlanDecision
 from vosc_mission.envelope import Envelope
 from vosc_mission.mission import parse_mission
@@ -21,6 +20,7 @@ from vosc_mission.service.flightlog import FlightLog
 from vosc_mission.service.receiver import TrackReceiver
 from vosc_mission.service.runner import FlightService
 from vosc_mission.service.step import (
+    FLOOR_MARGIN_M,
     FLOOR_RETURN_GAIN,
     FLOOR_RETURN_MPS,
     MAX_LATE_DECISIONS,
@@ -29,6 +29,7 @@ from vosc_mission.service.step import (
     StepLimits,
     StepState,
     compute_setpoint,
+    keep_in_box,
 )
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

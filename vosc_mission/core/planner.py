@@ -16,7 +16,6 @@ import numpy as np
 from vosc_mission.core.bspline import LocalTrajectory, local_bspline
 from vosc_mission.core.cones import Cones, cones_of, risk_quantile
 from vosc_mission.core.escape import TrapMonitor, cluster_sphere
-from vosc_mission.core.fence import Box, outside_box
 from vosc_mission.core.follower import RouteTracking
 from vosc_mission.core.guidance import (
     Tracker,
@@ -72,15 +71,10 @@ class VoscPlanner(RouteTracking):
     """
 
     name = "vosc"
-    takes_fence = True  # planners.make_planner passes the box the service keeps it in
 
     def __init__(self, route, limits: VehicleLimits, params: PlannerParams | None = None,
-                 waypoints: tuple[WaypointSpec, ...] | None = None,
-                 keep_in: Box | None = None):
+                 waypoints: tuple[WaypointSpec, ...] | None = None):
         super().__init__(route, limits, params, waypoints)
-        # the box (ENU m, core.fence.keep_in_box) the service's setpoint step keeps the
-        # centre in: local replanning splines stay in it
-        self._keep_in = keep_in
         self._z = risk_quantile(self.params.risk)
         lim, prm = self.limits, self.params
         # _past_blockage's look-ahead (step, points, lead): every 0.2 s over 2 ranges
@@ -380,8 +374,6 @@ class VoscPlanner(RouteTracking):
         k = self.params.expansion
         centre = obs_now[i] + vo * t_pass  # Eq. 28
         q = centre + (k * radius + abs(float(vo @ side)) * slack) * side  # Eq. 29
-        if self._keep_in is not None:  # never a detour through the floor or a wall
-            q = np.clip(q, *self._keep_in)
         g, gt = self.trajectory, self._global
         s0 = gt.progress
         # where the obstacle and the insertion point lie along the route: the first stretch
@@ -426,7 +418,7 @@ class VoscPlanner(RouteTracking):
                    obs_now: np.ndarray, cones: Cones) -> float:
         """Smallest gap (m) between the local spline of `plan` and every R~ sphere predicted
         at constant velocity (41 samples); -inf for a detour longer than three times the
-        direct time + 2 s; minus the excursion (m) for one that leaves the keep-in box."""
+        direct time + 2 s."""
         lt = plan[0]
         direct = float(np.linalg.norm(lt.goal - p)) / max(self.cruise, 1e-3)
         if lt.duration > 3.0 * direct + 2.0:
@@ -434,10 +426,8 @@ class VoscPlanner(RouteTracking):
         ts = np.linspace(0.0, lt.duration, 41)
         path = np.asarray(lt.position(ts), float)
         obs_at = obs_now[None] + cones.v_obs[None] * ts[:, None, None]
-        gap = float((np.linalg.norm(path[:, None, :] - obs_at, axis=2)
-                     - cones.radius[None]).min())
-        out = 0.0 if self._keep_in is None else outside_box(path, self._keep_in)
-        return -out if out > 0.0 else gap  # out of the box counts as a negative gap
+        return float((np.linalg.norm(path[:, None, :] - obs_at, axis=2)
+                      - cones.radius[None]).min())
 
     def plan(self, t: float, position: np.ndarray, velocity: np.ndarray,
              obstacles: Obstacles) -> PlanDecision:

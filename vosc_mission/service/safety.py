@@ -10,8 +10,6 @@ import math
 
 import numpy as np
 
-from vosc_mission.core.fence import wall_speed_bounds
-
 
 def clamp_speed(v: np.ndarray, max_speed: float) -> np.ndarray:
     """v scaled down to norm max_speed (m/s) if faster; non-finite input gives zeros."""
@@ -64,16 +62,25 @@ def liftoff(v: np.ndarray, max_speed: float) -> np.ndarray:
     return np.array([0.0, 0.0, climb])
 
 
+GEOFENCE_REACTION_S = 0.2  # s, command-to-response delay assumed before braking starts
+
+
 def clamp_geofence(
     v: np.ndarray, position: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_accel: float,
     velocity: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per axis, limit the speed towards a wall so the vehicle can still stop inside it
-    (core.fence.wall_speed_bounds: a stop at half of max_accel after the reaction time,
-    from the current `velocity`). Outside the box the speed outwards is zero (only moving
-    back in is allowed)."""
-    lo, hi = wall_speed_bounds(position, lower, upper, max_accel, velocity)
-    return np.clip(v, lo, hi)
+    """Per axis, limit the speed towards a wall so the vehicle can still stop inside it.
+
+    The room to a wall, less the distance flown at the current `velocity` (m/s) during
+    GEOFENCE_REACTION_S, must hold a stop at half of max_accel (m/s^2): v <= sqrt(a d).
+    Outside the box the speed outwards is zero (only moving back in is allowed).
+    """
+    a = max(max_accel, 1e-3)
+    cur = np.zeros(3) if velocity is None else np.asarray(velocity, float)
+    react = GEOFENCE_REACTION_S
+    room_hi = np.maximum(np.asarray(upper, float) - position - np.maximum(cur, 0.0) * react, 0.0)
+    room_lo = np.maximum(position - np.asarray(lower, float) + np.minimum(cur, 0.0) * react, 0.0)
+    return np.clip(v, -np.sqrt(a * room_lo), np.sqrt(a * room_hi))
 
 
 def outside_by(position: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:

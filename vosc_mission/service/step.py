@@ -11,7 +11,7 @@ The service's deadline loop and the simulator both call `compute_setpoint`, so w
   vertical part grows only as the flown horizontal speed leaves room under max_speed
   (safety.vertical_after_horizontal: PX4 flies vertical changes first);
 - the geofence limits the speed towards each wall so the body stays inside, and at the
-  floor core.fence.FLOOR_MARGIN_M higher, climbing back when under it (a breach of the fence by more
+  floor FLOOR_MARGIN_M higher, climbing back when under it (a breach of the fence by more
   than 1 m is fatal); a downward range sensor's height, when given, holds floor and
   ceiling instead of the estimate's (core.rangefloor);
 - the acceleration feed-forward (core.feedforward) goes with it when asked for.
@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 
 from vosc_mission.core.feedforward import FeedforwardParams, FeedforwardState, feedforward_step
-from vosc_mission.core.fence import keep_in_box
 from vosc_mission.core.types import Obstacles, PlanDecision, Planner
 from vosc_mission.envelope import Envelope, into_box
 from vosc_mission.service import safety
@@ -39,6 +38,12 @@ from vosc_mission.service import safety
 MAX_PLANNER_FAILURES = 25  # consecutive planner errors before giving up (Hold)
 MAX_LATE_DECISIONS = 50  # consecutive decisions slower than the period before giving up (Hold)
 GEOFENCE_BREACH_M = 1.0  # m outside the geofence that ends the mission
+# m kept between the body and the geofence's floor, beyond the body radius: PX4's height
+# estimate wanders from the truth (0.25 m std dev on SIH, correlated over seconds; 0.4-0.6 m
+# seen within a flight). On PX4 SITL, with the centre allowed down to the fence's floor,
+# the indoor room's vehicle sat on the floor by SIH's truth, stuck, and was hit by an
+# obstacle; with 0.3 m it still touched the floor in 3 of 6 flights.
+FLOOR_MARGIN_M = 0.5
 # Below the kept floor (by a range sensor's height: PX4's estimate can drift 1 m from it
 # while its velocity loop holds the estimate's vertical speed) the vehicle climbs back at
 # FLOOR_RETURN_GAIN per metre under it, at most FLOOR_RETURN_MPS: a zero vertical command
@@ -74,6 +79,20 @@ def step_limits(mission: Any, envelope: Envelope | None = None, period: float | 
     return StepLimits(lim.max_speed, lim.max_accel, envelope or Envelope(), mission.geofence,
                       period, ff, late_flown=float(mission.planner.avoid.latency),
                       keep_in=keep_in_box(mission.geofence, lim.body_radius))
+
+
+def keep_in_box(geofence: tuple[np.ndarray, np.ndarray] | None,
+                body_radius: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box (ENU m) the vehicle's centre is kept in: the geofence less the body radius
+    on every side and FLOOR_MARGIN_M more above its floor; an axis too short for that
+    keeps its middle."""
+    if geofence is None:
+        return None
+    lower, upper = (np.asarray(b, float) for b in geofence)
+    lo = lower + body_radius + np.array([0.0, 0.0, FLOOR_MARGIN_M])
+    hi = upper - body_radius
+    mid = 0.5 * (lower + upper)
+    return np.where(lo <= hi, lo, mid), np.where(lo <= hi, hi, mid)
 
 
 @dataclass(frozen=True)

@@ -198,9 +198,8 @@ def _family_tables(exp: str, groups: dict, planners: Sequence[str]) -> list[str]
         gs = [g for k, g in groups.items() if k[0] == exp and k[1] == p]
         if gs:
             out.append(f"{p} {sum(g['geofence_out'] for g in gs)}/{sum(g['n'] for g in gs)}")
-    lines += [f"Runs that left the room by more than {GEOFENCE_TOLERANCE_M} m (geofence; "
-              "every planner flies its route inside it, the setpoint step keeps the vehicle "
-              "in it, success does not count it): " + ", ".join(out) + ".",
+    lines += [f"Runs that left the room by more than {GEOFENCE_TOLERANCE_M} m (geofence; no "
+              "planner is told about it, success does not count it): " + ", ".join(out) + ".",
               ""]
     return lines
 
