@@ -53,6 +53,7 @@ from vosc_mission.core.vosc_params_kernel import (
     CAP_GENERATORS,
     CASCADE,
     CERTAIN_SHARES,
+    DW,
     ESCAPE,
     ESCAPE_PAD,
     FASTER,
@@ -234,16 +235,20 @@ def certain_contact_choice(cs, prm, mo, order, v_des, s_des, gen, n_thr):
 @stage
 def near_generatrix_point(cs, prm, mo, order, v_des, s_des, threats):
     """One threat: the paper's point B, where the near generatrix meets the speed sphere
-    (same speed, least deflection; Eqs. 11-17). With the velocity-change model B is taken
-    on the cone re-seen after the change and on the cone as seen now (k = 0): the first
-    is the nearer to v_des while the vehicle closes in, the second stays free while it
-    moves away (skimming an obstacle), where every re-seen point can be blocked by the
-    change itself and the search would turn the vehicle far round or slow it. The
-    cheapest free one wins. Returns (found, velocity (3,), ttc s, candidates evaluated,
-    the candidates (0-2, 3), their time bounds)."""
-    n_b = 2 if mo.ramp else 1
+    (same speed, least deflection; Eqs. 11-17), on the cone re-seen after the velocity
+    change. While the vehicle moves away from the obstacle at its current velocity (d.w <
+    0: skimming past it) B is also taken on the cone as seen now (k = 0), the cheaper free
+    one wins: the re-seen cone is then the narrower one, its B lies inside the real cone
+    and is blocked by the change itself, and the search turned the vehicle far round or
+    braked. While it closes in the re-seen cone is the wider, safer one and stays the only
+    one (the cone as seen now there relies on the change model alone: on PX4 SITL, whose
+    velocity loop lags more than the model, it let an overtaking obstacle through).
+    Returns (found, velocity (3,), ttc s, candidates evaluated, the candidates (0-2, 3),
+    their time bounds)."""
+    as_now = mo.ramp and cs[threats[0], DW] < 0.0
+    n_b = 2 if as_now else 1
     kb = np.full(n_b, np.nan)
-    if mo.ramp:
+    if as_now:
         kb[1] = 0.0
     pb, okb = boundary(cs, prm, mo, np.full(n_b, threats[0]), np.ones(n_b), np.zeros(n_b),
                        np.zeros(n_b, np.int64), np.full(n_b, s_des), kb)
