@@ -257,7 +257,7 @@ def test_setpoint_rules_loss_to_hold_and_message_intervals() -> None:
         # A stale setpoint (> 1 s old) does not allow offboard; a fresh one does.
         assert g.command(400, 1).result == 0
         g.setpoint_velocity(3.0, 0.0, 0.0)  # horizontal only, on the ground
-        time.sleep(1.2)
+        g.collect(1.2)  # wait reading: 1.2 s of the stream in a full socket drops the ack
         assert g.command(176, 1, px4.MAIN_OFFBOARD, 0).result == mavlink.MAV_RESULT_DENIED
         g.setpoint_velocity(3.0, 0.0, 0.0)
         t_cmd = time.monotonic()

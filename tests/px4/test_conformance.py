@@ -33,10 +33,10 @@ T10 = 0.15  # s, time to 10 % of a step (dead time plus rise: PX4 0.2-0.3 s hori
 RATIO_5S = 0.35  # fraction of the step flown 5 s after it
 OVERSHOOT = 0.35  # m/s beyond the commanded velocity (PX4 alone: 0-0.36 m/s on 2 m/s steps)
 LIFTOFF = 1.0  # s, takeoff command to 0.1 m
-# s, takeoff command to 90 % of the hover altitude: PX4's own t90 to 5 m ranged 8.8-10.9 s
-# over the runs here (its climb 1.15-1.5 m/s; the mock's plant flies 8.5 s), so 2.0 s failed
-# one clean-clone CI run on PX4's spread alone
-TAKEOFF_T90 = 3.0
+# s, takeoff command to 90 % of the hover altitude: PX4's own t90 to 5 m ranged 8.8-12.75 s
+# over the runs here (its climb 1.15-1.5 m/s; the mock's plant flies 8.5 s): 2.0 s and then
+# 3.0 s each failed one clean-clone CI run on PX4's spread alone (10.92 and 12.75 s)
+TAKEOFF_T90 = 4.5
 
 
 def _figure(step: dict, key: str) -> float:
