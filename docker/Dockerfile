@@ -12,11 +12,12 @@
 
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm
 
-# ---- build: the wheel is pure Python, so build it once on the build machine's arch ----
+# ---- build: the pure wheel (no compiled kernels: VOSC_BUILD_KERNELS=0 in install.sh), built
+#      once on the build machine's arch; the runtime stage compiles on the target ----
 FROM --platform=$BUILDPLATFORM ${PYTHON_IMAGE} AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY vosc_mission ./vosc_mission
 COPY docker/install.sh /usr/local/bin/vosc-install
 RUN vosc-install wheel /src /dist

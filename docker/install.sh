@@ -25,7 +25,8 @@ case "$1" in
 wheel)
     mkdir -p "$3"
     src=$(cd "$2" && pwd) # absolute, so pip reads a path and not a package name
-    "$PYTHON" -m pip wheel --no-deps --wheel-dir "$3" "$src"
+    # the pure wheel: each image compiles its kernels on its own target (venv step below)
+    VOSC_BUILD_KERNELS=0 "$PYTHON" -m pip wheel --no-deps --wheel-dir "$3" "$src"
     ;;
 venv)
     # Exactly one vosc_mission wheel, so an old one cannot be installed by mistake.

@@ -383,7 +383,7 @@ def test_arm64_dependencies_all_come_as_binary_wheels(wheel_dir: Path, tmp_path:
 
 def _newcomer_source(dest: Path) -> Path:
     """What `pip install .` needs from the repository, copied (no build files left here)."""
-    for name in ("pyproject.toml", "README.md"):
+    for name in ("pyproject.toml", "setup.py", "README.md"):
         shutil.copy2(ROOT / name, dest / name)
     for name in ("vosc_mission", "missions"):
         shutil.copytree(ROOT / name, dest / name, ignore=shutil.ignore_patterns("__pycache__"))
@@ -397,10 +397,11 @@ def _package_files(site: Path) -> set[str]:
 
 @pytest.mark.slow
 def test_install_compile_then_editable_install_and_read_only_cache(tmp_path: Path) -> None:
-    """pip install . ; vosc compile (read-only package: compiles once, then loads its
-    cache; nothing written into the package) ; pip install -e . ; vosc validate and
-    vosc simulate work (numba's files once left the old package directory behind as a
-    namespace package that shadowed the editable install)."""
+    """pip install . (the wheel built here carries the kernels compiled for this machine) ;
+    vosc compile (read-only package: the kernels copied into the empty per-user cache and
+    loaded, nothing compiled, nothing written into the package) ; pip install -e . ;
+    vosc validate and vosc simulate work (numba's files once left the old package
+    directory behind as a namespace package that shadowed the editable install)."""
     (tmp_path / "src").mkdir()
     src = _newcomer_source(tmp_path / "src")
     venv = tmp_path / "venv"
@@ -423,15 +424,18 @@ def test_install_compile_then_editable_install_and_read_only_cache(tmp_path: Pat
     assert "core/vosc_kernel.py" in before
     for p in (site / "vosc_mission").rglob("*"):  # a read-only install (binding for non-root)
         p.chmod(p.stat().st_mode & ~0o222)
+    assert any(f.startswith("_kernels/") and f.endswith("/target.json") for f in before)
     try:
+        env["NUMBA_DEBUG_CACHE"] = "1"  # numba prints each cache file it saves or loads
         first = run(vosc, "compile")
-        assert "first run on this machine" in first.stderr, first.stderr
+        assert "loading the kernels compiled at install time" in first.stderr, first.stderr
+        assert "data saved" not in first.stdout and "data loaded" in first.stdout
         second = run(vosc, "compile")
         assert "loading cached kernels" in second.stderr, second.stderr
-        took = float(second.stdout.split(" in ")[1].split(" s")[0])
-        assert took < 10.0, second.stdout
+        assert "data saved" not in second.stdout
         assert _package_files(site) == before  # numba wrote nothing into the package
-        assert list((tmp_path / "user-cache").glob("*/core_*/vosc_kernel.*.nbi"))
+        assert list((tmp_path / "user-cache").glob("*/core/vosc_kernel.*.nbi"))
+        env.pop("NUMBA_DEBUG_CACHE")
     finally:
         for p in (site / "vosc_mission").rglob("*"):
             p.chmod(p.stat().st_mode | 0o200)

@@ -3,13 +3,16 @@
 Root, first that applies: ``$VOSC_CACHE_DIR``; ``$NUMBA_CACHE_DIR/vosc-mission``;
 ``$XDG_CACHE_HOME/vosc-mission/numba`` or ``~/.cache/vosc-mission/numba`` (macOS
 ``~/Library/Caches``, Windows ``%LOCALAPPDATA%``). Inside it one directory per key,
-``<version>-<hash of the kernel sources>``: any edit of a ``core/*_kernel.py`` file
-(or of the decorator module) starts a new, empty cache. A root that cannot be written
-leaves the kernels compiling in memory at every start; nothing else changes.
+``<version>-<hash of the kernel sources and the numba version>``: any edit of a
+``core/*_kernel.py`` file (or of the decorator module) starts a new, empty cache. A root
+that cannot be written leaves the kernels compiling in memory at every start; nothing
+else changes.
 
 `configure` hands the directory to `core.kernel_jit` (call it before the first
-compile: the command line does, at start-up); the other functions are for the command
-layer (`vosc compile`, `vosc fly-mission`), which prints. `KernelBuild` compiles into the
+compile: the command line does, at start-up) and, when it is cold, fills it from the
+kernels the wheel carries, where they were compiled for this machine (`kernel_ship`);
+the other functions are for the command layer (`vosc compile`, `vosc fly-mission`), which
+prints. `KernelBuild` compiles into the
 cache in a child process (`vosc compile`): the first flight on a machine connects
 meanwhile, and arms once the kernels are loaded.
 """
@@ -45,6 +48,7 @@ class CacheSetting:
     path: Path | None  # <root>/<key>; None when no root could be named
     active: bool  # False: kernels compile in memory at every start
     reason: str = ""  # why not active (one line)
+    shipped: bool = False  # filled from the kernels compiled when the wheel was built
 
 
 def kernel_sources(core_dir: Path = CORE_DIR) -> list[Path]:
@@ -53,9 +57,21 @@ def kernel_sources(core_dir: Path = CORE_DIR) -> list[Path]:
     return sorted([*core_dir.glob("*_kernel.py"), core_dir / "kernel_jit.py"])
 
 
-def cache_key(sources: list[Path] | None = None, version: str = vosc_mission.__version__) -> str:
-    """``<version>-<12 hex digits>``: sha256 of the kernel sources' names and bytes."""
-    digest = hashlib.sha256()
+def numba_version() -> str:
+    """The installed numba's version, read without importing numba ('' if absent)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("numba")
+    except metadata.PackageNotFoundError:
+        return ""
+
+
+def cache_key(sources: list[Path] | None = None, version: str = vosc_mission.__version__,
+              numba: str | None = None) -> str:
+    """``<version>-<12 hex digits>``: sha256 of the kernel sources' names and bytes and of
+    the numba version (two environments with different numba never share a directory)."""
+    digest = hashlib.sha256(f"numba {numba_version() if numba is None else numba}\0".encode())
     for path in kernel_sources() if sources is None else sources:
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return f"{version}-{digest.hexdigest()[:12]}"
@@ -117,19 +133,20 @@ def configure(env: Mapping[str, str] | None = None) -> CacheSetting:
     elif not kernel_jit.cache_to(str(path)):
         setting = CacheSetting(path, False, f"numba cannot cache in {path}")
     else:
-        setting = CacheSetting(path, True)
+        from vosc_mission import kernel_ship
+
+        setting = CacheSetting(path, True, shipped=kernel_ship.seed(path))
     _SETTING.append(setting)
     return setting
 
 
 def is_warm(path: Path | None, core_dir: Path = CORE_DIR) -> bool:
     """Whether path holds numba index files for every kernel module of this install
-    (numba keeps one sub-directory per source directory) and for the planner step, which
+    (one sub-directory per source directory, named after it) and for the planner step, which
     compiles last (a compile stopped after the step kernels leaves it out)."""
     if path is None:
         return False
-    digest = hashlib.sha1(str(core_dir).encode()).hexdigest()  # numba's own sub-path rule
-    sub = path / f"{core_dir.name}_{digest}"
+    sub = path / core_dir.name  # core.kernel_locator's sub-path rule
     modules = [p.stem for p in core_dir.glob("*_kernel.py")]
     return (bool(modules) and all(any(sub.glob(f"{m}.*.nbi")) for m in modules)
             and any(sub.glob(f"{TOP_KERNEL}-*.nbi")))
@@ -157,6 +174,8 @@ def compile_notice(setting: CacheSetting) -> str:
     if not setting.active:
         return (f"compiling the planner's kernels in memory (~50 s, again at every start: "
                 f"{setting.reason}; set {ENV_VAR} to a writable directory)...")
+    if setting.shipped:
+        return f"loading the kernels compiled at install time (copied to {setting.path})..."
     if is_warm(setting.path):
         return f"loading cached kernels from {setting.path}..."
     return ("compiling the planner's kernels (first run on this machine, ~50 s; "
@@ -212,10 +231,12 @@ def compile_steps(group: str) -> None:
         disp.compile(args)
 
 
-def compile_all(setting: CacheSetting, cores: int | None = None) -> None:
+def compile_all(setting: CacheSetting, cores: int | None = None,
+                child: tuple[str, ...] = ("-m", "vosc_mission.cli", "compile")) -> None:
     """Ready every kernel (core.vosc.warm_up). A cold cache on two cores or more: the search
-    steps compile in a child process (`vosc compile --steps search`) while this process
-    compiles the tracking kernels and the cone steps; then the decision kernels."""
+    steps compile in a child process (`python CHILD --steps search`: `vosc compile` by
+    default) while this process compiles the tracking kernels and the cone steps; then the
+    decision kernels."""
     from vosc_mission.core.vosc import warm_up
 
     if cores is None:
@@ -224,14 +245,14 @@ def compile_all(setting: CacheSetting, cores: int | None = None) -> None:
         warm_up()
         return
     env = {**os.environ, ENV_VAR: str(setting.path.parent)}
-    child = subprocess.Popen([sys.executable, "-m", "vosc_mission.cli", "compile", "--steps",
-                              "search"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen([sys.executable, *child, "--steps", "search"],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=env)
     try:
         warm_up("tracking")
         compile_steps("cones")
     finally:
-        child.wait()  # what it did not cache compiles below
+        proc.wait()  # what it did not cache compiles below
     warm_up()
 
 

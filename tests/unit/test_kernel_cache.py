@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -58,6 +57,52 @@ def test_key_covers_every_kernel_module_and_changes_with_any_of_them(tmp_path: P
         assert kernel_cache.cache_key(copies) != kernel_cache.cache_key(), copy.name
         copy.write_text(text)
     assert kernel_cache.cache_key(copies, version="9.9") != kernel_cache.cache_key(copies)
+    assert kernel_cache.cache_key(copies, numba="0.1") != kernel_cache.cache_key(copies)
+
+
+TINY = """
+import numpy as np
+from vosc_mission.core.kernel_jit import kernel
+
+@kernel
+def double_k(x):
+    return 2.0 * x
+"""
+
+RUN_TINY = (
+    "import json, sys, numpy as np\n"
+    "from vosc_mission.core import kernel_jit\n"
+    "kernel_jit.cache_to(sys.argv[1])\n"
+    "sys.path.insert(0, sys.argv[2])\n"
+    "import tiny_kernel\n"
+    "tiny_kernel.double_k(np.ones(3))\n"
+    "st = tiny_kernel.double_k.stats\n"
+    "print(json.dumps([sum(st.cache_hits.values()), sum(st.cache_misses.values())]))\n"
+)
+
+
+def _run_tiny(cache: Path, src: Path) -> list[int]:
+    proc = subprocess.run([sys.executable, "-c", RUN_TINY, str(cache), str(src)],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_cached_kernels_do_not_depend_on_where_the_sources_are_installed(tmp_path: Path) -> None:
+    """What a wheel's compiled kernels need (kernel_ship): the same source bytes at another
+    path, written later (another modification time), load from the same cache files."""
+    built, installed = tmp_path / "build" / "core", tmp_path / "site" / "core"
+    cache = tmp_path / "cache"
+    for d in (built, installed, cache):
+        d.mkdir(parents=True)
+    (built / "tiny_kernel.py").write_text(TINY)
+    assert _run_tiny(cache, built) == [0, 1]  # compiled and saved
+    assert sorted(p.name for p in cache.iterdir()) == ["core"]
+    (installed / "tiny_kernel.py").write_text(TINY)
+    os.utime(installed / "tiny_kernel.py", (1e9, 1e9))
+    assert _run_tiny(cache, installed) == [1, 0]  # loaded: nothing compiled
+    (installed / "tiny_kernel.py").write_text(TINY + "# edited\n")
+    assert _run_tiny(cache, installed) == [0, 1]  # other bytes: compiled again
 
 
 def test_no_module_compiles_outside_the_kernel_decorator() -> None:
@@ -113,20 +158,21 @@ def test_clean_removes_only_cache_directories(tmp_path: Path) -> None:
 
 
 def test_is_warm_needs_an_index_for_every_kernel_module(tmp_path: Path) -> None:
-    assert not kernel_cache.is_warm(None) and not kernel_cache.is_warm(tmp_path)
-    core = tmp_path / "core"
-    core.mkdir()
+    cache = tmp_path / "cache"
+    assert not kernel_cache.is_warm(None) and not kernel_cache.is_warm(cache)
+    core = tmp_path / "site" / "core"
+    core.mkdir(parents=True)
     for name in ("a_kernel.py", "vosc_kernel.py"):
         (core / name).write_text("")
-    sub = tmp_path / f"core_{hashlib.sha1(str(core).encode()).hexdigest()}"
-    sub.mkdir()
+    sub = cache / "core"  # core.kernel_locator: named after the source directory only
+    sub.mkdir(parents=True)
     (sub / "a_kernel.f-1.py311.nbi").write_text("")
     (sub / "vosc_kernel.escape_velocity-96.py311.nbi").write_text("")
-    assert not kernel_cache.is_warm(tmp_path, core)  # the steps only: stopped before the top
+    assert not kernel_cache.is_warm(cache, core)  # the steps only: stopped before the top
     (sub / "vosc_kernel.decide_kernel-519.py311.nbi").write_text("")
-    assert kernel_cache.is_warm(tmp_path, core)
+    assert kernel_cache.is_warm(cache, core)
     (sub / "a_kernel.f-1.py311.nbi").unlink()
-    assert not kernel_cache.is_warm(tmp_path, core)
+    assert not kernel_cache.is_warm(cache, core)
     notice = kernel_cache.compile_notice(kernel_cache.CacheSetting(tmp_path, True))
     assert "first run on this machine" in notice
 

@@ -75,18 +75,21 @@ def kernels() -> tuple[Any, ...]:
 
 
 def _enable(disp: Any, path: str) -> bool:
-    """Turn on disk caching of one dispatcher in path only (numba's other places, the
-    package directory among them, are never tried)."""
+    """Turn on disk caching of one dispatcher in path only, through
+    `core.kernel_locator.PortableLocator` (numba's other places, the package directory
+    among them, are never tried)."""
     from numba.core import caching, config
+
+    from vosc_mission.core.kernel_locator import PortableLocator
 
     if str(getattr(disp._cache, "cache_path", "")).startswith(path):
         return True  # already there
-    locator = (getattr(caching, "UserProvidedCacheLocator", None)  # newer numba
-               or caching._UserProvidedCacheLocator)
-    saved = config.CACHE_DIR, getattr(config, "CACHE_LOCATOR_CLASSES", None)
+    saved = (config.CACHE_DIR, getattr(config, "CACHE_LOCATOR_CLASSES", None),
+             caching.CacheImpl._locator_classes)
     config.CACHE_DIR = path
-    if hasattr(config, "CACHE_LOCATOR_CLASSES"):  # where numba has it: only this directory
-        config.CACHE_LOCATOR_CLASSES = f"{locator.__module__}.{locator.__qualname__}"
+    if hasattr(config, "CACHE_LOCATOR_CLASSES"):  # newer numba reads its setting first
+        config.CACHE_LOCATOR_CLASSES = f"{PortableLocator.__module__}.PortableLocator"
+    caching.CacheImpl._locator_classes = [PortableLocator]  # older numba: its list
     try:
         disp.enable_caching()
     except RuntimeError:  # no locator could write there
@@ -96,7 +99,8 @@ def _enable(disp: Any, path: str) -> bool:
         config.CACHE_DIR = saved[0]
         if hasattr(config, "CACHE_LOCATOR_CLASSES"):
             config.CACHE_LOCATOR_CLASSES = saved[1]
-    if not str(disp._cache.cache_path).startswith(path):  # an older numba fell back elsewhere
+        caching.CacheImpl._locator_classes = saved[2]
+    if not str(disp._cache.cache_path).startswith(path):  # fell back elsewhere
         disp._cache = caching.NullCache()
         return False
     return True
