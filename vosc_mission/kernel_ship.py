@@ -6,14 +6,14 @@ cache on the first start, so that a first flight does not wait for numba.
 Building the wheel (``pip install .``, ``pip wheel .``) runs `ship` on the built package:
 every kernel compiles (``vosc compile``'s work, ~50 s on two x86 cores) into a temporary
 cache, whose files go to ``PACKAGE_DIR/_kernels/<cache key>/`` with ``target.json``: the
-numba version, the Python version and numba's code-generation target (triple, CPU name,
+numba, numpy and Python versions and numba's code-generation target (triple, CPU name,
 CPU features) they were compiled for. The wheel is then tagged for this platform.
 ``VOSC_BUILD_KERNELS=0`` builds the pure wheel without them (docker/install.sh does: the
 image compiles on its target instead); editable installs never carry them.
 
 At start-up (`kernel_cache.configure`) `seed` copies those files into the per-user cache
 when it is cold, and only if this process would have compiled the same code: same cache
-key (package version, kernel sources, numba version), same Python, same target. Anywhere
+key (package version, kernel sources, numba version), same numpy and Python, same target. Anywhere
 else nothing is copied and the first run compiles, as without them.
 """
 
@@ -34,12 +34,15 @@ BUILD_ENV_VAR = "VOSC_BUILD_KERNELS"  # "0": build the wheel without compiled ke
 
 
 def target() -> dict[str, object]:
-    """What compiled code depends on here: numba's version, Python's, numba's target."""
+    """What compiled code depends on here: numba's version, numpy's (major.minor: numba's
+    cache does not check it), Python's, numba's target (triple, CPU name, CPU features)."""
     import numba
+    import numpy
     from numba.core.registry import cpu_target
 
     magic = cpu_target.target_context.codegen().magic_tuple()
-    return {"numba": numba.__version__, "python": f"{sys.version_info[0]}.{sys.version_info[1]}"
+    return {"numba": numba.__version__, "numpy": ".".join(numpy.__version__.split(".")[:2]),
+            "python": f"{sys.version_info[0]}.{sys.version_info[1]}"
             f"{getattr(sys, 'abiflags', '')}", "target": [str(x) for x in magic]}
 
 

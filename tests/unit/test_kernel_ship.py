@@ -4,6 +4,7 @@ where they were compiled for this process, and never over a warm cache."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 from vosc_mission import kernel_cache, kernel_ship
@@ -38,12 +39,14 @@ def test_a_cold_cache_is_seeded_from_the_wheel_compiled_for_this_target(tmp_path
 
 def test_kernels_for_another_target_or_key_are_never_copied(tmp_path: Path) -> None:
     key = kernel_cache.cache_key()
-    other = dict(kernel_ship.target(), target=["aarch64-unknown-linux-gnu", "cortex-a72", ""])
-    _shipped(tmp_path / "wheel", key, other)
     cache = tmp_path / "user" / key
     cache.mkdir(parents=True)
-    assert not kernel_ship.seed(cache, tmp_path / "wheel")
-    assert list(cache.iterdir()) == []
+    for other in (dict(kernel_ship.target(), target=["aarch64-unknown-linux-gnu", "cortex-a72", ""]),
+                  dict(kernel_ship.target(), numpy="1.0")):
+        shutil.rmtree(tmp_path / "wheel", ignore_errors=True)
+        _shipped(tmp_path / "wheel", key, other)
+        assert not kernel_ship.seed(cache, tmp_path / "wheel")
+        assert list(cache.iterdir()) == []
     elsewhere = tmp_path / "user" / "0.0.1-0123456789ab"  # a key the wheel has nothing for
     elsewhere.mkdir()
     assert not kernel_ship.seed(elsewhere, tmp_path / "wheel")
@@ -51,9 +54,12 @@ def test_kernels_for_another_target_or_key_are_never_copied(tmp_path: Path) -> N
     assert not kernel_ship.seed(cache, tmp_path / "wheel")  # unreadable target: ignored
 
 
-def test_this_target_names_numba_python_and_the_cpu() -> None:
+def test_this_target_names_numba_numpy_python_and_the_cpu() -> None:
+    import numpy as np
+
     t = kernel_ship.target()
     assert t["numba"] == kernel_cache.numba_version()
+    assert np.__version__.startswith(t["numpy"] + ".")
     assert isinstance(t["target"], list) and len(t["target"]) == 3
     assert json.loads(json.dumps(t)) == t  # what target.json holds compares equal
 
