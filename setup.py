@@ -28,8 +28,12 @@ class BuildPyWithKernels(build_py):
         if getattr(self, "editable_mode", False) or not ship_kernels():
             return
         lib = os.path.abspath(self.build_lib)
-        proc = subprocess.run([sys.executable, "-m", "vosc_mission.kernel_ship",
-                               os.path.join(lib, "vosc_mission")], cwd=lib)
+        code = ("import sys; from pathlib import Path; from vosc_mission import kernel_ship as k; "
+                "out = k.ship(Path(sys.argv[1])); print(f'vosc-mission: planner kernels "
+                "compiled into {out} ({k.size_mib(out):.1f} MiB)', file=sys.stderr)")
+        # cwd: the built package first on sys.path, not the source tree
+        proc = subprocess.run([sys.executable, "-c", code, os.path.join(lib, "vosc_mission")],
+                              cwd=lib)
         if proc.returncode != 0:
             raise SystemExit("vosc-mission: compiling the planner's kernels for the wheel "
                              f"failed (exit {proc.returncode}); VOSC_BUILD_KERNELS=0 builds "

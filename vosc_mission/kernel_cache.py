@@ -10,7 +10,8 @@ else changes.
 
 `configure` hands the directory to `core.kernel_jit` (call it before the first
 compile: the command line does, at start-up) and, when it is cold, fills it from the
-kernels the wheel carries, where they were compiled for this machine (`kernel_ship`);
+kernels the wheel carries, where they were compiled for this machine (`seed`; the
+build side is `kernel_ship`);
 the other functions are for the command layer (`vosc compile`, `vosc fly-mission`), which
 prints. `KernelBuild` compiles into the
 cache in a child process (`vosc compile`): the first flight on a machine connects
@@ -130,14 +131,75 @@ def configure(env: Mapping[str, str] | None = None) -> CacheSetting:
         setting = CacheSetting(None, False, f"no home directory: set {ENV_VAR}")
     elif why := _writable(path):
         setting = CacheSetting(path, False, why)
-    elif not kernel_jit.cache_to(str(path)):
+    elif not kernel_jit.cache_to(str(path), _locator()):
         setting = CacheSetting(path, False, f"numba cannot cache in {path}")
     else:
-        from vosc_mission import kernel_ship
-
-        setting = CacheSetting(path, True, shipped=kernel_ship.seed(path))
+        setting = CacheSetting(path, True, shipped=seed(path))
     _SETTING.append(setting)
     return setting
+
+
+def _locator() -> type:
+    """The numba cache locator of the kernels (kernel_locator: independent of where the
+    package is installed)."""
+    from vosc_mission.kernel_locator import PortableLocator
+
+    return PortableLocator
+
+
+# ---- the kernels a wheel carries (built by kernel_ship) ---------------------------------
+
+SHIPPED = Path(os.path.abspath(vosc_mission.__file__)).parent / "_kernels"
+TARGET_FILE = "target.json"
+
+
+def target() -> dict[str, object]:
+    """What compiled code depends on here: numba's version, numpy's (major.minor: numba's
+    cache does not check it), Python's, numba's target (triple, CPU name, CPU features)."""
+    import numba
+    import numpy
+    from numba.core.registry import cpu_target
+
+    magic = cpu_target.target_context.codegen().magic_tuple()
+    return {"numba": numba.__version__, "numpy": ".".join(numpy.__version__.split(".")[:2]),
+            "python": f"{sys.version_info[0]}.{sys.version_info[1]}"
+            f"{getattr(sys, 'abiflags', '')}", "target": [str(x) for x in magic]}
+
+
+def shipped_dir(key: str, root: Path = SHIPPED) -> Path:
+    """Where a wheel keeps the kernels of cache key `key`."""
+    return root / key
+
+
+def seed(path: Path, root: Path = SHIPPED) -> bool:
+    """Copy the kernels the wheel carries for path's key into path (a per-user cache
+    directory, `cache_dir`) if path is cold and they were compiled for this process's
+    target; True if copied. Data files first, index files last, each written under a
+    temporary name and renamed: a process starting beside this one sees an index only
+    with its data."""
+    import json
+    import shutil
+
+    src = shipped_dir(path.name, root)
+    if not (src / TARGET_FILE).is_file() or is_warm(path):
+        return False
+    try:
+        if json.loads((src / TARGET_FILE).read_text()) != target():
+            return False
+    except (OSError, ValueError):
+        return False
+    files = sorted((p for p in src.rglob("*") if p.is_file() and p.name != TARGET_FILE),
+                   key=lambda p: (p.suffix == ".nbi", str(p)))
+    try:
+        for f in files:
+            dest = path / f.relative_to(src)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+            shutil.copyfile(f, tmp)
+            os.replace(tmp, dest)
+    except OSError:
+        return False  # what was copied stays valid; the rest compiles
+    return is_warm(path)
 
 
 def is_warm(path: Path | None, core_dir: Path = CORE_DIR) -> bool:

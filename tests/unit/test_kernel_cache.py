@@ -72,7 +72,8 @@ def double_k(x):
 RUN_TINY = (
     "import json, sys, numpy as np\n"
     "from vosc_mission.core import kernel_jit\n"
-    "kernel_jit.cache_to(sys.argv[1])\n"
+    "from vosc_mission.kernel_locator import PortableLocator\n"
+    "kernel_jit.cache_to(sys.argv[1], PortableLocator)\n"
     "sys.path.insert(0, sys.argv[2])\n"
     "import tiny_kernel\n"
     "tiny_kernel.double_k(np.ones(3))\n"

@@ -19,6 +19,7 @@ from typing import Any
 
 _KERNELS: list[Any] = []  # every dispatcher made by `kernel`, in decoration order
 _DIR: list[str] = []  # [directory] once cache_to named one
+_LOCATOR: list[Any] = []  # [numba cache locator class or None], with _DIR
 
 
 def kernel(fn: Callable[..., Any]) -> Any:
@@ -56,11 +57,13 @@ def _register(disp: Any) -> Any:
     return disp
 
 
-def cache_to(path: str) -> bool:
+def cache_to(path: str, locator: type | None = None) -> bool:
     """Cache every kernel, decorated already or later, in the directory path (which must
-    exist and be writable). False if numba could not use it for some kernel: those keep
-    compiling in memory at every start."""
+    exist and be writable), placed by the numba cache locator class `locator` (None:
+    numba's own for a user directory). False if numba could not use it for some kernel:
+    those keep compiling in memory at every start."""
     _DIR[:] = [path]
+    _LOCATOR[:] = [locator]
     return all([_enable(d, path) for d in _KERNELS])
 
 
@@ -75,21 +78,22 @@ def kernels() -> tuple[Any, ...]:
 
 
 def _enable(disp: Any, path: str) -> bool:
-    """Turn on disk caching of one dispatcher in path only, through
-    `core.kernel_locator.PortableLocator` (numba's other places, the package directory
-    among them, are never tried)."""
+    """Turn on disk caching of one dispatcher in path only, through the locator handed to
+    `cache_to` (numba's other places, the package directory among them, are never
+    tried)."""
     from numba.core import caching, config
 
-    from vosc_mission.core.kernel_locator import PortableLocator
-
+    locator = (_LOCATOR[0] if _LOCATOR and _LOCATOR[0] is not None
+               else getattr(caching, "UserProvidedCacheLocator", None)  # newer numba
+               or caching._UserProvidedCacheLocator)
     if str(getattr(disp._cache, "cache_path", "")).startswith(path):
         return True  # already there
     saved = (config.CACHE_DIR, getattr(config, "CACHE_LOCATOR_CLASSES", None),
              caching.CacheImpl._locator_classes)
     config.CACHE_DIR = path
     if hasattr(config, "CACHE_LOCATOR_CLASSES"):  # newer numba reads its setting first
-        config.CACHE_LOCATOR_CLASSES = f"{PortableLocator.__module__}.PortableLocator"
-    caching.CacheImpl._locator_classes = [PortableLocator]  # older numba: its list
+        config.CACHE_LOCATOR_CLASSES = f"{locator.__module__}.{locator.__qualname__}"
+    caching.CacheImpl._locator_classes = [locator]  # older numba: its list
     try:
         disp.enable_caching()
     except RuntimeError:  # no locator could write there

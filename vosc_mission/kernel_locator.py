@@ -8,8 +8,8 @@ would never meet), and older numba versions stamp a source by its modification t
 (pip writes every file anew). Here the sub-directory is the sources' directory name
 (``core``) and the stamp is a hash of the source file's bytes. The directory around it
 (`kernel_cache.cache_dir`) is already keyed by the package version, the kernel sources'
-hash and the numba version, so nothing else can share it. Imported only when caching is
-turned on (it imports numba).
+hash and the numba version, so nothing else can share it. `kernel_cache.configure` hands
+it to `core.kernel_jit.cache_to`; imported only then (it imports numba).
 """
 
 from __future__ import annotations
