@@ -135,3 +135,20 @@ def test_passage_missed_keeps_the_closest_distance():
     assert r[1]["status"] == "missed" and r[1]["closest_m"] == pytest.approx(1.2)
     assert r[1]["t_s"] is None and r[1]["closest_t_s"] == pytest.approx(10.0)
     assert r[2]["status"] == "passed"
+
+
+def test_a_settled_arrival_passes_the_goal_only_after_the_other_waypoints():
+    """The service's arrival rule (a settled hover within 1 m, core.goal) is wider than the
+    goal's 0.3 m radius: when it fires, the goal is passed then, as the summary says."""
+    route = np.array([[0, 0, 0], [10, 0, 0], [20, 0, 0]], float)
+    wp = WaypointPassage(route, np.array([0.0, 10.0, 20.0]), np.array([0.5, 0.5, 0.3]))
+    wp.update(0.0, route[0], 0.0)
+    wp.arrive(1.0)  # waypoint 1 not settled yet: the goal cannot be passed
+    assert wp.status == ["passed", "not_reached", "not_reached"]
+    wp.update(5.0, np.array([10.0, 0.2, 0.0]), 10.0)
+    wp.update(9.0, np.array([19.6, 0.0, 0.0]), 19.6)  # 0.4 m off: outside the goal radius
+    assert not wp.goal_reached
+    wp.arrive(10.5)
+    assert wp.goal_reached and [r["t_s"] for r in wp.records()] == [0.0, 5.0, 10.5]
+    wp.arrive(12.0)  # idempotent
+    assert wp.records()[2]["t_s"] == 10.5

@@ -177,6 +177,15 @@ class WaypointPassage:
                 return
             self.next += 1
 
+    def arrive(self, t: float) -> None:
+        """The vehicle arrived at the goal at t (s) by an arrival rule wider than the goal's
+        acceptance radius (core.goal's settled hover): the goal counts as passed then, once
+        every other waypoint was passed or missed (idempotent)."""
+        n = len(self.route)
+        if self.next == n - 1 and self.status[-1] != "passed":
+            self.status[-1], self.t_passed[-1] = "passed", float(t)
+            self.next = n
+
     @property
     def goal_reached(self) -> bool:
         """The goal was reached after every other waypoint was passed or missed."""
@@ -223,6 +232,10 @@ class RouteMonitor:
         tr = self.tracker
         tr.progress = max(tr.progress, tr.nearest(position, t))
         self.passage.update(t, position, self.progress_m)
+
+    def arrive(self, t: float) -> None:
+        """The service's arrival rule said "arrived" at t (s): WaypointPassage.arrive."""
+        self.passage.arrive(t)
 
     @property
     def goal_reached(self) -> bool:

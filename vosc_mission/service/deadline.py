@@ -287,12 +287,15 @@ class DeadlineLoop:
         self._update_lead(time.perf_counter() - c0)
         self._plan_all.append(sp.plan_s)
         decision = sp.decision
+        arrived = self.arrival.update(t, pos, vel, self._route_flown(decision))
+        if arrived:  # a settled hover arrives wider than the goal's radius: passed then
+            self.route_monitor.arrive(t)
         return _Cmd(
             t=t, pos=pos, vel=vel, setpoint=sp,
             threats=int(decision.threats) if decision is not None else 0,
             replanned=bool(decision.replanned) if decision is not None else False,
             obstacles=sensed, known=len(obstacles), pos_age=age, answered=answered,
-            goal=self.arrival.update(t, pos, vel, self._route_flown(decision)),
+            goal=arrived,
             flight_mode=st.flight_mode, by_track=by_track,
         )
 
