@@ -33,12 +33,6 @@ PX4_LIMIT_PARAMS: dict[str, str] = {
     "MPC_ACC_HOR": "horizontal acceleration of PX4's own modes, m/s^2 (not offboard)",
 }
 GRAVITY = 9.81  # m/s^2
-# PX4's velocity response as a delay (s) the planner adds to planner.avoid.latency (its
-# model: a delay, then a ramp at max_accel; the simulator's plant lags 0.1 s). PX4 SITL
-# flies a velocity step after 0.1-0.3 s of dead time with a ~0.5 s time constant
-# (docs/px4-response.md); 0.2 s more was the best of 0, 0.2 and 0.4 s in the SITL flights
-# of missions/cases/fast_obstacle.yaml (docs/px4-sitl.md).
-PX4_RESPONSE_DELAY = 0.2
 
 
 @dataclass(frozen=True)
@@ -50,7 +44,6 @@ class Envelope:
     down_speed: float = math.inf
     horizontal_accel: float = math.inf  # from the tilt limit
     sources: tuple[tuple[str, str], ...] = ()  # (bound name, PX4 parameter that set it)
-    response_delay: float = 0.0  # s, PX4's velocity response (PX4_RESPONSE_DELAY)
 
     @staticmethod
     def from_params(params: dict[str, float | None]) -> Envelope:
@@ -66,8 +59,7 @@ class Envelope:
         values["horizontal_accel"] = (GRAVITY * math.tan(math.radians(tilt))
                                       if tilt < 89.0 else math.inf)
         return Envelope(**values, sources=tuple((k, p) for k, p in names.items()
-                                                if math.isfinite(values[k])),
-                        response_delay=PX4_RESPONSE_DELAY)
+                                                if math.isfinite(values[k])))
 
     def source(self, bound: str) -> str:
         return dict(self.sources).get(bound, bound)
@@ -166,8 +158,6 @@ def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[st
     Acceleration: vehicle.max_accel, at most the horizontal acceleration bound (the
     planner's acceleration is a norm bound). Box: the vehicle's max_climb, max_descent and
     max_horizontal are PX4's speed bounds, in which the planner tests every velocity.
-    Delay: the vehicle's response_delay is PX4's (the cones test each velocity change as
-    PX4 will fly it: after avoid.latency plus that).
     """
     notes: list[tuple[str, str]] = []
     lim = mission.vehicle
@@ -190,14 +180,8 @@ def fit_mission(mission: Mission, env: Envelope) -> tuple[Mission, list[tuple[st
                       f"acceleration capped at {accel:.3g} m/s^2 by "
                       f"{env.source('horizontal_accel')} (mission: {lim.max_accel:g})"))
     box = {"max_climb": env.up_speed, "max_descent": env.down_speed,
-           "max_horizontal": env.horizontal_speed, "response_delay": env.response_delay}
+           "max_horizontal": env.horizontal_speed}
     same_box = all(getattr(lim, k) == x for k, x in box.items())
-    if env.response_delay != lim.response_delay:
-        latency = mission.planner.avoid.latency
-        notes.append(("velocity response",
-                      f"command delay planned with {latency + lim.response_delay:g} -> "
-                      f"{latency + env.response_delay:g} s: PX4's velocity response (dead "
-                      "time 0.1-0.3 s, time constant ~0.5 s)"))
     if fitted == cruise and accel == lim.max_accel and same_box:
         return mission, notes
     planner = (mission.planner if fitted == cruise

@@ -9,14 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from vosc_mission.core.types import VehicleLimits
-from vosc_mission.envelope import (
-    PX4_RESPONSE_DELAY,
-    Envelope,
-    box_speed,
-    fit_mission,
-    into_box,
-    lift_ground_start,
-)
+from vosc_mission.envelope import Envelope, box_speed, fit_mission, into_box, lift_ground_start
 from vosc_mission.mission import Mission
 
 PX4 = Envelope.from_params({"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0,
@@ -49,7 +42,7 @@ def test_experiment_1_climb_is_capped_by_mpc_z_vel_max_up() -> None:
     assert math.isclose(fitted.planner.cruise_speed, 3.0 * math.sqrt(3.0), rel_tol=1e-6)
     assert fitted.vehicle.max_accel == 5.0  # 45 degrees of tilt allow 9.81 m/s^2
     params = [p for p, _ in notes]
-    assert params == ["MPC_Z_VEL_MAX_UP", "velocity response"]
+    assert params == ["MPC_Z_VEL_MAX_UP"]
     assert "lowered from 8.66 to 5.20 m/s" in notes[0][1]
 
 
@@ -63,29 +56,12 @@ def test_a_descending_leg_is_capped_by_mpc_z_vel_max_dn() -> None:
 def test_a_level_mission_within_the_limits_keeps_its_cruise_and_gets_the_box() -> None:
     m = mission([[0, 0, 10], [100, 0, 10]], max_speed=5.0, max_accel=3.0)
     fitted, notes = fit_mission(m, PX4)
-    assert [p for p, _ in notes] == ["velocity response"] and fitted.planner == m.planner
-    assert "command delay planned with 0.1 -> 0.3 s: PX4's velocity response" in notes[0][1]
-    assert fitted.vehicle.response_delay == PX4_RESPONSE_DELAY == PX4.response_delay
+    assert notes == [] and fitted.planner == m.planner
     assert fitted.vehicle.max_accel == 3.0 and fitted.vehicle.max_speed == 5.0
     assert (fitted.vehicle.max_climb, fitted.vehicle.max_descent,
             fitted.vehicle.max_horizontal) == (PX4.up_speed, PX4.down_speed,
                                                PX4.horizontal_speed)
-    assert fit_mission(fitted, PX4) == (fitted, [])  # fitted once: unchanged after
-
-
-def test_the_planner_models_a_command_as_px4_flies_it() -> None:
-    """PX4's response delay is added to the planner's own latency: in the cones' model of
-    every velocity change and in the speed the sensing range can still stop from."""
-    from vosc_mission.planners import make_planner
-
-    m = mission([[0, 0, 10], [100, 0, 10]], max_speed=5.0, max_accel=3.0)
-    fitted, _ = fit_mission(m, PX4)
-    plain, px4 = make_planner("vosc", m), make_planner("vosc", fitted)
-    assert plain._latency() == m.planner.avoid.latency
-    assert math.isclose(px4._latency(), m.planner.avoid.latency + PX4_RESPONSE_DELAY)
-    assert math.isclose(px4._kp.latency, px4._latency())
-    r = np.array([10.0])  # 4.6 m left to stop in: under the cruise speed
-    assert px4._safe_speed(r) < plain._safe_speed(r) < 5.0  # a longer reaction: a slower approach
+    assert fit_mission(fitted, PX4)[0] is fitted  # fitted once: unchanged after
 
 
 def _head_on_decision(max_down: float, drift_down: float):

@@ -88,7 +88,7 @@ class VoscPlanner(RouteTracking):
         self._kp = decide_params(  # the constants of the per-step decision (vosc.decide)
             surprise=av.surprise, extra=lim.body_radius + prm.margin, z=self._z,
             horizon=prm.horizon, sensing_range=lim.sensing_range, max_accel=lim.max_accel,
-            latency=self._latency(), min_safe_speed=av.min_safe_speed, cruise=self.cruise,
+            latency=av.latency, min_safe_speed=av.min_safe_speed, cruise=self.cruise,
             sensing_limit=av.sensing_limit, max_speed=lim.max_speed, buffer=av.buffer,
             spare=av.spare, commit=av.commit, budget=SearchBudget(
                 samples=av.search.samples, max_generators=av.search.max_generators,
@@ -231,18 +231,13 @@ class VoscPlanner(RouteTracking):
         radius among the obstacles sensed now stands for it (R~ = radius + body_radius +
         margin, the avoid.surprise inflation of moving ones included; body_radius + margin
         when nothing is sensed). v_safe = sqrt((a L)^2 + 2 a d_free) - a L with
-        d_free = sensing_range - R~, a = max_accel, L = `_latency()` (the reaction
+        d_free = sensing_range - R~, a = max_accel, L = avoid.latency (the reaction
         distance v L is part of the stop). Floored at min(avoid.min_safe_speed, cruise),
         capped at the
         cruise speed. Only the reference is capped: evasive VOSC velocities may be faster.
         """
         return self._safe_speed(_surprise_radii(obstacles, self.params.avoid.surprise)
                                 if surprise else obstacles.radius)
-
-    def _latency(self) -> float:
-        """s from a command to its effect, as the cones model it: avoid.latency plus the
-        autopilot's own response delay (vehicle.response_delay, read at connect)."""
-        return float(self.params.avoid.latency + self.limits.response_delay)
 
     def _safe_speed(self, rad: np.ndarray) -> float:
         """safe_speed (m/s) for the (already inflated) obstacle radii `rad` (m)."""
@@ -257,7 +252,7 @@ class VoscPlanner(RouteTracking):
                 if len(good):
                     r += max(float(good.max()), 0.0)
         av = self.params.avoid
-        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, self._latency())
+        v = sensing_speed_limit(lim.sensing_range, r, lim.max_accel, av.latency)
         return float(min(max(v, min(av.min_safe_speed, self.cruise)), self.cruise))
 
     # -- Algorithm 1 ----------------------------------------------------------------------

@@ -35,9 +35,6 @@ class VehicleLimits:
     max_climb: float = math.inf
     max_descent: float = math.inf
     max_horizontal: float = math.inf
-    # s, the autopilot's velocity response as a delay added to planner.avoid.latency (set
-    # at connect: envelope.PX4_RESPONSE_DELAY; 0 for the simulator's plant)
-    response_delay: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -71,8 +71,8 @@ class FlightSequence:
         why = unflyable(self.mission, self.envelope, MIN_CRUISE)
         if why is not None:  # before arming: nothing was commanded
             raise Abort(ExitCode.UNFLYABLE, why)
-        for param, note in notes:  # a limit that binds warns; the delay is always there
-            (log.warning if param.startswith("MPC_") else log.info)("PX4 limits: %s", note)
+        for _, note in notes:
+            log.warning("PX4 limits: %s", note)
         if fitted is not self.mission and self.make_planner is not None:
             self.mission = fitted
             self.planner = self.make_planner(fitted)
