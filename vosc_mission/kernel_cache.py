@@ -10,12 +10,11 @@ else changes.
 
 `configure` hands the directory to `core.kernel_jit` (call it before the first
 compile: the command line does, at start-up) and, when it is cold, fills it from the
-kernels the wheel carries, where they were compiled for this machine (`seed`; the
-build side is `kernel_ship`);
-the other functions are for the command layer (`vosc compile`, `vosc fly-mission`), which
-prints. `KernelBuild` compiles into the
-cache in a child process (`vosc compile`): the first flight on a machine connects
-meanwhile, and arms once the kernels are loaded.
+kernels the wheel carries, where they were compiled for this machine (`seed`; the build
+side is `kernel_ship`). The other functions are for the command layer (`vosc compile`,
+`vosc fly-mission`), which prints. `KernelBuild` compiles into the cache in a child
+process (`vosc compile`): the first flight on a machine connects meanwhile, and arms once
+the kernels are loaded.
 """
 
 from __future__ import annotations

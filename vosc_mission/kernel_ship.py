@@ -18,14 +18,12 @@ Anywhere else nothing is copied and the first run compiles, as without them.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
 
 from vosc_mission import kernel_cache
 
-BUILD_ENV_VAR = "VOSC_BUILD_KERNELS"  # "0": build the wheel without compiled kernels
 # compile_all's child: one step group compiled into $VOSC_CACHE_DIR without the CLI (the
 # build environment has numpy and numba only)
 STEP_CHILD = ("-c", "import sys; from vosc_mission import kernel_cache as k; k.configure(); "
@@ -37,8 +35,8 @@ def ship(package_dir: Path) -> Path:
     target.json; the directory written. Run with package_dir's parent first on sys.path
     (the package as built), so the key and the sources are the wheel's own."""
     with tempfile.TemporaryDirectory(prefix="vosc-kernels-") as tmp:
-        os.environ[kernel_cache.ENV_VAR] = tmp  # configure() and the child read it
-        setting = kernel_cache.configure()
+        setting = kernel_cache.configure({kernel_cache.ENV_VAR: tmp})  # compile_all hands
+        # the same directory to its child
         if not setting.active or setting.path is None:
             raise RuntimeError(f"cannot cache the kernels: {setting.reason}")
         kernel_cache.compile_all(setting, child=STEP_CHILD)
